@@ -1,0 +1,1 @@
+"""mrta core: pure logic, no I/O."""

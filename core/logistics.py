@@ -1,0 +1,253 @@
+"""Where resources come from and go to: the site's facts applied to one issue.
+
+``plan`` decides, for an issue and the current resource state, which suppliers (and,
+when they run short, converters) can cover each deficit, which acceptors can take each
+surplus, and which ordering rules add visits. The symbolic planner turns a plan into a
+formula and the verifier turns it into obligations.
+
+``apply`` is the offline execution model: the fleet walks a sequence of visits, loading
+at sources before the destination, unloading there, taking surplus away and dropping it
+at acceptors after it. It returns the new state, so ``mrta solve`` can run the whole
+loop without a bus.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Literal
+
+from mrta.core.issue import Issue, State
+from mrta.core.world import EPSILON, World
+
+
+@dataclass(frozen=True)
+class Source:
+    region: str
+    resource: str
+    amount: float
+    kind: Literal["supplier", "converter"]
+
+
+@dataclass(frozen=True)
+class Sink:
+    region: str
+    resource: str
+    amount: float
+
+
+@dataclass(frozen=True)
+class Plan:
+    issue: Issue
+    sources: list[Source] = field(default_factory=list)
+    sinks: list[Sink] = field(default_factory=list)
+    # Regions an ordering rule requires before the regions in ``before`` (rule -> targets).
+    prerequisites: list[tuple[str, list[str]]] = field(default_factory=list)
+    # What the site cannot provide / absorb at all under this state.
+    shortfall: dict[str, float] = field(default_factory=dict)
+    overflow: dict[str, float] = field(default_factory=dict)
+
+    @property
+    def feasible(self) -> bool:
+        return not self.shortfall and not self.overflow
+
+    def visits(self) -> list[str]:
+        """The natural visit order: rule regions, converters, suppliers, the region, acceptors."""
+        order: list[str] = []
+
+        def add(region: str) -> None:
+            if region not in order:
+                order.append(region)
+
+        firsts = {first for first, _ in self.prerequisites}
+        for first in firsts:
+            add(first)
+        for src in sorted(self.sources, key=lambda s: s.kind != "converter"):
+            add(src.region)
+        add(self.issue.region)
+        for sink in self.sinks:
+            add(sink.region)
+        return order
+
+
+def _distance(world: World, a: str, b: str) -> float:
+    pa, pb = world.region(a).center, world.region(b).center
+    return math.hypot(pa[0] - pb[0], pa[1] - pb[1])
+
+
+def plan(world: World, state: State, issue: Issue) -> Plan:
+    """Cover each deficit from the nearest suppliers, then converters; send surplus to acceptors."""
+    dest = issue.region
+    sources: list[Source] = []
+    sinks: list[Sink] = []
+    shortfall: dict[str, float] = {}
+    overflow: dict[str, float] = {}
+    for resource, need in sorted(issue.deficits.items()):
+        remaining = need
+        suppliers = sorted(
+            (s for s in world.suppliers_of(resource) if s.region != dest),
+            key=lambda s: (_distance(world, s.region, dest), s.region),
+        )
+        for s in suppliers:
+            take = min(world.spare(s, state), remaining)
+            if take > EPSILON:
+                sources.append(Source(s.region, resource, take, "supplier"))
+                remaining -= take
+            if remaining <= EPSILON:
+                break
+        converters = sorted(
+            (c for c in world.converters_to(resource) if c.region != dest),
+            key=lambda c: (_distance(world, c.region, dest), c.region),
+        )
+        for c in converters:
+            if remaining <= EPSILON:
+                break
+            take = min(world.convertible(c, state), remaining)
+            if take > EPSILON:
+                sources.append(Source(c.region, resource, take, "converter"))
+                remaining -= take
+        if remaining > EPSILON:
+            shortfall[resource] = remaining
+    for resource, extra in sorted(issue.surpluses.items()):
+        remaining = extra
+        acceptors = sorted(
+            (a for a in world.acceptors_of(resource) if a.region != dest),
+            key=lambda a: (_distance(world, a.region, dest), a.region),
+        )
+        for a in acceptors:
+            put = min(world.room(a, state), remaining)
+            if put > EPSILON:
+                sinks.append(Sink(a.region, resource, put))
+                remaining -= put
+            if remaining <= EPSILON:
+                break
+        if remaining > EPSILON:
+            overflow[resource] = remaining
+    return Plan(
+        issue=issue,
+        sources=sources,
+        sinks=sinks,
+        prerequisites=prerequisites(world, issue, sources, sinks),
+        shortfall=shortfall,
+        overflow=overflow,
+    )
+
+
+def prerequisites(world: World, issue: Issue, sources: Sequence[Source], sinks: Sequence[Sink]) -> list[tuple[str, list[str]]]:
+    """Ordering rules that apply to this repair: (region to visit first, regions it must precede)."""
+    visited = {issue.region} | {s.region for s in sources} | {s.region for s in sinks}
+    out: list[tuple[str, list[str]]] = []
+    for rule in world.rules:
+        if rule.before_fetching is not None:
+            targets = sorted({s.region for s in sources if s.resource == rule.before_fetching})
+        else:
+            targets = [rule.before_visiting] if rule.before_visiting in visited else []
+        if targets:
+            out.append((rule.visit, targets))
+    return out
+
+
+@dataclass
+class Outcome:
+    """What executing a repair did: the new state and the amounts actually moved."""
+
+    state: dict[str, dict[str, float]]
+    delivered: dict[str, float] = field(default_factory=dict)
+    removed: dict[str, float] = field(default_factory=dict)
+    # Moves in order: (from region, to region, resource, amount); "fleet" is the robots' load.
+    moves: list[tuple[str, str, str, float]] = field(default_factory=list)
+
+
+def apply(world: World, state: State, issue: Issue, visits: Sequence[str]) -> Outcome:
+    """Execute a repair offline along ``visits`` and return the new resource state.
+
+    Loading happens only at regions visited before the destination, unloading of
+    surplus only at acceptors visited after it: a formula that visits them in the wrong
+    order moves nothing, which is exactly what the verifier guards against.
+    """
+    new: dict[str, dict[str, float]] = {r: dict(v) for r, v in state.items()}
+    dest = issue.region
+    carried: dict[str, float] = {}
+    outcome = Outcome(state=new)
+    need = dict(issue.deficits)
+    excess: dict[str, float] = {}
+    reached = False
+    for region in visits:
+        if region == dest and not reached:
+            reached = True
+            held = new.setdefault(dest, {})
+            for resource, amount in list(carried.items()):
+                give = min(amount, issue.deficits.get(resource, 0.0))
+                if give > EPSILON:
+                    held[resource] = held.get(resource, 0.0) + give
+                    outcome.delivered[resource] = outcome.delivered.get(resource, 0.0) + give
+                    outcome.moves.append(("fleet", dest, resource, give))
+                    carried[resource] = amount - give
+            for resource, amount in issue.surpluses.items():
+                take = min(amount, held.get(resource, 0.0))
+                held[resource] = held.get(resource, 0.0) - take
+                excess[resource] = excess.get(resource, 0.0) + take
+                outcome.moves.append((dest, "fleet", resource, take))
+            continue
+        if not reached:
+            _load(world, new, region, need, carried, outcome)
+        else:
+            _unload(world, new, region, excess, outcome)
+    for resource, amount in excess.items():
+        if amount > EPSILON:
+            # Nowhere accepted it: the fleet still holds it; record it as not removed.
+            outcome.removed[resource] = issue.surpluses[resource] - amount
+        else:
+            outcome.removed[resource] = issue.surpluses[resource]
+    return outcome
+
+
+def _load(
+    world: World,
+    state: dict[str, dict[str, float]],
+    region: str,
+    need: dict[str, float],
+    carried: dict[str, float],
+    outcome: Outcome,
+) -> None:
+    for resource, remaining in need.items():
+        if remaining <= EPSILON:
+            continue
+        take = 0.0
+        for s in world.suppliers_of(resource):
+            if s.region == region:
+                take = min(world.spare(s, state), remaining)
+                state[region][resource] = state[region].get(resource, 0.0) - take
+                break
+        if take <= EPSILON:
+            for c in world.converters_to(resource):
+                if c.region == region:
+                    take = min(world.convertible(c, state), remaining)
+                    state[region][c.input] = state[region].get(c.input, 0.0) - take / c.ratio
+                    break
+        if take > EPSILON:
+            need[resource] = remaining - take
+            carried[resource] = carried.get(resource, 0.0) + take
+            outcome.moves.append((region, "fleet", resource, take))
+
+
+def _unload(
+    world: World, state: dict[str, dict[str, float]], region: str, excess: dict[str, float], outcome: Outcome
+) -> None:
+    for resource, amount in excess.items():
+        if amount <= EPSILON:
+            continue
+        for a in world.acceptors_of(resource):
+            if a.region == region:
+                put = min(world.room(a, state), amount)
+                held = state.setdefault(region, {})
+                held[resource] = held.get(resource, 0.0) + put
+                excess[resource] = amount - put
+                outcome.moves.append(("fleet", region, resource, put))
+                break
+
+
+def remaining_problems(world: World, state: Mapping[str, Mapping[str, float]], region: str) -> dict[str, float]:
+    """Violations left at ``region`` after a repair (empty when it is restored)."""
+    return world.region(region).violations(state.get(region, {}))

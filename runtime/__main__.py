@@ -1,0 +1,5 @@
+import sys
+
+from mrta.runtime.cli import main
+
+sys.exit(main())

@@ -1,0 +1,65 @@
+"""The ``mrta`` command line.
+
+Each command group lives in its own module with a ``register(subparsers)`` function;
+``COMMANDS`` lists them in the order ``mrta --help`` shows them. A command handler
+returns the process exit code. User mistakes raise ``InputError`` and end here as one
+line on stderr and exit code 2, never a traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+from collections.abc import Sequence
+
+from mrta.core.errors import InputError
+
+# Command modules, each registering one or more sub-commands.
+COMMANDS = [
+    "mrta.runtime.cli.world",
+    "mrta.runtime.cli.ltl",
+]
+
+EXAMPLES = """\
+examples:
+  mrta world check examples/chemlab        validate a site and summarise it
+  mrta ltl show "GF pi1 & GF pi2"           print the Büchi automaton of a formula
+"""
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="mrta",
+        description=(
+            "Keep a site's resources within their requirements: infer robot tasks as LTL, "
+            "verify them formally, allocate a heterogeneous fleet, execute and feed back."
+        ),
+        epilog=EXAMPLES,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    for name in COMMANDS:
+        module = importlib.import_module(name)
+        module.register(sub)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if not getattr(args, "handler", None):
+        parser.print_help()
+        return 2
+    try:
+        code: int = args.handler(args)
+    except InputError as exc:
+        print(f"mrta: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        return 130
+    return code
+
+
+if __name__ == "__main__":
+    sys.exit(main())
