@@ -11,7 +11,6 @@ from dataclasses import dataclass
 
 import numpy as np
 import numpy.typing as npt
-
 from mrta.core.world import FleetSpec, World
 
 FloatArray = npt.NDArray[np.float64]
@@ -39,8 +38,7 @@ class Fleet:
     def totals(self) -> dict[str, float]:
         """Summed value of every capability over the whole fleet."""
         return {
-            name: float(total)
-            for name, total in zip(self.capability_names, self.capabilities.sum(axis=0), strict=True)
+            name: float(total) for name, total in zip(self.capability_names, self.capabilities.sum(axis=0), strict=True)
         }
 
     def travel_times(self, target: tuple[float, float], positions: FloatArray | None = None) -> FloatArray:
@@ -105,7 +103,7 @@ def _generate(spec: FleetSpec, names: list[str]) -> tuple[list[str], FloatArray,
 
 def fleet_of(world: World) -> Fleet:
     """The world's fleet, built once per world object."""
-    cached = world.__dict__.get("_fleet")
+    cached: Fleet | None = world.__dict__.get("_fleet")
     if cached is None:
         cached = Fleet.from_world(world)
         world.__dict__["_fleet"] = cached

@@ -13,7 +13,6 @@ files, ``--backend``/``--allocator`` flags and ``mrta plugins`` use.
 from __future__ import annotations
 
 from collections.abc import Callable
-from typing import Any
 
 import pluggy
 
@@ -63,5 +62,3 @@ def register_robot_types(register: Callable[..., None]) -> None:
 def hook_names() -> list[str]:
     """The names of every hook above (a test checks that each one has a test)."""
     return [name for name, value in globals().items() if name.startswith("register_") and callable(value)]
-
-

@@ -11,7 +11,6 @@ from __future__ import annotations
 from collections.abc import Mapping
 
 import msgspec
-
 from mrta.core.world import World
 
 State = Mapping[str, Mapping[str, float]]

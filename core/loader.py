@@ -18,7 +18,6 @@ from pathlib import Path
 from typing import Any
 
 import msgspec
-
 from mrta.core import ltl
 from mrta.core.errors import LTLError, OverrideError, WorldError
 from mrta.core.world import World
@@ -76,7 +75,7 @@ def _read_with_includes(file: Path, seen: tuple[Path, ...]) -> dict[str, Any]:
         raise WorldError(str(file), "", f"not valid TOML: {exc}") from None
     includes = raw.get("include", [])
     if not isinstance(includes, list) or not all(isinstance(i, str) for i in includes):
-        raise WorldError(str(file), "include", "must be a list of file names, e.g. include = [\"fleet.toml\"]")
+        raise WorldError(str(file), "include", 'must be a list of file names, e.g. include = ["fleet.toml"]')
     for name in includes:
         other = file.parent / name
         if not other.exists():
@@ -136,7 +135,9 @@ def validate(world: World) -> None:
 
     for i, res in enumerate(world.resources):
         if not res.name.isidentifier():
-            raise WorldError(src, f"resources[{i}].name", f"{res.name!r} must be a plain identifier (letters, digits, _)")
+            raise WorldError(
+                src, f"resources[{i}].name", f"{res.name!r} must be a plain identifier (letters, digits, _)"
+            )
 
     for i, region in enumerate(world.regions):
         where = f"regions[{i}] ({region.id})"
@@ -144,12 +145,16 @@ def validate(world: World) -> None:
             raise WorldError(src, f"regions[{i}].id", f"{region.id!r} must be a lower-case identifier such as 'p1'")
         for res, amount in region.resources.items():
             if res not in resources:
-                raise WorldError(src, f"{where}.resources.{res}", f"unknown resource {res!r}; declare it in [[resources]]")
+                raise WorldError(
+                    src, f"{where}.resources.{res}", f"unknown resource {res!r}; declare it in [[resources]]"
+                )
             if amount < 0:
                 raise WorldError(src, f"{where}.resources.{res}", f"amount {amount} is negative; use 0 or more")
         for res in region.thresholds:
             if res not in resources:
-                raise WorldError(src, f"{where}.thresholds.{res}", f"unknown resource {res!r}; declare it in [[resources]]")
+                raise WorldError(
+                    src, f"{where}.thresholds.{res}", f"unknown resource {res!r}; declare it in [[resources]]"
+                )
             if res not in region.resources:
                 raise WorldError(
                     src,
@@ -170,7 +175,9 @@ def validate(world: World) -> None:
         resource_ref("suppliers", i, "resource", s.resource)
         if s.resource not in world.region(s.region).resources:
             raise WorldError(
-                src, f"suppliers[{i}]", f"{s.region} supplies {s.resource} but holds none; add it to that region's resources"
+                src,
+                f"suppliers[{i}]",
+                f"{s.region} supplies {s.resource} but holds none; add it to that region's resources",
             )
         if s.keep < 0:
             raise WorldError(src, f"suppliers[{i}].keep", "must be 0 or more")
@@ -187,12 +194,16 @@ def validate(world: World) -> None:
             raise WorldError(src, f"converters[{i}].ratio", "must be greater than 0")
         if c.input not in world.region(c.region).resources:
             raise WorldError(
-                src, f"converters[{i}]", f"{c.region} converts {c.input} but holds none; add it to that region's resources"
+                src,
+                f"converters[{i}]",
+                f"{c.region} converts {c.input} but holds none; add it to that region's resources",
             )
     for i, rule in enumerate(world.rules):
         region_ref("rules", i, "visit", rule.visit)
         if (rule.before_fetching is None) == (rule.before_visiting is None):
-            raise WorldError(src, f"rules[{i}]", "give exactly one of before_fetching = <resource> or before_visiting = <region>")
+            raise WorldError(
+                src, f"rules[{i}]", "give exactly one of before_fetching = <resource> or before_visiting = <region>"
+            )
         if rule.before_fetching is not None:
             resource_ref("rules", i, "before_fetching", rule.before_fetching)
         if rule.before_visiting is not None:
@@ -229,11 +240,15 @@ def validate(world: World) -> None:
 
 def _check_capabilities(src: str, where: str, caps: Mapping[str, float], known: set[str]) -> None:
     if not caps:
-        raise WorldError(src, f"{where}.capabilities", "a robot needs at least one capability, e.g. { carry_water = 5 }")
+        raise WorldError(
+            src, f"{where}.capabilities", "a robot needs at least one capability, e.g. { carry_water = 5 }"
+        )
     for name, value in caps.items():
         if name not in known:
             raise WorldError(
-                src, f"{where}.capabilities.{name}", f"no resource is moved by {name!r}; known capabilities: {_names(known)}"
+                src,
+                f"{where}.capabilities.{name}",
+                f"no resource is moved by {name!r}; known capabilities: {_names(known)}",
             )
         if value < 0:
             raise WorldError(src, f"{where}.capabilities.{name}", f"capability {value} is negative; use 0 or more")
@@ -300,7 +315,9 @@ def apply_overrides(world: World, sets: Iterable[str] = (), thresholds: Iterable
             if rid not in regions:
                 raise OverrideError(f"{flag} {text!r}: unknown region {rid!r}; known: {_names(regions)}")
             if res not in world.resource_by_name:
-                raise OverrideError(f"{flag} {text!r}: unknown resource {res!r}; known: {_names(world.resource_by_name)}")
+                raise OverrideError(
+                    f"{flag} {text!r}: unknown resource {res!r}; known: {_names(world.resource_by_name)}"
+                )
             region = regions[rid]
             if flag == "--set":
                 if value < 0:

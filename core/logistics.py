@@ -134,7 +134,9 @@ def plan(world: World, state: State, issue: Issue) -> Plan:
     )
 
 
-def prerequisites(world: World, issue: Issue, sources: Sequence[Source], sinks: Sequence[Sink]) -> list[tuple[str, list[str]]]:
+def prerequisites(
+    world: World, issue: Issue, sources: Sequence[Source], sinks: Sequence[Sink]
+) -> list[tuple[str, list[str]]]:
     """Ordering rules that apply to this repair: (region to visit first, regions it must precede)."""
     visited = {issue.region} | {s.region for s in sources} | {s.region for s in sinks}
     out: list[tuple[str, list[str]]] = []
@@ -250,4 +252,5 @@ def _unload(
 
 def remaining_problems(world: World, state: Mapping[str, Mapping[str, float]], region: str) -> dict[str, float]:
     """Violations left at ``region`` after a repair (empty when it is restored)."""
-    return world.region(region).violations(state.get(region, {}))
+    broken: dict[str, float] = world.region(region).violations(state.get(region, {}))
+    return broken

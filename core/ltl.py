@@ -19,10 +19,9 @@ import re
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 
-from spot import buddy
 import spot
-
 from mrta.core.errors import LTLError
+from spot import buddy
 
 VOID = 0  # the letter in which no proposition holds (task state q_0)
 

@@ -8,7 +8,6 @@ from collections.abc import Callable
 from typing import Any
 
 import pluggy
-
 from mrta.core import hookspecs
 from mrta.core.errors import InputError
 
@@ -40,6 +39,7 @@ def registry(kind: str) -> dict[str, tuple[Any, str]]:
     pm = plugin_manager()
     hook = getattr(pm.hook, KINDS[kind])
     for impl in hook.get_hookimpls():
+
         def register(name: str, thing: Any, _plugin: str = impl.plugin_name) -> None:
             if name in found:
                 raise InputError(f"{kind} {name!r} is registered twice (by {found[name][1]} and {_plugin})")

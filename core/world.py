@@ -15,9 +15,8 @@ from __future__ import annotations
 import functools
 import math
 from collections.abc import Mapping
-import msgspec
 
-from mrta.core.errors import WorldError
+import msgspec
 
 # Tolerance for comparing resource amounts: readings are floats and repairs add and
 # subtract them, so exact comparison would flag 7.999999999 as a shortage of 8.
@@ -28,14 +27,14 @@ class _Base(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=Tru
     """Common options: immutable, keyword-only, unknown TOML keys are errors."""
 
 
-class Site(_Base, kw_only=True):
+class Site(_Base, frozen=True, kw_only=True):
     name: str
     title: str = ""
     # Region the fleet returns to when inference gives up (the fail-safe).
     standby: str | None = None
 
 
-class Environment(_Base, kw_only=True):
+class Environment(_Base, frozen=True, kw_only=True):
     """The environment LTL and what its propositions mean."""
 
     ltl: str
@@ -47,7 +46,7 @@ class Environment(_Base, kw_only=True):
     verification_cost: float = 1.0
 
 
-class Resource(_Base, kw_only=True):
+class Resource(_Base, frozen=True, kw_only=True):
     name: str
     unit: str = ""
     # The robot capability that moves this resource; defaults to ``carry_<name>``.
@@ -58,7 +57,7 @@ class Resource(_Base, kw_only=True):
         return self.capability or f"carry_{self.name}"
 
 
-class Region(_Base, kw_only=True, dict=True):
+class Region(_Base, frozen=True, kw_only=True, dict=True):
     """A task region o_i = (centre, resources held, thresholds)."""
 
     id: str
@@ -99,7 +98,7 @@ class Region(_Base, kw_only=True, dict=True):
         return -threshold if threshold < 0 else math.inf
 
 
-class Supplier(_Base, kw_only=True):
+class Supplier(_Base, frozen=True, kw_only=True):
     """A region that can give a resource away, keeping ``keep`` (and its own lower threshold)."""
 
     region: str
@@ -107,7 +106,7 @@ class Supplier(_Base, kw_only=True):
     keep: float = 0.0
 
 
-class Acceptor(_Base, kw_only=True):
+class Acceptor(_Base, frozen=True, kw_only=True):
     """A region that takes surplus of a resource (a wastewater area), up to ``capacity``."""
 
     region: str
@@ -115,7 +114,7 @@ class Acceptor(_Base, kw_only=True):
     capacity: float | None = None
 
 
-class Converter(_Base, kw_only=True):
+class Converter(_Base, frozen=True, kw_only=True):
     """A region that turns ``input`` it holds into ``output`` at ``ratio`` (recycling)."""
 
     region: str
@@ -124,7 +123,7 @@ class Converter(_Base, kw_only=True):
     ratio: float = 1.0
 
 
-class OrderingRule(_Base, kw_only=True):
+class OrderingRule(_Base, frozen=True, kw_only=True):
     """``visit`` must come before fetching a resource, or before visiting a region."""
 
     visit: str
@@ -133,7 +132,7 @@ class OrderingRule(_Base, kw_only=True):
     reason: str = ""
 
 
-class Robot(_Base, kw_only=True):
+class Robot(_Base, frozen=True, kw_only=True):
     id: str
     robot_class: str = msgspec.field(name="class", default="robot")
     position: tuple[float, float]
@@ -142,12 +141,12 @@ class Robot(_Base, kw_only=True):
     capabilities: dict[str, float]
 
 
-class Area(_Base, kw_only=True):
+class Area(_Base, frozen=True, kw_only=True):
     min: tuple[float, float]
     max: tuple[float, float]
 
 
-class FleetSpec(_Base, kw_only=True):
+class FleetSpec(_Base, frozen=True, kw_only=True):
     """A fleet generated from a seed, for large scales."""
 
     robot_class: str = msgspec.field(name="class", default="robot")
@@ -166,7 +165,7 @@ class FleetSpec(_Base, kw_only=True):
         return self.id_prefix or self.robot_class
 
 
-class World(_Base, kw_only=True, dict=True):
+class World(_Base, frozen=True, kw_only=True, dict=True):
     """A whole site. Build it with ``load_world`` (or ``World.from_dict``) to get it validated."""
 
     site: Site
@@ -249,4 +248,3 @@ class World(_Base, kw_only=True, dict=True):
     @property
     def standby_region(self) -> Region | None:
         return self.region_by_id.get(self.site.standby) if self.site.standby else None
-

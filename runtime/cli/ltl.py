@@ -22,7 +22,9 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     show.add_argument("formula", help='e.g. "GF pi1 && GF pi2" or "F(p7 & F p1)"')
-    show.add_argument("--format", choices=["table", "hoa", "dot"], default="table", help="output format (default: table)")
+    show.add_argument(
+        "--format", choices=["table", "hoa", "dot"], default="table", help="output format (default: table)"
+    )
     show.set_defaults(handler=run_show)
     group.set_defaults(handler=lambda _args: (group.print_help(), 2)[1])
 

@@ -51,25 +51,36 @@ def summary(world: World) -> str:
         "regions",
     ]
     bound = world.proposition_of_region
+    rows = []
     for region in world.regions:
         broken = region.violations()
-        state = "ok" if not broken else "BROKEN " + ", ".join(
-            f"{res} {'short' if amount > 0 else 'over'} by {_fmt(abs(amount))}" for res, amount in broken.items()
+        state = (
+            "ok"
+            if not broken
+            else "BROKEN: "
+            + ", ".join(
+                f"{res} {'short' if amount > 0 else 'over'} by {_fmt(abs(amount))}" for res, amount in broken.items()
+            )
         )
         held = ", ".join(f"{res}={_fmt(v)}" for res, v in region.resources.items()) or "-"
         th = ", ".join(f"{res}{'>=' if v > 0 else '<='}{_fmt(abs(v))}" for res, v in region.thresholds.items() if v)
-        prop = bound.get(region.id, "")
-        lines.append(
-            f"  {region.id:<4}{prop:<5}{region.name:<34}{held:<34}{th or '':<26}{state if th else ''}".rstrip()
-        )
+        rows.append((region.id, bound.get(region.id, ""), region.name, held, th or "-", state if th else ""))
+    widths = [max(len(row[k]) for row in rows) for k in range(5)]
+    for row in rows:
+        cells = [f"{row[k]:<{widths[k]}}" for k in range(5)] + [row[5]]
+        lines.append("  " + "  ".join(cells).rstrip())
     units = {r.name: r.unit for r in world.resources}
-    lines += ["", "resources  " + ", ".join(f"{r.name} [{units[r.name] or '-'}] <- {r.capability_name}" for r in world.resources)]
+    lines += [
+        "",
+        "resources  " + ", ".join(f"{r.name} [{units[r.name] or '-'}] <- {r.capability_name}" for r in world.resources),
+    ]
     facts = (
         [f"{s.region} supplies {s.resource}" for s in world.suppliers]
         + [f"{a.region} accepts {a.resource}" for a in world.acceptors]
         + [f"{c.region} converts {c.input} -> {c.output} x{_fmt(c.ratio)}" for c in world.converters]
         + [
-            f"visit {r.visit} before " + (f"fetching {r.before_fetching}" if r.before_fetching else f"visiting {r.before_visiting}")
+            f"visit {r.visit} before "
+            + (f"fetching {r.before_fetching}" if r.before_fetching else f"visiting {r.before_visiting}")
             for r in world.rules
         ]
     )
