@@ -233,6 +233,15 @@ def validate(world: World) -> None:
     if len(set(fleet_ids)) != len(fleet_ids):
         raise WorldError(src, "fleets", "two fleets generate the same ids; give each a distinct id_prefix")
 
+    for i, obstacle in enumerate(world.obstacles):
+        if any(lo > hi for lo, hi in zip(obstacle.min, obstacle.max, strict=True)):
+            raise WorldError(src, f"obstacles[{i}]", "min must not exceed max in x or y")
+        for region in world.regions:
+            (x, y), (x0, y0), (x1, y1) = region.center, obstacle.min, obstacle.max
+            if x0 < x < x1 and y0 < y < y1:
+                raise WorldError(
+                    src, f"obstacles[{i}]", f"covers the centre of region {region.id}; robots could never reach it"
+                )
     if world.site.standby is not None and world.site.standby not in regions:
         raise WorldError(src, "site.standby", f"unknown region {world.site.standby!r}; known: {_names(regions)}")
     _validate_environment(world, regions)

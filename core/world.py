@@ -165,6 +165,14 @@ class FleetSpec(_Base, frozen=True, kw_only=True):
         return self.id_prefix or self.robot_class
 
 
+class Obstacle(_Base, frozen=True, kw_only=True):
+    """An axis-aligned wall or obstacle on the floor plan (for the simulator's path planner)."""
+
+    name: str = ""
+    min: tuple[float, float]
+    max: tuple[float, float]
+
+
 class World(_Base, frozen=True, kw_only=True, dict=True):
     """A whole site. Build it with ``load_world`` (or ``World.from_dict``) to get it validated."""
 
@@ -178,6 +186,7 @@ class World(_Base, frozen=True, kw_only=True, dict=True):
     rules: list[OrderingRule] = []
     robots: list[Robot] = []
     fleets: list[FleetSpec] = []
+    obstacles: list[Obstacle] = []
     include: list[str] = []
     # Where this world came from, for messages; set by the loader.
     source: str = ""

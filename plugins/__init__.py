@@ -5,4 +5,5 @@ entry-point group): each module below implements hooks from ``mrta.core.hookspec
 """
 
 DEFAULT_PLUGINS: list[str] = [
+    "mrta.plugins.robots.basic",
 ]

@@ -170,3 +170,11 @@ def test_missing_file_and_usage_errors_exit_2(cli, tmp_path: Path):
     assert cli("world", "check", str(tmp_path / "nope.toml")).code == 2
     assert cli("world", "check").code == 2
     assert cli("world", "check", str(CHEMLAB), "--set", "p1.water").code == 2
+
+
+def test_obstacle_over_a_region_centre_is_rejected(tmp_path: Path, cli):
+    file = tmp_path / "walls.toml"
+    file.write_text(CHEMLAB_TEXT + '\n[[obstacles]]\nname = "crate"\nmin = [1.0, 8.0]\nmax = [3.0, 10.0]\n')
+    result = cli("world", "check", str(file))
+    assert result.code == 2
+    assert "obstacles[4]: covers the centre of region p1" in result.err

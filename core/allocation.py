@@ -1,0 +1,235 @@
+"""Allocation problem (8): which robots go to a region so their capabilities cover the need.
+
+An ``AllocationProblem`` is a binary choice per robot: minimise the summed travel time to
+the region subject to, for every required capability j, the chosen robots' values of j
+summing to at least the amount to move (Remark 5: a robot may have several capabilities).
+Allocators are plugins (hook ``register_allocators``) with ``solve(problem)``.
+
+This module holds what every allocator shares:
+
+- ``reduce`` shrinks a problem without changing its optimum: robots without any required
+  capability are dropped, identical constraint rows are merged (keeping the largest
+  amount), and within a class of robots with identical capability vectors only the
+  cheapest ``max_j ceil(need_j / value_j)`` can ever be chosen — more of them add nothing,
+  since that many alone already cover every constraint the class contributes to.
+- ``enumerate_classes`` solves a reduced problem exactly when robots fall into a few
+  classes, by enumerating class counts over sorted prefix sums (no solver at all).
+- ``shortfalls`` says what the whole fleet lacks when no allocation exists.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+from dataclasses import dataclass, field
+from typing import Protocol
+
+import numpy as np
+import numpy.typing as npt
+
+from mrta.core.fleet import Fleet, FloatArray
+from mrta.core.world import EPSILON
+
+IntArray = npt.NDArray[np.int64]
+
+# Above this many class-count combinations the exact enumeration hands over to the ILP.
+MAX_COMBINATIONS = 200_000
+
+
+@dataclass(frozen=True)
+class AllocationProblem:
+    """Problem (8) for one region: ``times[i]`` is robot i's travel time to ``region``."""
+
+    fleet: Fleet
+    region: str
+    times: FloatArray
+    required: dict[str, float]
+
+
+@dataclass(frozen=True)
+class Shortfall:
+    """One capability the whole fleet cannot cover."""
+
+    capability: str
+    needed: float
+    available: float
+
+    @property
+    def sentence(self) -> str:
+        return f"needs {self.capability} {self.needed:g}, the fleet has {self.available:g}"
+
+
+@dataclass(frozen=True)
+class AllocationResult:
+    feasible: bool
+    chosen: tuple[int, ...]  # robot indices into the fleet, ascending
+    objective: float  # summed travel time of the chosen robots, the objective of (8)
+    makespan: float  # the slowest chosen robot's travel time
+    solver: str
+    shortfalls: tuple[Shortfall, ...] = ()
+    detail: str = ""
+
+    @property
+    def message(self) -> str:
+        """Why there is no allocation, in one line (empty when feasible)."""
+        if self.feasible:
+            return ""
+        if self.shortfalls:
+            return "; ".join(s.sentence for s in self.shortfalls)
+        return self.detail or "no allocation covers the required capabilities"
+
+
+class Allocator(Protocol):
+    """What an allocator plugin's factory returns."""
+
+    name: str
+
+    def solve(self, problem: AllocationProblem) -> AllocationResult: ...
+
+
+def shortfalls(problem: AllocationProblem) -> tuple[Shortfall, ...]:
+    """Capabilities the whole fleet cannot cover, however it is allocated."""
+    out = []
+    for capability, need in problem.required.items():
+        if need <= EPSILON:
+            continue
+        have = float(problem.fleet.column(capability).sum())
+        if have + EPSILON < need:
+            out.append(Shortfall(capability, need, have))
+    return tuple(out)
+
+
+def result_for(problem: AllocationProblem, chosen: npt.ArrayLike, solver: str) -> AllocationResult:
+    """An ``AllocationResult`` for ``chosen`` robots, with objective and makespan from ``times``."""
+    idx = np.unique(np.asarray(chosen, dtype=np.int64))
+    times = problem.times[idx]
+    return AllocationResult(
+        feasible=True,
+        chosen=tuple(int(i) for i in idx),
+        objective=float(times.sum()),
+        makespan=float(times.max()) if len(idx) else 0.0,
+        solver=solver,
+    )
+
+
+def infeasible(problem: AllocationProblem, solver: str, detail: str = "") -> AllocationResult:
+    return AllocationResult(
+        feasible=False,
+        chosen=(),
+        objective=math.inf,
+        makespan=math.inf,
+        solver=solver,
+        shortfalls=shortfalls(problem),
+        detail=detail,
+    )
+
+
+def covers(problem: AllocationProblem, chosen: tuple[int, ...]) -> bool:
+    """Do ``chosen`` robots cover every required capability?"""
+    idx = list(chosen)
+    return all(
+        float(problem.fleet.column(c)[idx].sum()) + EPSILON >= need for c, need in problem.required.items()
+    )
+
+
+@dataclass(frozen=True)
+class Reduced:
+    """An equivalent smaller problem: candidates (fleet indices), their values, the needs."""
+
+    candidates: IntArray  # (k,) fleet indices
+    values: FloatArray  # (k, m) capability values of the candidates on the kept constraints
+    needs: FloatArray  # (m,)
+    times: FloatArray  # (k,)
+    classes: IntArray  # (k,) class id of each candidate (identical capability vectors)
+    dropped_rows: int = 0
+    notes: list[str] = field(default_factory=list)
+
+
+def reduce(problem: AllocationProblem, cap_classes: bool = True) -> Reduced:
+    """Shrink ``problem`` to an equivalent one (same optimum); see the module docstring."""
+    required = {c: a for c, a in problem.required.items() if a > EPSILON}
+    fleet = problem.fleet
+    names = list(required)
+    if names:
+        cols = [fleet.capability_names.index(c) if c in fleet.capability_names else -1 for c in names]
+        matrix = np.zeros((len(fleet), len(names)))
+        present = [k for k, j in enumerate(cols) if j >= 0]
+        if present:
+            matrix[:, present] = fleet.capabilities[:, [cols[k] for k in present]]
+    else:
+        matrix = np.zeros((len(fleet), 0))
+    needs = np.array([required[c] for c in names], dtype=float)
+    # Robots with none of the required capabilities cannot help and cost time.
+    helpful = np.flatnonzero((matrix > 0).any(axis=1)) if names else np.zeros(0, dtype=np.int64)
+    values = matrix[helpful]
+    # Identical constraint rows (same coefficient on every helpful robot): keep the largest need.
+    dropped = 0
+    if values.shape[1] > 1:
+        uniq, inverse = np.unique(values.T, axis=0, return_inverse=True)
+        inverse = inverse.reshape(-1)
+        merged = np.full(len(uniq), -np.inf)
+        np.maximum.at(merged, inverse, needs)
+        dropped = values.shape[1] - len(uniq)
+        values, needs = np.ascontiguousarray(uniq.T), merged
+    times = problem.times[helpful]
+    if len(helpful) == 0:
+        return Reduced(helpful.astype(np.int64), values, needs, times, np.zeros(0, dtype=np.int64), dropped)
+    _, classes = np.unique(values, axis=0, return_inverse=True)
+    classes = classes.reshape(-1).astype(np.int64)
+    if cap_classes:
+        keep: list[IntArray] = []
+        for c in range(int(classes.max()) + 1):
+            members = np.flatnonzero(classes == c)
+            vec = values[members[0]]
+            positive = vec > 0
+            bound = int(np.max(np.ceil(needs[positive] / vec[positive] - 1e-9)))
+            if len(members) > bound:
+                # The ``bound`` cheapest of this class; ties broken by index for determinism.
+                order = np.lexsort((members, times[members]))
+                members = members[order[:bound]]
+            keep.append(members)
+        kept = np.sort(np.concatenate(keep))
+        helpful, values, times, classes = helpful[kept], values[kept], times[kept], classes[kept]
+    return Reduced(helpful.astype(np.int64), values, needs, times, classes, dropped)
+
+
+def enumerate_classes(reduced: Reduced, limit: int = MAX_COMBINATIONS) -> IntArray | None:
+    """Exact optimum of a reduced problem by enumerating how many robots each class sends.
+
+    Within a class all robots are interchangeable except for time, so sending k of them
+    means sending the k cheapest: the cost of k is a prefix sum of sorted times. Returns
+    fleet indices of the optimum, an empty array when nothing is needed, or ``None`` when
+    there are too many combinations (or none is feasible; the caller then asks the ILP,
+    which reports infeasibility properly).
+    """
+    if reduced.needs.size == 0 or not (reduced.needs > EPSILON).any():
+        return np.zeros(0, dtype=np.int64)
+    n_classes = int(reduced.classes.max()) + 1 if reduced.classes.size else 0
+    if n_classes == 0:
+        return None
+    members: list[IntArray] = []
+    prefix: list[FloatArray] = []
+    vectors = np.zeros((n_classes, reduced.needs.size))
+    total = 1
+    for c in range(n_classes):
+        idx = np.flatnonzero(reduced.classes == c)
+        idx = idx[np.lexsort((idx, reduced.times[idx]))]
+        members.append(idx)
+        prefix.append(np.concatenate(([0.0], np.cumsum(reduced.times[idx]))))
+        vectors[c] = reduced.values[idx[0]]
+        total *= len(idx) + 1
+        if total > limit:
+            return None
+    grids = np.array(list(itertools.product(*[range(len(m) + 1) for m in members])), dtype=np.int64)
+    supplied = grids @ vectors  # (combos, m)
+    ok = (supplied + EPSILON >= reduced.needs).all(axis=1)
+    if not ok.any():
+        return None
+    cost = np.zeros(len(grids))
+    for c in range(n_classes):
+        cost += prefix[c][grids[:, c]]
+    cost[~ok] = np.inf
+    best = grids[int(np.argmin(cost))]
+    picked = [members[c][: best[c]] for c in range(n_classes)]
+    local = np.concatenate(picked) if picked else np.zeros(0, dtype=np.int64)
+    return reduced.candidates[local]
