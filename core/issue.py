@@ -52,29 +52,40 @@ class Issue(msgspec.Struct, frozen=True, kw_only=True):
         return need
 
     def text(self, world: World) -> str:
-        """The issue in plain words, filled from a fixed template.
+        """The issue in plain words, filled from a fixed template (the paper's "current issue").
 
-        "The water in the Instrument Room is insufficient: 3 L of at least 8 L."
+        "The water in the Instrument Room (p1) is insufficient: 3 L of at least 8 L."
+        "The instruments in the Analytical Chemistry Laboratory (p4) are insufficient: 2 pcs of at least 4 pcs."
         """
         region = world.region(self.region)
-        place = region.name or region.id
+        place = f"the {region.name} ({region.id})" if region.name else region.id
         sentences = []
         for resource in self.resources:
             unit = world.resource_by_name[resource].unit
             amount = self.readings.get(resource, 0.0)
             threshold = self.thresholds[resource]
             u = f" {unit}" if unit else ""
+            verb = "are" if is_plural(resource) else "is"
             if resource in self.deficits:
                 sentences.append(
-                    f"The {resource} in the {place} ({region.id}) is insufficient: "
-                    f"{amount:g}{u} of at least {threshold:g}{u}."
+                    f"The {resource} in {place} {verb} insufficient: {amount:g}{u} of at least {threshold:g}{u}."
                 )
             else:
                 sentences.append(
-                    f"The {resource} in the {place} ({region.id}) is excessive: "
-                    f"{amount:g}{u} where at most {-threshold:g}{u} is allowed."
+                    f"The {resource} in {place} {verb} excessive: {amount:g}{u} where at most {-threshold:g}{u} "
+                    "is allowed."
                 )
         return " ".join(sentences)
+
+
+def is_plural(noun: str) -> bool:
+    """A resource name read as an English plural ("instruments", "parcels"; not "glass", "gas").
+
+    Resource names are site-chosen nouns; the suffix rule covers the usual ones and keeps
+    mass nouns (water, reagent) and -ss/-us/-is words singular.
+    """
+    word = noun.strip().lower().split()[-1] if noun.strip() else ""
+    return word.endswith("s") and not word.endswith(("ss", "us", "is", "gas"))
 
 
 def describe(world: World, state: State, region_id: str) -> Issue | None:

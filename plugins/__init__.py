@@ -6,4 +6,6 @@ entry-point group): each module below implements hooks from ``mrta.core.hookspec
 
 DEFAULT_PLUGINS: list[str] = [
     "mrta.plugins.robots.basic",
+    "mrta.plugins.allocators.ortools_allocator",
+    "mrta.plugins.allocators.greedy",
 ]

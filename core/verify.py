@@ -1,0 +1,411 @@
+"""The formal verifier of robot formulas (SPEC §4, "Inference", checks 1–3).
+
+``verify(world, state, issue, formula)`` decides whether a generated robot LTL formula
+can repair ``issue``, in this order:
+
+1. it parses (Spot or LTL2BA syntax) and names only region ids of this site;
+2. under the mutual exclusion ``G(at most one p_k)`` it is satisfiable, and it can be
+   finished: it is satisfiable together with ``F G !(p_a | p_b | …)`` (the fleet
+   eventually rests, the word shape ``visits; cycle{no proposition}``);
+3. it cannot be bypassed: every run of ``formula ∧ mutex ∧ rest`` satisfies each
+   obligation the world implies for this issue (visit the region; a set of sources that
+   can cover each deficit before it; acceptors that can take each surplus after it; the
+   site's ordering rules). Inclusion is checked with Spot: the product with the
+   obligation's negation must be empty; otherwise its accepting word is the
+   counterexample, told in words a person (or a model) can act on.
+
+Everything is over the site's alphabet of region ids; automata, products and inclusion
+results are cached by their normalised formula text, so re-verifying a cached task or the
+same candidate twice costs a dictionary lookup.
+"""
+
+from __future__ import annotations
+
+import functools
+import itertools
+from collections import deque
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Literal
+
+import msgspec
+import spot
+
+from mrta.core import ltl, logistics
+from mrta.core.errors import LTLError
+from mrta.core.issue import Issue, State
+from mrta.core.world import EPSILON, World
+
+# Beyond this many candidate sources for one resource, enumerating covering sets would be
+# exponential; fall back to "some source, plus a converter when suppliers fall short".
+_MAX_COVER_CANDIDATES = 10
+
+
+class Verdict(msgspec.Struct, frozen=True, kw_only=True):
+    """The verifier's answer: ``reasons`` say why not; ``counterexample`` is a bypassing run (region ids)."""
+
+    ok: bool
+    reasons: list[str] = []
+    counterexample: list[str] = []
+
+
+@dataclass(frozen=True)
+class Obligation:
+    """One thing every run of an acceptable formula must do, as LTL and in words.
+
+    ``failure`` is a sentence with ``{path}`` where the bypassing run goes, e.g.
+    "the fleet can {path} and never visit the reagent supplier p2 (…) before p4".
+    """
+
+    kind: Literal["visit", "deficit", "surplus", "rule"]
+    formula: str
+    failure: str
+
+    def explain(self, path: Sequence[str]) -> str:
+        route = f"go {' → '.join(path)}" if path else "stay where it is"
+        return self.failure.format(path=route)
+
+
+def alphabet(world: World) -> tuple[str, ...]:
+    """The robot propositions of a site: its region ids, in file order."""
+    return tuple(r.id for r in world.regions)
+
+
+# --- the obligations a repair implies ------------------------------------------------
+
+
+def obligations(world: World, state: State, issue: Issue) -> list[Obligation]:
+    """What every run must do to repair ``issue`` under ``state`` (the plan's facts as LTL)."""
+    dest = issue.region
+    here = _label(world, dest)
+    out = [
+        Obligation(
+            "visit",
+            f"F {dest}",
+            f"the fleet can {{path}} and never visit {here}, the region to repair",
+        )
+    ]
+    for resource, need in sorted(issue.deficits.items()):
+        candidates = _sources(world, state, resource, dest)
+        if candidates:
+            out.append(_cover_obligation(world, resource, need, candidates, dest, before=True))
+    for resource, extra in sorted(issue.surpluses.items()):
+        candidates = _sinks(world, state, resource, dest)
+        if candidates:
+            out.append(_cover_obligation(world, resource, extra, candidates, dest, before=False))
+    out.extend(_rule_obligations(world, state, issue))
+    return out
+
+
+@dataclass(frozen=True)
+class _Candidate:
+    region: str
+    role: str  # "supplier", "converter" or "acceptor"
+    amount: float  # what it can give (or take) now
+
+
+def _sources(world: World, state: State, resource: str, dest: str) -> list[_Candidate]:
+    found = [
+        _Candidate(s.region, "supplier", world.spare(s, state))
+        for s in world.suppliers_of(resource)
+        if s.region != dest and world.spare(s, state) > EPSILON
+    ]
+    found += [
+        _Candidate(c.region, "converter", world.convertible(c, state))
+        for c in world.converters_to(resource)
+        if c.region != dest and world.convertible(c, state) > EPSILON
+    ]
+    return _merge_candidates(found)
+
+
+def _sinks(world: World, state: State, resource: str, dest: str) -> list[_Candidate]:
+    found = [
+        _Candidate(a.region, "acceptor", world.room(a, state))
+        for a in world.acceptors_of(resource)
+        if a.region != dest and world.room(a, state) > EPSILON
+    ]
+    return _merge_candidates(found)
+
+
+def _merge_candidates(found: list[_Candidate]) -> list[_Candidate]:
+    """One candidate per region (a region that both supplies and converts offers the sum)."""
+    merged: dict[str, _Candidate] = {}
+    for c in found:
+        if c.region in merged:
+            old = merged[c.region]
+            merged[c.region] = _Candidate(c.region, f"{old.role} and {c.role}", old.amount + c.amount)
+        else:
+            merged[c.region] = c
+    return list(merged.values())
+
+
+def _covers(candidates: list[_Candidate], amount: float) -> list[tuple[_Candidate, ...]]:
+    """Minimal sets of candidates whose summed amount covers ``amount`` (smallest sets first)."""
+    minimal: list[tuple[_Candidate, ...]] = []
+    for size in range(1, len(candidates) + 1):
+        for combo in itertools.combinations(candidates, size):
+            regions = {c.region for c in combo}
+            if any({c.region for c in m} <= regions for m in minimal):
+                continue
+            if sum(c.amount for c in combo) >= amount - EPSILON:
+                minimal.append(combo)
+    return minimal
+
+
+def _cover_obligation(
+    world: World, resource: str, amount: float, candidates: list[_Candidate], dest: str, before: bool
+) -> Obligation:
+    """Before (deficit) or after (surplus) ``dest``, visit candidates that together cover ``amount``.
+
+    With one candidate able to cover the amount alone this is the plain
+    ``F((s1 | s2) & F o)``; when suppliers fall short it forces the converter (or a set
+    of sources) too, which is what stops a formula fetching from an empty reservoir.
+    """
+    unit = world.resource_by_name[resource].unit
+    qty = f"{amount:g} {unit}".strip()
+    if len(candidates) > _MAX_COVER_CANDIDATES:
+        covers: list[tuple[_Candidate, ...]] = [tuple(candidates)]
+        covers = [(c,) for c in candidates]
+    else:
+        covers = _covers(candidates, amount)
+    if not covers:
+        # Even all of them together fall short: ask for all (the plan's shortfall is reported apart).
+        covers = [tuple(candidates)]
+
+    def step(region: str) -> str:
+        return f"F({region} & F {dest})" if before else f"F({dest} & F {region})"
+
+    formula = " | ".join("(" + " & ".join(step(c.region) for c in cover) + ")" for cover in covers)
+    where = "before" if before else "after"
+    direction = "source" if before else "acceptor"
+    if all(len(cover) == 1 for cover in covers):
+        choices = [cover[0] for cover in covers]
+        if len(choices) == 1:
+            c = choices[0]
+            what = f"the {resource} {c.role} {_label(world, c.region)}"
+        else:
+            what = f"any {resource} {direction} (" + " or ".join(_role_label(world, c) for c in choices) + ")"
+        failure = f"the fleet can {{path}} and never visit {what} {where} {dest}"
+    else:
+        sets = "; or ".join(" together with ".join(_role_label(world, c) for c in cover) for cover in covers)
+        failure = (
+            f"the fleet can {{path}} without visiting, {where} {dest}, {resource} {direction}s that together "
+            f"can {'spare' if before else 'take'} the {qty} to move: {sets}"
+        )
+    return Obligation("deficit" if before else "surplus", formula, failure)
+
+
+def _rule_obligations(world: World, state: State, issue: Issue) -> list[Obligation]:
+    """Ordering rules as weak until: the guarded regions are not visited before the rule's region.
+
+    Weak until (``!targets W first``) is vacuous when the targets are never visited, so a
+    rule only bites formulas that actually go there.
+    """
+    out: list[Obligation] = []
+    regions = set(alphabet(world))
+    for rule in world.rules:
+        if rule.before_fetching is not None:
+            if rule.before_fetching not in issue.deficits:
+                continue
+            targets = sorted(
+                {c.region for c in _sources(world, state, rule.before_fetching, issue.region)} - {rule.visit}
+            )
+            doing = f"fetching {rule.before_fetching}"
+        else:
+            target = rule.before_visiting
+            if target is None or target not in regions or target == rule.visit:
+                continue
+            targets = [target]
+            doing = f"visiting {_label(world, target)}"
+        if not targets:
+            continue
+        guarded = " | ".join(targets)
+        why = f" ({rule.reason})" if rule.reason else ""
+        out.append(
+            Obligation(
+                "rule",
+                f"!({guarded}) W {rule.visit}",
+                f"the fleet can {{path}}, reaching {' or '.join(targets)} before {_label(world, rule.visit)}, "
+                f"which must be visited before {doing}{why}",
+            )
+        )
+    return out
+
+
+def _label(world: World, region_id: str) -> str:
+    region = world.region_by_id.get(region_id)
+    return f"{region_id} ({region.name})" if region is not None and region.name else region_id
+
+
+def _role_label(world: World, c: _Candidate) -> str:
+    return f"{c.role} {_label(world, c.region)}"
+
+
+# --- the checks ----------------------------------------------------------------------
+
+
+def verify(world: World, state: State, issue: Issue, formula: str) -> Verdict:
+    """Check 1 (syntax, propositions), 2 (satisfiable, finishable) and 3 (not bypassable)."""
+    props = alphabet(world)
+    try:
+        parsed = ltl.parse(formula, known=set(props))
+    except LTLError as exc:
+        return Verdict(ok=False, reasons=[f"syntax: {exc}"])
+    text = str(parsed)
+    problem = _satisfiability_problem(text, props)
+    if problem:
+        return Verdict(ok=False, reasons=[problem])
+
+    reasons: list[str] = []
+    counterexample: list[str] = []
+    plan = logistics.plan(world, state, issue)
+    for resource, missing in sorted(plan.shortfall.items()):
+        unit = world.resource_by_name[resource].unit
+        reasons.append(
+            f"the site cannot supply {missing:g} {unit} of {resource} to {issue.region} from any supplier or "
+            "converter: no formula can repair this; ask for human intervention".replace("  ", " ")
+        )
+    for resource, extra in sorted(plan.overflow.items()):
+        unit = world.resource_by_name[resource].unit
+        reasons.append(
+            f"no acceptor can take {extra:g} {unit} of {resource} from {issue.region}: no formula can repair this; "
+            "ask for human intervention".replace("  ", " ")
+        )
+    for obligation in obligations(world, state, issue):
+        word = bypass(text, obligation.formula, props)
+        if word is None:
+            continue
+        reasons.append(obligation.explain(word))
+        if not counterexample:
+            counterexample = list(word)
+        if obligation.kind == "visit":
+            break  # everything else follows from never reaching the region
+    return Verdict(ok=not reasons, reasons=reasons, counterexample=counterexample)
+
+
+def _satisfiability_problem(text: str, props: tuple[str, ...]) -> str | None:
+    """Why ``text`` fails check 2, or ``None`` when it has a finite, one-region-at-a-time run."""
+    if not _nonempty(text, props, rest=True):
+        if not _nonempty(text, (), rest=False):
+            return f"unsatisfiable: {text} is a contradiction, no run of the fleet satisfies it"
+        if not _nonempty(text, props, rest=False):
+            return (
+                f"unsatisfiable under mutual exclusion: {text} needs the fleet at two regions at once "
+                "(one region is visited at a time); order the visits with F, e.g. F(p2 & F p4)"
+            )
+        return (
+            f"never finishes: {text} keeps the fleet visiting regions forever (G/GF); write a guarantee "
+            "formula that ends, nesting F over the visits, e.g. F(p2 & F p4)"
+        )
+    return None
+
+
+@functools.lru_cache(maxsize=64)
+def _context_automaton(props: tuple[str, ...], rest: bool) -> spot.twa_graph:
+    """The automaton of ``G(at most one p_k)`` (and ``F G`` no proposition with ``rest``)."""
+    parts = [ltl.at_most_one(props)]
+    if rest and props:
+        parts.append(f"F G !({' | '.join(props)})")
+    return spot.translate(spot.formula(" & ".join(parts)), "Buchi", "sbacc")
+
+
+@functools.lru_cache(maxsize=1024)
+def _restricted(text: str, props: tuple[str, ...], rest: bool) -> spot.twa_graph:
+    """formula ∧ mutex (∧ rest) as a product automaton, cached per formula and alphabet."""
+    own = ltl.translate(text, props if props else None).twa
+    if not props:
+        return own
+    return spot.product(own, _context_automaton(props, rest))
+
+
+@functools.lru_cache(maxsize=1024)
+def _nonempty(text: str, props: tuple[str, ...], rest: bool) -> bool:
+    return not _restricted(text, props, rest).is_empty()
+
+
+@functools.lru_cache(maxsize=512)
+def _negation(obligation: str) -> spot.twa_graph:
+    return spot.translate(spot.formula.Not(spot.formula(obligation)), "Buchi", "sbacc")
+
+
+@functools.lru_cache(maxsize=4096)
+def bypass(text: str, obligation: str, props: tuple[str, ...]) -> tuple[str, ...] | None:
+    """A finite run (visits, then rest) of ``text`` ∧ mutex that violates ``obligation``, or ``None``.
+
+    ``None`` means L(text ∧ mutex ∧ rest) ⊆ L(obligation). Cached: the same candidate and
+    obligation are checked again on every re-verification of a library task.
+    """
+    product = spot.product(_restricted(text, props, True), _negation(obligation))
+    word = product.accepting_word()
+    if word is None:
+        return None
+    prefix, cycle = ltl.word_regions(word, props)
+    return tuple(p for p in [*prefix, *cycle] if p is not None)
+
+
+# --- the shortest run ----------------------------------------------------------------
+
+
+def shortest_visits(formula: str, props: Sequence[str]) -> list[str] | None:
+    """The fewest region visits after which ``formula`` is satisfied with the fleet at rest.
+
+    A 0-1 breadth-first search on the pre-evaluated automaton table: proposition letters
+    cost one visit, the void letter nothing; a goal state can stay accepting on the void
+    letter forever. ``None`` when no such finite run exists. This is the visit sequence
+    the offline execution model (``logistics.apply``) walks.
+    """
+    aut = ltl.translate(formula, tuple(props))
+    goal = _resting_states(aut)
+    start = aut.initial
+    best: dict[int, int] = {start: 0}
+    parent: dict[int, tuple[int, int]] = {}
+    queue: deque[int] = deque([start])
+    done: set[int] = set()
+    while queue:
+        s = queue.popleft()
+        if s in done:
+            continue
+        done.add(s)
+        if s in goal:
+            return _backtrack(aut, parent, s)
+        for letter, dsts in enumerate(aut.successors[s]):
+            cost = best[s] + (0 if letter == ltl.VOID else 1)
+            for d in dsts:
+                if cost < best.get(d, 1 << 30):
+                    best[d] = cost
+                    parent[d] = (s, letter)
+                    if letter == ltl.VOID:
+                        queue.appendleft(d)
+                    else:
+                        queue.append(d)
+    return None
+
+
+def _resting_states(aut: ltl.Automaton) -> set[int]:
+    """States from which the void letter alone leads round an accepting cycle forever."""
+    void = [aut.successors[s][ltl.VOID] for s in range(aut.num_states)]
+
+    def reach(s: int) -> set[int]:
+        seen: set[int] = set()
+        todo = list(void[s])
+        while todo:
+            t = todo.pop()
+            if t not in seen:
+                seen.add(t)
+                todo.extend(void[t])
+        return seen
+
+    reachable = [reach(s) for s in range(aut.num_states)]
+    looping = {t for t in aut.accepting if t in reachable[t]}
+    return {s for s in range(aut.num_states) if s in looping or reachable[s] & looping}
+
+
+def _backtrack(aut: ltl.Automaton, parent: dict[int, tuple[int, int]], s: int) -> list[str]:
+    visits: list[str] = []
+    while s in parent:
+        s, letter = parent[s]
+        prop = aut.proposition_of(letter)
+        if prop is not None:
+            visits.append(prop)
+    visits.reverse()
+    return visits

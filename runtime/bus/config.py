@@ -1,0 +1,92 @@
+"""Zenoh session configurations: loopback, explicit endpoints, no multicast scouting.
+
+Every session mrta opens goes through these builders so that the safe defaults cannot
+be forgotten: multicast scouting off (it would send UDP packets to the LAN), gossip
+limited to direct neighbours, explicit ``tcp/127.0.0.1:<port>`` endpoints. Processes
+are Zenoh *clients* (a client listens on nothing); the site's single router is the
+only session that listens. Since Zenoh 1.9 peers no longer relay for each other, so
+clients-to-one-router is the topology that works.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import socket
+from collections.abc import Sequence
+from typing import Any
+
+from mrta.core.errors import InputError
+
+DEFAULT_PORT = 7447
+DEFAULT_ENDPOINT = f"tcp/127.0.0.1:{DEFAULT_PORT}"
+# ``MRTA_CONNECT`` lets an operator point every process at a remote router without flags.
+ENV_CONNECT = "MRTA_CONNECT"
+
+
+def free_port(host: str = "127.0.0.1") -> int:
+    """A TCP port nobody listens on now (bind to port 0, read it back, release it)."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind((host, 0))
+        return int(s.getsockname()[1])
+
+
+def loopback_endpoint(port: int | None = None) -> str:
+    return f"tcp/127.0.0.1:{port if port is not None else free_port()}"
+
+
+def check_endpoint(endpoint: str) -> str:
+    proto, _, rest = endpoint.partition("/")
+    if proto not in {"tcp", "tls", "quic", "udp", "unixsock-stream"} or not rest:
+        raise InputError(f"bad Zenoh endpoint {endpoint!r}; expected e.g. tcp/127.0.0.1:7447")
+    return endpoint
+
+
+def _base(mode: str) -> dict[str, Any]:
+    return {
+        "mode": mode,
+        "scouting/multicast/enabled": False,
+        # Gossip only to direct neighbours: a session never learns (and dials) addresses
+        # beyond the endpoints we gave it.
+        "scouting/gossip/enabled": True,
+        "scouting/gossip/multihop": False,
+        # Shared memory is an optimisation we do not need; keep the transport plain TCP.
+        "transport/shared_memory/enabled": False,
+    }
+
+
+def client_settings(connect: Sequence[str]) -> dict[str, Any]:
+    settings = _base("client")
+    settings["connect/endpoints"] = [check_endpoint(e) for e in connect]
+    settings["listen/endpoints"] = []
+    return settings
+
+
+def router_settings(listen: Sequence[str], connect: Sequence[str] = ()) -> dict[str, Any]:
+    """A site router: listens on ``listen``, links to other routers on ``connect``."""
+    settings = _base("router")
+    settings["listen/endpoints"] = [check_endpoint(e) for e in listen]
+    settings["connect/endpoints"] = [check_endpoint(e) for e in connect]
+    # The router answers admin queries only on loopback clients' request; no REST plugin.
+    settings["adminspace/enabled"] = False
+    return settings
+
+
+def build(settings: dict[str, Any], config_file: str | None = None) -> Any:
+    """A ``zenoh.Config`` from an optional JSON5 file plus our settings on top."""
+    import zenoh
+
+    if config_file:
+        try:
+            config = zenoh.Config.from_file(config_file)
+        except Exception as exc:  # zenoh raises its own ZError with a readable message
+            raise InputError(f"cannot read Zenoh config {config_file}: {exc}") from None
+    else:
+        config = zenoh.Config()
+    for key, value in settings.items():
+        config.insert_json5(key, json.dumps(value))
+    return config
+
+
+def default_connect() -> list[str]:
+    return [os.environ.get(ENV_CONNECT, DEFAULT_ENDPOINT)]

@@ -1,0 +1,328 @@
+"""What travels on the bus: msgspec Structs, encoded with msgpack, as one tagged union.
+
+Every message carries ``kind`` (the tag: the class name), ``schema`` (the version of
+this module's layout when it was sent), ``sent`` (Unix time) and ``source`` (the
+process id). Key layout: ``mrta.runtime.keys``.
+
+Schema evolution, the rules every change to this module follows:
+
+* a new field always gets a default, so an old message still decodes;
+* an unknown field is ignored (no ``forbid_unknown_fields``), so an old process reads
+  a newer message;
+* a field's type and meaning never change; a changed meaning is a new field;
+* a new message kind is a new class added to ``Message``; old processes count it as
+  malformed and drop it;
+* ``SCHEMA`` goes up by one with each change, for logs and debugging only.
+
+``Decoder`` never raises: a payload that is too large, not msgpack, of an unknown kind
+or of the wrong shape is counted (by reason), logged (rate-limited) and dropped.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections import Counter
+from typing import Literal
+
+import msgspec
+
+from mrta.core.issue import Issue
+
+SCHEMA = 1
+# Larger payloads are dropped before decoding: no message of ours comes near this.
+MAX_SIZE = 1 << 20
+
+log = logging.getLogger("mrta.messages")
+
+State = dict[str, dict[str, float]]
+
+
+class _Msg(msgspec.Struct, frozen=True, kw_only=True, tag_field="kind", tag=True):
+    schema: int = SCHEMA
+    sent: float = 0.0
+    source: str = ""
+
+
+class IssueData(msgspec.Struct, frozen=True, kw_only=True):
+    """The wire form of ``mrta.core.issue.Issue`` (kept separate so core can evolve)."""
+
+    region: str
+    deficits: dict[str, float] = {}
+    surpluses: dict[str, float] = {}
+    readings: dict[str, float] = {}
+    thresholds: dict[str, float] = {}
+
+    @classmethod
+    def of(cls, issue: Issue) -> IssueData:
+        return cls(
+            region=issue.region,
+            deficits=dict(issue.deficits),
+            surpluses=dict(issue.surpluses),
+            readings=dict(issue.readings),
+            thresholds=dict(issue.thresholds),
+        )
+
+    def to_issue(self) -> Issue:
+        return Issue(
+            region=self.region,
+            deficits=dict(self.deficits),
+            surpluses=dict(self.surpluses),
+            readings=dict(self.readings),
+            thresholds=dict(self.thresholds),
+        )
+
+
+# --- the environment ------------------------------------------------------------------
+class ResourceReading(_Msg, frozen=True, kw_only=True):
+    """The amount of one resource at one region, from a sensor or the simulator."""
+
+    region: str
+    resource: str
+    amount: float
+    unit: str = ""
+
+
+class Disturbance(_Msg, frozen=True, kw_only=True):
+    """Something changed a region from outside (a spill, a consumer): ``set`` or ``add`` ``amount``."""
+
+    region: str
+    resource: str
+    amount: float
+    mode: Literal["set", "add"] = "set"
+
+
+class Violation(_Msg, frozen=True, kw_only=True):
+    """A region on the verification path breaks its thresholds; ``state`` is what the monitor saw."""
+
+    id: str
+    region: str
+    issue: IssueData
+    state: State = {}
+    # When the reading that revealed it arrived at the monitor (for latency accounting).
+    detected: float = 0.0
+
+
+class VerificationState(_Msg, frozen=True, kw_only=True):
+    """The environment LTL over the latest readings: verified for ``suffix_cycles`` cycles, or not."""
+
+    verified: bool
+    suffix_cycles: int
+    violated: list[str] = []
+    # Regions with a repair under way (a violation reported and not yet resolved).
+    pending: list[str] = []
+    path: list[str] = []
+    readings: State = {}
+    evaluations: int = 0
+
+
+# --- inference ----------------------------------------------------------------------
+class VerifiedTask(_Msg, frozen=True, kw_only=True):
+    """A robot task that passed verification, ready to allocate."""
+
+    id: str
+    violation_id: str
+    region: str
+    formula: str
+    issue: IssueData
+    state: State = {}
+    # Capability -> summed amount the allocated robots must cover.
+    required: dict[str, float] = {}
+    attempts: int = 1
+    from_library: bool = False
+    regenerations: int = 0
+    model_seconds: float = 0.0
+    detected: float = 0.0
+
+
+class TaskFailed(_Msg, frozen=True, kw_only=True):
+    """The allocator could not serve a task (``infeasible``) or it was aborted."""
+
+    task_id: str
+    violation_id: str = ""
+    region: str = ""
+    reason: str = "infeasible"
+    detail: str = ""
+    formula: str = ""
+
+
+class FailSafe(_Msg, frozen=True, kw_only=True):
+    """Inference gave up on a violation: the fleet should stand by, a human should look."""
+
+    violation_id: str
+    region: str
+    standby: str | None = None
+    message: str = ""
+    history: list[str] = []
+
+
+# --- allocation and execution -----------------------------------------------------------
+class AllocationPlan(_Msg, frozen=True, kw_only=True):
+    """Which robots serve a task and in what order they visit regions.
+
+    ``revision`` goes up with each reallocation of the same task; an executor follows the
+    highest revision it has seen and ignores older ones.
+    """
+
+    task_id: str
+    revision: int = 0
+    region: str
+    formula: str = ""
+    visits: list[str]
+    robots: list[str]
+    # Robot -> capability -> value, of the allocated robots.
+    capabilities: dict[str, dict[str, float]] = {}
+    cost: float = 0.0
+    issue: IssueData
+    # Visits of the original plan already done before this revision (reallocation).
+    done: list[str] = []
+    # The full visit sequence of the task (what the resource effects are computed from).
+    task_visits: list[str] = []
+    reason: str = "initial"
+    detected: float = 0.0
+
+
+class RobotState(_Msg, frozen=True, kw_only=True):
+    robot: str
+    status: Literal["idle", "moving", "working", "failed", "standby"] = "idle"
+    position: tuple[float, float] = (0.0, 0.0)
+    task_id: str = ""
+    sim_time: float = 0.0
+
+
+class ExecutionProgress(_Msg, frozen=True, kw_only=True):
+    """A task's execution: ``started``, each ``visited`` region, then ``completed`` or ``aborted``."""
+
+    task_id: str
+    revision: int = 0
+    region: str = ""
+    status: Literal["started", "visited", "completed", "aborted"]
+    visited: list[str] = []
+    remaining: list[str] = []
+    robots: list[str] = []
+    # Resource -> amount delivered to / removed from the region at completion.
+    delivered: dict[str, float] = {}
+    removed: dict[str, float] = {}
+    sim_time: float = 0.0
+    detail: str = ""
+
+
+class RobotFailure(_Msg, frozen=True, kw_only=True):
+    """A robot stopped working (injected, detected by the executor, or gone silent)."""
+
+    robot: str
+    reason: str = ""
+    task_id: str = ""
+
+
+# --- supervision ------------------------------------------------------------------------
+class SupervisorCommand(_Msg, frozen=True, kw_only=True):
+    """An order to a process or the fleet: ``standby``, ``resume``, ``fail_robot``, ``shutdown``."""
+
+    action: str
+    target: str = "fleet"
+    region: str | None = None
+    robot: str = ""
+    reason: str = ""
+
+
+class HumanInterventionRequest(_Msg, frozen=True, kw_only=True):
+    region: str
+    message: str
+    history: list[str] = []
+    violation_id: str = ""
+
+
+class Heartbeat(_Msg, frozen=True, kw_only=True):
+    """Sent by every process each second: alive, and what it has seen."""
+
+    process: str
+    process_kind: str = ""
+    pid: int = 0
+    uptime: float = 0.0
+    received: int = 0
+    dropped: int = 0
+    published: int = 0
+    status: str = "running"
+
+
+class ProcessHealth(msgspec.Struct, frozen=True, kw_only=True):
+    alive: bool
+    last_heartbeat: float = 0.0
+    restarts: int = 0
+    dropped: int = 0
+    status: str = ""
+
+
+class Health(_Msg, frozen=True, kw_only=True):
+    processes: dict[str, ProcessHealth] = {}
+    failsafes: int = 0
+    human_requests: int = 0
+
+
+Message = (
+    ResourceReading
+    | Disturbance
+    | Violation
+    | VerificationState
+    | VerifiedTask
+    | TaskFailed
+    | FailSafe
+    | AllocationPlan
+    | RobotState
+    | ExecutionProgress
+    | RobotFailure
+    | SupervisorCommand
+    | HumanInterventionRequest
+    | Heartbeat
+    | Health
+)
+
+_encoder = msgspec.msgpack.Encoder()
+
+
+def encode(message: _Msg) -> bytes:
+    return _encoder.encode(message)
+
+
+def stamp(message: _Msg, source: str) -> _Msg:
+    """The message with ``sent`` and ``source`` filled in (Structs are frozen: a copy)."""
+    return msgspec.structs.replace(message, sent=time.time(), source=source)
+
+
+class Decoder:
+    """Decode payloads into messages; malformed ones are counted, logged and dropped."""
+
+    def __init__(self, max_size: int = MAX_SIZE, log_every: float = 5.0) -> None:
+        self.max_size = max_size
+        self.received = 0
+        self.dropped: Counter[str] = Counter()
+        self._decoder = msgspec.msgpack.Decoder(Message)
+        self._log_every = log_every
+        self._last_log = 0.0
+
+    @property
+    def dropped_total(self) -> int:
+        return sum(self.dropped.values())
+
+    def decode(self, payload: bytes, key: str = "") -> Message | None:
+        self.received += 1
+        if len(payload) > self.max_size:
+            return self._drop("oversized", key, f"{len(payload)} bytes > {self.max_size}")
+        try:
+            return self._decoder.decode(payload)
+        except msgspec.ValidationError as exc:
+            return self._drop("invalid", key, str(exc))
+        except msgspec.DecodeError as exc:
+            return self._drop("undecodable", key, str(exc))
+        except Exception as exc:  # anything else msgspec may raise on hostile bytes
+            return self._drop("undecodable", key, repr(exc))
+
+    def _drop(self, reason: str, key: str, detail: str) -> None:
+        self.dropped[reason] += 1
+        now = time.monotonic()
+        # Rate-limited: garbage flooding a key must not flood the log as well.
+        if now - self._last_log >= self._log_every:
+            self._last_log = now
+            log.warning("dropped a %s message on %s: %s (%d dropped so far)", reason, key or "?", detail[:200], self.dropped_total)
+        return None
