@@ -26,7 +26,6 @@ from typing import Protocol
 
 import numpy as np
 import numpy.typing as npt
-
 from mrta.core.fleet import Fleet, FloatArray
 from mrta.core.world import EPSILON
 
@@ -89,11 +88,16 @@ class Allocator(Protocol):
 
 def shortfalls(problem: AllocationProblem) -> tuple[Shortfall, ...]:
     """Capabilities the whole fleet cannot cover, however it is allocated."""
+    fleet = problem.fleet
+    # One dict and one column sum: with 10^4 resource types a per-capability lookup is quadratic.
+    column = {name: j for j, name in enumerate(fleet.capability_names)}
+    totals = fleet.capabilities.sum(axis=0)
     out = []
     for capability, need in problem.required.items():
         if need <= EPSILON:
             continue
-        have = float(problem.fleet.column(capability).sum())
+        j = column.get(capability)
+        have = float(totals[j]) if j is not None else 0.0
         if have + EPSILON < need:
             out.append(Shortfall(capability, need, have))
     return tuple(out)
@@ -127,9 +131,7 @@ def infeasible(problem: AllocationProblem, solver: str, detail: str = "") -> All
 def covers(problem: AllocationProblem, chosen: tuple[int, ...]) -> bool:
     """Do ``chosen`` robots cover every required capability?"""
     idx = list(chosen)
-    return all(
-        float(problem.fleet.column(c)[idx].sum()) + EPSILON >= need for c, need in problem.required.items()
-    )
+    return all(float(problem.fleet.column(c)[idx].sum()) + EPSILON >= need for c, need in problem.required.items())
 
 
 @dataclass(frozen=True)
@@ -151,7 +153,8 @@ def reduce(problem: AllocationProblem, cap_classes: bool = True) -> Reduced:
     fleet = problem.fleet
     names = list(required)
     if names:
-        cols = [fleet.capability_names.index(c) if c in fleet.capability_names else -1 for c in names]
+        column = {name: j for j, name in enumerate(fleet.capability_names)}
+        cols = [column.get(c, -1) for c in names]
         matrix = np.zeros((len(fleet), len(names)))
         present = [k for k, j in enumerate(cols) if j >= 0]
         if present:

@@ -19,7 +19,7 @@ from dataclasses import dataclass, field
 from typing import Literal
 
 from mrta.core.issue import Issue, State
-from mrta.core.world import EPSILON, World
+from mrta.core.world import EPSILON, Acceptor, Converter, Supplier, World
 
 
 @dataclass(frozen=True)
@@ -71,6 +71,48 @@ class Plan:
         return order
 
 
+@dataclass(frozen=True)
+class SiteIndex:
+    """Suppliers, converters and acceptors by resource.
+
+    ``World.suppliers_of`` and friends scan the whole list; called once per resource
+    they made ``plan``/``apply`` quadratic in the number of resource types (10^8 steps at
+    10,000 types, the paper's largest sweep).
+    """
+
+    suppliers: dict[str, list[Supplier]]
+    converters: dict[str, list[Converter]]
+    acceptors: dict[str, list[Acceptor]]
+
+    def suppliers_of(self, resource: str) -> list[Supplier]:
+        return self.suppliers.get(resource, [])
+
+    def converters_to(self, resource: str) -> list[Converter]:
+        return self.converters.get(resource, [])
+
+    def acceptors_of(self, resource: str) -> list[Acceptor]:
+        return self.acceptors.get(resource, [])
+
+
+def site_index(world: World) -> SiteIndex:
+    """The world's ``SiteIndex``, built once per world object (like ``fleet_of``)."""
+    cached = world.__dict__.get("_site_index")
+    if cached is None:
+        suppliers: dict[str, list[Supplier]] = {}
+        converters: dict[str, list[Converter]] = {}
+        acceptors: dict[str, list[Acceptor]] = {}
+        for s in world.suppliers:
+            suppliers.setdefault(s.resource, []).append(s)
+        for c in world.converters:
+            converters.setdefault(c.output, []).append(c)
+        for a in world.acceptors:
+            acceptors.setdefault(a.resource, []).append(a)
+        cached = SiteIndex(suppliers, converters, acceptors)
+        world.__dict__["_site_index"] = cached
+    assert isinstance(cached, SiteIndex)
+    return cached
+
+
 def _distance(world: World, a: str, b: str) -> float:
     pa, pb = world.region(a).center, world.region(b).center
     return math.hypot(pa[0] - pb[0], pa[1] - pb[1])
@@ -79,6 +121,7 @@ def _distance(world: World, a: str, b: str) -> float:
 def plan(world: World, state: State, issue: Issue) -> Plan:
     """Cover each deficit from the nearest suppliers, then converters; send surplus to acceptors."""
     dest = issue.region
+    index = site_index(world)
     sources: list[Source] = []
     sinks: list[Sink] = []
     shortfall: dict[str, float] = {}
@@ -86,7 +129,7 @@ def plan(world: World, state: State, issue: Issue) -> Plan:
     for resource, need in sorted(issue.deficits.items()):
         remaining = need
         suppliers = sorted(
-            (s for s in world.suppliers_of(resource) if s.region != dest),
+            (s for s in index.suppliers_of(resource) if s.region != dest),
             key=lambda s: (_distance(world, s.region, dest), s.region),
         )
         for s in suppliers:
@@ -97,7 +140,7 @@ def plan(world: World, state: State, issue: Issue) -> Plan:
             if remaining <= EPSILON:
                 break
         converters = sorted(
-            (c for c in world.converters_to(resource) if c.region != dest),
+            (c for c in index.converters_to(resource) if c.region != dest),
             key=lambda c: (_distance(world, c.region, dest), c.region),
         )
         for c in converters:
@@ -112,7 +155,7 @@ def plan(world: World, state: State, issue: Issue) -> Plan:
     for resource, extra in sorted(issue.surpluses.items()):
         remaining = extra
         acceptors = sorted(
-            (a for a in world.acceptors_of(resource) if a.region != dest),
+            (a for a in index.acceptors_of(resource) if a.region != dest),
             key=lambda a: (_distance(world, a.region, dest), a.region),
         )
         for a in acceptors:
@@ -217,13 +260,14 @@ def _load(
         if remaining <= EPSILON:
             continue
         take = 0.0
-        for s in world.suppliers_of(resource):
+        index = site_index(world)
+        for s in index.suppliers_of(resource):
             if s.region == region:
                 take = min(world.spare(s, state), remaining)
                 state[region][resource] = state[region].get(resource, 0.0) - take
                 break
         if take <= EPSILON:
-            for c in world.converters_to(resource):
+            for c in index.converters_to(resource):
                 if c.region == region:
                     take = min(world.convertible(c, state), remaining)
                     state[region][c.input] = state[region].get(c.input, 0.0) - take / c.ratio
@@ -240,7 +284,7 @@ def _unload(
     for resource, amount in excess.items():
         if amount <= EPSILON:
             continue
-        for a in world.acceptors_of(resource):
+        for a in site_index(world).acceptors_of(resource):
             if a.region == region:
                 put = min(world.room(a, state), amount)
                 held = state.setdefault(region, {})

@@ -30,8 +30,7 @@ from typing import Literal
 
 import msgspec
 import spot
-
-from mrta.core import ltl, logistics
+from mrta.core import logistics, ltl
 from mrta.core.errors import LTLError
 from mrta.core.issue import Issue, State
 from mrta.core.world import EPSILON, World
@@ -161,13 +160,8 @@ def _cover_obligation(
     ``F((s1 | s2) & F o)``; when suppliers fall short it forces the converter (or a set
     of sources) too, which is what stops a formula fetching from an empty reservoir.
     """
-    unit = world.resource_by_name[resource].unit
-    qty = f"{amount:g} {unit}".strip()
-    if len(candidates) > _MAX_COVER_CANDIDATES:
-        covers: list[tuple[_Candidate, ...]] = [tuple(candidates)]
-        covers = [(c,) for c in candidates]
-    else:
-        covers = _covers(candidates, amount)
+    qty = _quantity(world, resource, amount)
+    covers = [(c,) for c in candidates] if len(candidates) > _MAX_COVER_CANDIDATES else _covers(candidates, amount)
     if not covers:
         # Even all of them together fall short: ask for all (the plan's shortfall is reported apart).
         covers = [tuple(candidates)]
@@ -175,7 +169,8 @@ def _cover_obligation(
     def step(region: str) -> str:
         return f"F({region} & F {dest})" if before else f"F({dest} & F {region})"
 
-    formula = " | ".join("(" + " & ".join(step(c.region) for c in cover) + ")" for cover in covers)
+    terms = [" & ".join(step(c.region) for c in cover) for cover in covers]
+    formula = terms[0] if len(terms) == 1 else " | ".join(f"({t})" for t in terms)
     where = "before" if before else "after"
     direction = "source" if before else "acceptor"
     if all(len(cover) == 1 for cover in covers):
@@ -193,6 +188,16 @@ def _cover_obligation(
             f"can {'spare' if before else 'take'} the {qty} to move: {sets}"
         )
     return Obligation("deficit" if before else "surplus", formula, failure)
+
+
+def rule_guards(world: World, state: State, issue: Issue) -> list[str]:
+    """The ordering rules as LTL safety conjuncts a formula must carry itself.
+
+    ``F(p6 & F(p5 & F p2))`` still lets the fleet pass p5 before p6 (eventually says
+    nothing about what comes in between), so a formula meets a rule only by stating it:
+    the symbolic backend conjoins these.
+    """
+    return [o.formula for o in _rule_obligations(world, state, issue)]
 
 
 def _rule_obligations(world: World, state: State, issue: Issue) -> list[Obligation]:
@@ -219,17 +224,38 @@ def _rule_obligations(world: World, state: State, issue: Issue) -> list[Obligati
             doing = f"visiting {_label(world, target)}"
         if not targets:
             continue
-        guarded = " | ".join(targets)
+        guarded = targets[0] if len(targets) == 1 else f"({' | '.join(targets)})"
         why = f" ({rule.reason})" if rule.reason else ""
         out.append(
             Obligation(
                 "rule",
-                f"!({guarded}) W {rule.visit}",
+                f"!{guarded} W {rule.visit}",
                 f"the fleet can {{path}}, reaching {' or '.join(targets)} before {_label(world, rule.visit)}, "
                 f"which must be visited before {doing}{why}",
             )
         )
     return out
+
+
+def infeasibility(world: World, plan: logistics.Plan) -> list[str]:
+    """Why no formula at all can repair the plan's issue (empty when the site has what it takes)."""
+    dest = plan.issue.region
+    out = [
+        f"the site cannot supply {_quantity(world, r, a)} of {r} to {dest} from any supplier or converter: "
+        "no formula can repair this; ask for human intervention"
+        for r, a in sorted(plan.shortfall.items())
+    ]
+    out += [
+        f"no acceptor can take {_quantity(world, r, a)} of {r} from {dest}: no formula can repair this; "
+        "ask for human intervention"
+        for r, a in sorted(plan.overflow.items())
+    ]
+    return out
+
+
+def _quantity(world: World, resource: str, amount: float) -> str:
+    unit = world.resource_by_name[resource].unit
+    return f"{amount:g} {unit}" if unit else f"{amount:g}"
 
 
 def _label(world: World, region_id: str) -> str:
@@ -252,25 +278,14 @@ def verify(world: World, state: State, issue: Issue, formula: str) -> Verdict:
     except LTLError as exc:
         return Verdict(ok=False, reasons=[f"syntax: {exc}"])
     text = str(parsed)
-    problem = _satisfiability_problem(text, props)
+    problem = _satisfiability_problem(text, formula.strip(), props)
     if problem:
         return Verdict(ok=False, reasons=[problem])
 
     reasons: list[str] = []
     counterexample: list[str] = []
     plan = logistics.plan(world, state, issue)
-    for resource, missing in sorted(plan.shortfall.items()):
-        unit = world.resource_by_name[resource].unit
-        reasons.append(
-            f"the site cannot supply {missing:g} {unit} of {resource} to {issue.region} from any supplier or "
-            "converter: no formula can repair this; ask for human intervention".replace("  ", " ")
-        )
-    for resource, extra in sorted(plan.overflow.items()):
-        unit = world.resource_by_name[resource].unit
-        reasons.append(
-            f"no acceptor can take {extra:g} {unit} of {resource} from {issue.region}: no formula can repair this; "
-            "ask for human intervention".replace("  ", " ")
-        )
+    reasons.extend(infeasibility(world, plan))
     for obligation in obligations(world, state, issue):
         word = bypass(text, obligation.formula, props)
         if word is None:
@@ -283,18 +298,18 @@ def verify(world: World, state: State, issue: Issue, formula: str) -> Verdict:
     return Verdict(ok=not reasons, reasons=reasons, counterexample=counterexample)
 
 
-def _satisfiability_problem(text: str, props: tuple[str, ...]) -> str | None:
-    """Why ``text`` fails check 2, or ``None`` when it has a finite, one-region-at-a-time run."""
+def _satisfiability_problem(text: str, shown: str, props: tuple[str, ...]) -> str | None:
+    """Why ``text`` fails check 2 (``shown`` as the user wrote it), or ``None`` when it has a finite run."""
     if not _nonempty(text, props, rest=True):
         if not _nonempty(text, (), rest=False):
-            return f"unsatisfiable: {text} is a contradiction, no run of the fleet satisfies it"
+            return f"unsatisfiable: {shown} is a contradiction, no run of the fleet satisfies it"
         if not _nonempty(text, props, rest=False):
             return (
-                f"unsatisfiable under mutual exclusion: {text} needs the fleet at two regions at once "
+                f"unsatisfiable under mutual exclusion: {shown} needs the fleet at two regions at once "
                 "(one region is visited at a time); order the visits with F, e.g. F(p2 & F p4)"
             )
         return (
-            f"never finishes: {text} keeps the fleet visiting regions forever (G/GF); write a guarantee "
+            f"never finishes: {shown} keeps the fleet visiting regions forever (G/GF); write a guarantee "
             "formula that ends, nesting F over the visits, e.g. F(p2 & F p4)"
         )
     return None
@@ -340,7 +355,33 @@ def bypass(text: str, obligation: str, props: tuple[str, ...]) -> tuple[str, ...
     if word is None:
         return None
     prefix, cycle = ltl.word_regions(word, props)
-    return tuple(p for p in [*prefix, *cycle] if p is not None)
+    return _shorten(product, [p for p in [*prefix, *cycle] if p is not None], props)
+
+
+def _shorten(product: spot.twa_graph, visits: list[str], props: tuple[str, ...]) -> tuple[str, ...]:
+    """Drop visits from a bypassing run while it still bypasses, so the feedback names only what matters.
+
+    Spot's accepting word is a witness, not the shortest one (``p7 → p4 → p2`` where
+    ``p7 → p4`` already shows the flaw); each trial is one word-automaton intersection.
+    """
+    i = len(visits) - 1
+    while i >= 0:
+        trial = visits[:i] + visits[i + 1 :]
+        if _word_accepted(product, trial, props):
+            visits = trial
+        i -= 1
+    return tuple(visits)
+
+
+def _word_accepted(aut: spot.twa_graph, visits: Sequence[str], props: Sequence[str]) -> bool:
+    """Is ``visits; cycle{no proposition}`` accepted by ``aut``?"""
+
+    def letter(region: str | None) -> str:
+        return " & ".join(p if p == region else f"!{p}" for p in props)
+
+    tail = f"cycle{{{letter(None)}}}"
+    text = "; ".join([*(letter(v) for v in visits), tail])
+    return bool(aut.intersects(spot.parse_word(text).as_automaton()))
 
 
 # --- the shortest run ----------------------------------------------------------------

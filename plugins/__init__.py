@@ -8,4 +8,10 @@ DEFAULT_PLUGINS: list[str] = [
     "mrta.plugins.robots.basic",
     "mrta.plugins.allocators.ortools_allocator",
     "mrta.plugins.allocators.greedy",
+    "mrta.plugins.backends.symbolic",
+    "mrta.plugins.backends.openai",
+    "mrta.plugins.backends.ollama",
+    "mrta.plugins.backends.transformers",
+    "mrta.plugins.backends.replay",
+    "mrta.plugins.prompts.default",
 ]

@@ -81,6 +81,10 @@ class ResourceReading(_Msg, frozen=True, kw_only=True):
     resource: str
     amount: float
     unit: str = ""
+    # Increasing per source (0: unsequenced). Zenoh keeps order within one subscriber only,
+    # so a reading can be overtaken by a later message on another key; the sequence lets
+    # the monitor ignore a reading older than one it already applied from the same source.
+    seq: int = 0
 
 
 class Disturbance(_Msg, frozen=True, kw_only=True):
@@ -205,6 +209,9 @@ class ExecutionProgress(_Msg, frozen=True, kw_only=True):
     removed: dict[str, float] = {}
     sim_time: float = 0.0
     detail: str = ""
+    # At completion: the readings the repair changed, so the monitor sees the effect
+    # together with the completion whatever order the separate keys arrive in.
+    readings: list[ResourceReading] = []
 
 
 class RobotFailure(_Msg, frozen=True, kw_only=True):

@@ -17,8 +17,6 @@ from collections.abc import Callable
 from typing import Any
 
 import numpy as np
-from ortools.linear_solver import pywraplp
-
 from mrta.core.allocation import (
     AllocationProblem,
     AllocationResult,
@@ -31,13 +29,19 @@ from mrta.core.allocation import (
 from mrta.core.errors import AllocationError
 from mrta.core.hookspecs import hookimpl
 from mrta.core.world import EPSILON
+from ortools.linear_solver import pywraplp
 
 
 class OrToolsAllocator:
     name = "ortools"
 
-    def __init__(self, backend: str = "SCIP", fast_path: bool = True, reduce_problem: bool = True,
-                 time_limit_s: float | None = None) -> None:
+    def __init__(
+        self,
+        backend: str = "SCIP",
+        fast_path: bool = True,
+        reduce_problem: bool = True,
+        time_limit_s: float | None = None,
+    ) -> None:
         self.backend = backend
         self.fast_path = fast_path
         self.reduce_problem = reduce_problem
@@ -55,8 +59,14 @@ class OrToolsAllocator:
             return result_for(problem, [], f"{self.name}:trivial")
         return self._ilp(problem, reduced.candidates, reduced.values, reduced.needs, reduced.times)
 
-    def _ilp(self, problem: AllocationProblem, candidates: np.ndarray, values: np.ndarray, needs: np.ndarray,
-             times: np.ndarray) -> AllocationResult:
+    def _ilp(
+        self,
+        problem: AllocationProblem,
+        candidates: np.ndarray,
+        values: np.ndarray,
+        needs: np.ndarray,
+        times: np.ndarray,
+    ) -> AllocationResult:
         solver = pywraplp.Solver.CreateSolver(self.backend)
         if solver is None:
             raise AllocationError(f"OR-Tools has no {self.backend!r} backend in this build; try SCIP or CBC")

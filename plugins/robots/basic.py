@@ -7,12 +7,13 @@ from collections.abc import Callable
 from mrta.core.hookspecs import hookimpl
 from mrta.plugins.robots.types import GENERIC, RobotType
 
+# Footprints stay under ~0.22 m radius: sites (chemlab) park robots 0.5 m apart.
 # Colours are chosen to stay distinct from the region zones' palette in the pictures.
 TYPES: tuple[RobotType, ...] = (
     RobotType(
         name="water_carrier",
         shape="cylinder",
-        radius=0.25,
+        radius=0.2,
         height=0.35,
         colour=(0.12, 0.47, 0.71, 1.0),
         speed=1.0,
@@ -22,7 +23,7 @@ TYPES: tuple[RobotType, ...] = (
     RobotType(
         name="reagent_carrier",
         shape="box",
-        radius=0.22,
+        radius=0.15,
         height=0.3,
         colour=(0.58, 0.40, 0.74, 1.0),
         speed=1.0,
@@ -32,7 +33,7 @@ TYPES: tuple[RobotType, ...] = (
     RobotType(
         name="instrument_handler",
         shape="box",
-        radius=0.28,
+        radius=0.16,
         height=0.45,
         colour=(0.84, 0.15, 0.16, 1.0),
         speed=0.8,
@@ -42,7 +43,7 @@ TYPES: tuple[RobotType, ...] = (
     RobotType(
         name="mobile_manipulator",
         shape="cylinder",
-        radius=0.3,
+        radius=0.22,
         height=0.6,
         colour=(0.09, 0.75, 0.81, 1.0),
         speed=1.0,
@@ -52,7 +53,7 @@ TYPES: tuple[RobotType, ...] = (
     RobotType(
         name=GENERIC,
         shape="sphere",
-        radius=0.25,
+        radius=0.2,
         height=0.5,
         colour=(0.5, 0.5, 0.5, 1.0),
         speed=1.0,

@@ -19,6 +19,13 @@ from mrta.core.errors import InputError
 COMMANDS = [
     "mrta.runtime.cli.world",
     "mrta.runtime.cli.ltl",
+    "mrta.runtime.cli.solve",
+    "mrta.runtime.cli.bench",
+    "mrta.runtime.cli.infer",
+    "mrta.runtime.cli.processes",
+    "mrta.runtime.cli.launch",
+    "mrta.runtime.cli.publish",
+    "mrta.runtime.cli.plugins",
 ]
 
 EXAMPLES = """\

@@ -112,8 +112,10 @@ class OccupancyGrid:
         usable (a robot standing in an inflated margin must still be able to leave it), and a
         goal inside a blocked cell is moved to the nearest free cell.
         """
-        extra = set(avoid)
         s = self.cell(start)
+        # Never wall a robot in: the cells right around its start stay usable, and the
+        # motion controller keeps it from actually touching the robot it is avoiding.
+        extra = set(avoid) - {(s[0] + di, s[1] + dj) for di in (-1, 0, 1) for dj in (-1, 0, 1)}
         g = self._nearest_free(self.cell(goal), extra)
         if g is None:
             return None

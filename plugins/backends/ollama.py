@@ -1,0 +1,49 @@
+"""The ``ollama`` backend: the official ``ollama`` client against a local or remote Ollama.
+
+Config or environment: ``host`` (OLLAMA_HOST, default http://127.0.0.1:11434), ``model``
+(MRTA_OLLAMA_MODEL, default ``llama3.1``), ``timeout`` seconds per request (default 60),
+``temperature`` (default 0, so the same prompt tends to give the same formula).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import ollama
+from mrta.core.hookspecs import hookimpl
+from mrta.core.inference import GenerationRequest
+from mrta.plugins.backends._chat import messages, number, setting
+
+
+class OllamaBackend:
+    def __init__(
+        self,
+        host: str | None = None,
+        model: str | None = None,
+        timeout: float | str = 60.0,
+        temperature: float | str = 0.0,
+    ) -> None:
+        self.host = setting(host, "OLLAMA_HOST", "http://127.0.0.1:11434")
+        self.model = setting(model, "MRTA_OLLAMA_MODEL", "llama3.1") or "llama3.1"
+        self.timeout = number("ollama", "timeout", timeout)
+        self.temperature = number("ollama", "temperature", temperature)
+        self.client = ollama.Client(host=self.host, timeout=self.timeout)
+
+    def _ask(self, request: GenerationRequest) -> str:
+        response = self.client.chat(
+            model=self.model,
+            messages=messages(request),
+            options={"temperature": self.temperature},
+        )
+        return response.message.content or ""
+
+    def generate(self, request: GenerationRequest) -> str:
+        return self._ask(request)
+
+    def review(self, request: GenerationRequest) -> str:
+        return self._ask(request)
+
+
+@hookimpl
+def register_backends(register: Callable[..., None]) -> None:
+    register("ollama", OllamaBackend)

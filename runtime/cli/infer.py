@@ -1,0 +1,180 @@
+"""``mrta infer`` and ``mrta verify``: the Inference Module and its formal verifier, offline.
+
+``mrta infer WORLD --region R`` runs generation → verification → regeneration for the
+issue at R and prints the formula, every attempt with its verdict, and the timings
+(exit 0 verified, 1 fail-safe). ``mrta verify WORLD --region R --ltl F`` checks one
+formula (exit 0 accepted, 1 rejected). Both exit 2 on bad input, and 0 with "nothing to
+repair" when R meets its thresholds.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+from typing import Any
+
+import msgspec
+from mrta.core.errors import InputError
+from mrta.core.inference import Inference, InferenceResult
+from mrta.core.issue import Issue, describe
+from mrta.core.verify import verify
+from mrta.core.world import World
+from mrta.runtime.cli.common import add_override_arguments, add_world_argument, print_json, world_from_args
+
+
+def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+    infer = sub.add_parser(
+        "infer",
+        help="infer a verified robot task for a broken region",
+        description=(
+            "Describe the issue at a region, generate a robot LTL formula with a backend, verify it "
+            "formally, regenerate with the failures as negative examples, and give up with a fail-safe "
+            "after --max-regenerations. Exit 0 with a verified formula, 1 on the fail-safe, 2 on bad input."
+        ),
+        epilog="example: mrta infer examples/chemlab --region p1 --json",
+    )
+    add_world_argument(infer)
+    infer.add_argument("--region", required=True, metavar="R", help="the region to repair, e.g. p1")
+    add_override_arguments(infer)
+    infer.add_argument("--backend", default="symbolic", help="LLM backend plugin (default: symbolic, no network)")
+    infer.add_argument(
+        "--backend-config",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="backend option, e.g. model=gpt-4o, base_url=http://127.0.0.1:8000/v1, timeout=30 (repeatable)",
+    )
+    infer.add_argument("--prompt-set", default="default", help="prompt set plugin (default: default)")
+    infer.add_argument("--max-regenerations", type=int, default=3, metavar="N", help="N_m (default: 3)")
+    infer.add_argument("--model-review", action="store_true", help="also ask the model to review (prompt P2)")
+    infer.add_argument(
+        "--library",
+        metavar="PATH",
+        help="task library file (default: $MRTA_TASK_LIBRARY or ~/.cache/mrta/tasks.sqlite)",
+    )
+    infer.add_argument("--no-cache", action="store_true", help="bypass the task library (no lookup, no store)")
+    infer.add_argument("--json", action="store_true", help="print the whole result as JSON")
+    infer.set_defaults(handler=run_infer)
+
+    check = sub.add_parser(
+        "verify",
+        help="formally verify a robot formula for a broken region",
+        description=(
+            "Check a robot LTL formula against the issue at a region: it parses and names only this "
+            "site's regions; it is satisfiable one region at a time and can finish; and it cannot be "
+            "bypassed (sources before the region, acceptors after it, ordering rules). Exit 0 accepted, "
+            "1 rejected (with reasons and a bypassing run), 2 bad input."
+        ),
+        epilog='example: mrta verify examples/chemlab --region p1 --ltl "F(p7 & F p1)" --json',
+    )
+    add_world_argument(check)
+    check.add_argument("--region", required=True, metavar="R", help="the region to repair")
+    add_override_arguments(check)
+    check.add_argument("--ltl", required=True, metavar="FORMULA", help='e.g. "F(p7 & F p1)" (Spot or LTL2BA syntax)')
+    check.add_argument("--json", action="store_true", help='print {"ok", "reasons", "counterexample"}')
+    check.set_defaults(handler=run_verify)
+
+
+def backend_config(items: list[str]) -> dict[str, str]:
+    config: dict[str, str] = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        if not sep or not key.strip():
+            raise InputError(f"--backend-config {item!r}: expected KEY=VALUE, e.g. --backend-config model=gpt-4o")
+        config[key.strip()] = value
+    return config
+
+
+def _issue(world: World, region: str) -> Issue | None:
+    if region not in world.region_by_id:
+        known = ", ".join(r.id for r in world.regions)
+        raise InputError(f"--region {region!r}: no such region in site {world.site.name!r}; known: {known}")
+    return describe(world, world.initial_state(), region)
+
+
+def run_verify(args: argparse.Namespace) -> int:
+    world = world_from_args(args)
+    issue = _issue(world, args.region)
+    if issue is None:
+        message = f"{world.region(args.region).label} meets all its thresholds: nothing to repair"
+        if args.json:
+            print_json({"ok": True, "reasons": [], "counterexample": [], "message": message})
+        else:
+            print(message)
+        return 0
+    verdict = verify(world, world.initial_state(), issue, args.ltl)
+    if args.json:
+        print_json({"ok": verdict.ok, "reasons": verdict.reasons, "counterexample": verdict.counterexample})
+    else:
+        print(f"issue     {issue.text(world)}")
+        print(f"formula   {args.ltl}")
+        print(f"verdict   {'accepted' if verdict.ok else 'rejected'}")
+        for reason in verdict.reasons:
+            print(f"  - {reason}")
+        if verdict.counterexample:
+            print(f"bypassing run  {' → '.join(verdict.counterexample)}")
+    return 0 if verdict.ok else 1
+
+
+def run_infer(args: argparse.Namespace) -> int:
+    world = world_from_args(args)
+    if _issue(world, args.region) is None:
+        print(f"{world.region(args.region).label} meets all its thresholds: nothing to repair")
+        return 0
+    if args.max_regenerations < 0:
+        raise InputError(f"--max-regenerations {args.max_regenerations}: must be 0 or more")
+    library = None
+    if not args.no_cache:
+        from mrta.runtime.task_library import SqliteTaskLibrary
+
+        library = SqliteTaskLibrary(Path(args.library) if args.library else None)
+    try:
+        inference = Inference(
+            world,
+            backend=args.backend,
+            prompt_set=args.prompt_set,
+            max_regenerations=args.max_regenerations,
+            library=library,
+            model_review=args.model_review,
+            backend_config=backend_config(args.backend_config),
+        )
+        result = inference.infer(world.initial_state(), args.region)
+    finally:
+        if library is not None:
+            library.close()
+    if args.json:
+        print_json(result_document(result))
+    else:
+        print(report(world, result))
+    return 0 if result.ok else 1
+
+
+def result_document(result: InferenceResult) -> dict[str, Any]:
+    doc: dict[str, Any] = msgspec.to_builtins(result)
+    doc["table"] = result.table_row()
+    return doc
+
+
+def report(world: World, result: InferenceResult) -> str:
+    lines = [f"issue     {result.issue.text(world)}", ""]
+    for i, a in enumerate(result.attempts, 1):
+        shown = a.formula if a.formula is not None else "(no formula)"
+        verdict = "accepted" if a.ok else "rejected"
+        lines.append(f"attempt {i} ({a.phase})  {shown}  {verdict}")
+        lines.extend(f"    - {reason}" for reason in a.reasons)
+        if a.counterexample:
+            lines.append(f"    bypassing run: {' → '.join(a.counterexample)}")
+    lines.append("")
+    if result.ok:
+        source = " (from the task library)" if result.from_library else ""
+        lines.append(f"formula   {result.formula}{source}")
+        needs = ", ".join(f"{cap} {amount:g}" for cap, amount in sorted(result.required.items()))
+        lines.append(f"required  {needs}")
+    elif result.fail_safe is not None:
+        lines.append(f"FAIL-SAFE {result.fail_safe.message}")
+    t = result.timings
+    lines.append(
+        f"timings   generation {t.get('generation', 0.0):.3f} s, verification {t.get('verification', 0.0):.3f} s, "
+        f"regeneration {t.get('regeneration', 0.0):.3f} s; NR {result.regenerations}"
+    )
+    return "\n".join(lines)

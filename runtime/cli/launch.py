@@ -1,0 +1,59 @@
+"""``mrta launch FILE.toml`` and ``mrta run WORLD``."""
+
+from __future__ import annotations
+
+import argparse
+import signal
+import threading
+
+from mrta.core.loader import load_world, resolve_world_path
+from mrta.runtime.launchfile import default_launch_path, load_launch_file, override_args
+
+
+def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+    launch = sub.add_parser(
+        "launch", help="start the processes of a launch file",
+        description="Start a site router and the processes of a launch file, restart them by their policy, "
+                    "and stop everything in order (SIGINT → SIGTERM → SIGKILL) on Ctrl-C.",
+        epilog="example: mrta launch examples/chemlab/launch.toml")
+    launch.add_argument("file", metavar="FILE.toml")
+    launch.add_argument("--world", help="override the launch file's [launch] world")
+    launch.set_defaults(handler=run_launch)
+
+    run = sub.add_parser(
+        "run", help="run a whole site: router, monitor, inference, allocation, simulator, supervisor",
+        description="Run a site with the built-in launch file and its own loopback router on a free port.",
+        epilog="example: mrta run examples/chemlab --until-verified --timeout 60")
+    run.add_argument("world", metavar="WORLD", help="site file (TOML) or a folder holding world.toml")
+    run.add_argument("--until-verified", action="store_true",
+                     help="exit 0 once the environment LTL is verified for n_s cycles, with a summary")
+    run.add_argument("--timeout", type=float, metavar="S", help="exit 1 after S seconds, saying what is still broken")
+    run.add_argument("--launch", metavar="FILE", help="a launch file instead of the built-in one")
+    run.add_argument("--backend", help="LLM backend plugin for inference (default: the launch file's, symbolic)")
+    run.add_argument("--prompt-set", help="prompt set plugin")
+    run.add_argument("--allocator", help="allocator plugin (default: the launch file's, ortools)")
+    run.add_argument("--speedup", type=float, help="simulated seconds per wall second")
+    run.set_defaults(handler=run_run)
+
+
+def run_launch(args: argparse.Namespace) -> int:
+    from mrta.runtime.launcher import Launcher
+
+    launch = load_launch_file(args.file, world=str(resolve_world_path(args.world)) if args.world else None)
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
+    return Launcher(launch, args.file).run(stop)
+
+
+def run_run(args: argparse.Namespace) -> int:
+    from mrta.runtime.run import run
+
+    world_path = resolve_world_path(args.world).resolve()
+    world = load_world(world_path)
+    launch = load_launch_file(args.launch or default_launch_path(), world=str(world_path))
+    for value, kind, flag in ((args.backend, "infer", "--backend"), (args.prompt_set, "infer", "--prompt-set"),
+                              (args.allocator, "allocate", "--allocator"), (args.speedup, "sim", "--speedup")):
+        if value is not None:
+            launch = override_args(launch, kind, flag, str(value))
+    return run(world, launch, until_verified=args.until_verified, timeout=args.timeout)

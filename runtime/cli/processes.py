@@ -1,0 +1,101 @@
+"""``mrta process KIND`` (and ``mrta monitor|allocate|sim|supervise``), ``mrta router``.
+
+Runs one process of a site. ``mrta process infer`` is the inference *process*; the top
+level ``mrta infer`` is the offline command of ``mrta.runtime.cli.infer``, so a kind
+whose name is already taken by another command gets no top-level shortcut.
+
+Every process connects to the site's router (``--connect``, default ``$MRTA_CONNECT`` or
+``tcp/127.0.0.1:7447``), holds a liveliness token ``mrta/<site>/alive/<id>``, and stops
+cleanly on SIGINT or SIGTERM.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import signal
+import threading
+
+from mrta.core.loader import load_world
+from mrta.runtime.bus.config import DEFAULT_ENDPOINT
+
+PROCESSES = {
+    "monitor": ("mrta.runtime.processes.monitor", "environment monitor: readings → violations, verification state"),
+    "infer": ("mrta.runtime.processes.infer", "inference: violations → verified robot tasks"),
+    "allocate": ("mrta.runtime.processes.allocate", "allocation: verified tasks → robot plans, reallocation"),
+    "sim": ("mrta.runtime.processes.sim", "kinematic simulator: executes plans, publishes readings"),
+    "supervise": ("mrta.runtime.processes.supervise", "supervisor: health, restarts, fail-safe"),
+}
+
+
+def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+    group = sub.add_parser("process", help="run one bus process of a site (monitor, infer, allocate, sim, supervise)",
+                           description="Run one process of a site on the bus, connected to the site router.")
+    kinds = group.add_subparsers(dest="process_kind", metavar="KIND")
+    group.set_defaults(handler=lambda _args: (group.print_help(), 2)[1])
+    for name in PROCESSES:
+        add_process_parser(kinds, name)
+        if name not in sub.choices:
+            add_process_parser(sub, name)
+    router = sub.add_parser(
+        "router",
+        help="open the site's Zenoh router (loopback by default)",
+        description="Open the site's Zenoh router session (mode router). Every process connects to it.",
+    )
+    router.add_argument("--listen", action="append", default=[], metavar="ENDPOINT",
+                        help=f"endpoint to listen on (default {DEFAULT_ENDPOINT}; repeatable)")
+    router.add_argument("--connect", action="append", default=[], metavar="ENDPOINT",
+                        help="another site router to link to (multi-host sites; repeatable)")
+    router.add_argument("--zenoh-config", metavar="FILE", help="a zenohd-style JSON5 config to start from")
+    router.set_defaults(handler=run_router)
+
+
+def add_process_parser(sub: argparse._SubParsersAction, name: str) -> argparse.ArgumentParser:  # type: ignore[type-arg]
+    module_name, summary = PROCESSES[name]
+    parser = sub.add_parser(name, help=summary, description=summary[0].upper() + summary[1:] + ".")
+    add_process_arguments(parser, name)
+    importlib.import_module(module_name).add_arguments(parser)
+    parser.set_defaults(handler=lambda args, _m=module_name: run_process(_m, args))
+    return parser
+
+
+def add_process_arguments(parser: argparse.ArgumentParser, name: str) -> None:
+    parser.add_argument("--world", required=True, metavar="WORLD", help="site file (TOML) or folder")
+    parser.add_argument("--connect", action="append", default=[], metavar="ENDPOINT",
+                        help=f"router endpoint (default $MRTA_CONNECT or {DEFAULT_ENDPOINT}; repeatable)")
+    parser.add_argument("--id", default=name, help=f"process id for liveliness and logs (default {name})")
+    parser.add_argument("--log-level", default="INFO", choices=["DEBUG", "INFO", "WARNING", "ERROR"])
+    parser.add_argument("--zenoh-config", metavar="FILE", help="a Zenoh JSON5 config (TLS, access control) to start from")
+    parser.add_argument("--connect-timeout", type=float, default=15.0, help="seconds to wait for the router")
+
+
+def run_process(module_name: str, args: argparse.Namespace) -> int:
+    from mrta.runtime.bus.zenoh_bus import ZenohBus
+    from mrta.runtime.keys import check_chunk
+    from mrta.runtime.process import configure_logging, serve
+
+    configure_logging(args.log_level)
+    world = load_world(args.world)
+    check_chunk(args.id, "process id")
+    module = importlib.import_module(module_name)
+    bus = ZenohBus.open(args.connect or None, timeout=args.connect_timeout, config_file=args.zenoh_config)
+    try:
+        process = module.build(world, bus, args)
+        return int(serve(process))
+    finally:
+        bus.close()
+
+
+def run_router(args: argparse.Namespace) -> int:
+    from mrta.runtime.bus.zenoh_bus import Router
+    from mrta.runtime.process import configure_logging
+
+    configure_logging()
+    listen = args.listen or [DEFAULT_ENDPOINT]
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
+    with Router(listen, args.connect, config_file=args.zenoh_config):
+        print(f"router listening on {', '.join(listen)}", flush=True)
+        stop.wait()
+    return 0

@@ -1,0 +1,699 @@
+"""The PyBullet simulator: a site's floor, its robots, and the tasks they execute.
+
+Lifecycle: ``PyBulletSimulator(world)`` builds the scene (DIRECT mode, no display) →
+``execute(task)`` hands robots their visits → ``step(dt)`` / ``run()`` advance simulated
+time → ``readings()``, ``robots()``, ``tasks()``, ``drain_events()`` report → ``close()``.
+Faults and disturbances come from calls (``fail_robot``, ``disturb``, ``dry_supplier``)
+or from a scenario (``schedule``). Nothing here knows the bus: the runtime's ``sim``
+process turns bus messages into these calls and the records into messages.
+
+Time runs as fast as the CPU allows unless ``time_factor`` is set: with ``time_factor=10``
+ten simulated seconds take one wall-clock second (``step`` sleeps to keep pace).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Iterable, Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import pybullet as p
+
+from mrta.core.fleet import fleet_of
+from mrta.core.issue import describe
+from mrta.core.world import EPSILON, World
+from mrta.plugins.robots import robot_type
+from mrta.runtime import runlog
+from mrta.runtime.pybullet_sim import scene
+from mrta.runtime.pybullet_sim.planner import Obstacle, OccupancyGrid, Point
+from mrta.runtime.pybullet_sim.records import (
+    EventKind,
+    Remainder,
+    RobotState,
+    RobotStatus,
+    SimEvent,
+    TaskOutcome,
+    TaskStatus,
+)
+from mrta.runtime.pybullet_sim.robot import Leg, SimRobot
+from mrta.runtime.pybullet_sim.scenario import ANY_ROBOT, Disturbance, RobotFailure, Scenario, ScenarioEvent, SupplierDry
+from mrta.runtime.pybullet_sim.task import Action, SimInputError, Task, TaskError, fleet_actions, robot_shares
+
+TRACE_INTERVAL = 0.25  # seconds of simulated time between recorded path points
+
+
+@dataclass
+class _TaskRun:
+    task: Task
+    started: float
+    planned: list[list[Action]]
+    status: TaskStatus = TaskStatus.RUNNING
+    ended: float | None = None
+    delivered: dict[str, float] = field(default_factory=dict)
+    removed: dict[str, float] = field(default_factory=dict)
+    failed: dict[str, tuple[str, ...]] = field(default_factory=dict)  # robot -> visits it never made
+    stranded: dict[str, dict[str, float]] = field(default_factory=dict)
+
+    def planned_total(self, kind: str, region_is_dest: bool) -> dict[str, float]:
+        out: dict[str, float] = {}
+        for visit in self.planned:
+            for a in visit:
+                if a.kind == kind and (a.region == self.task.region) == region_is_dest:
+                    out[a.resource] = out.get(a.resource, 0.0) + a.amount
+        return out
+
+
+@dataclass
+class _Pending:
+    event: ScenarioEvent
+    due: float | None  # None until its ``after_task`` has started
+    task: Task | None = None  # the task that armed it
+
+
+class PyBulletSimulator:
+    def __init__(
+        self,
+        world: World,
+        *,
+        obstacles: Iterable[Obstacle | Mapping[str, Any]] = (),
+        state: Mapping[str, Mapping[str, float]] | None = None,
+        gui: bool = False,
+        time_step: float = 0.05,
+        time_factor: float = 0.0,
+        service_time: float = 1.0,
+        resolution: float = 0.25,
+        zone_size: float = 1.0,
+        clearance_margin: float = 0.15,
+        patience: float = 1.5,
+    ) -> None:
+        self.world = world
+        self.time_step = time_step
+        self.time_factor = time_factor
+        self.service_time = service_time
+        self.clearance_margin = clearance_margin
+        self.patience = patience
+        self.zone_size = zone_size
+        self.time = 0.0
+        self.obstacles = _obstacles(world, obstacles)
+        self._state: dict[str, dict[str, float]] = {
+            r: dict(v) for r, v in (state if state is not None else world.initial_state()).items()
+        }
+        for region in world.regions:
+            self._state.setdefault(region.id, {})
+        self._events: list[SimEvent] = []
+        self._undrained = 0
+        self._tasks: dict[str, _TaskRun] = {}
+        self._pending: list[_Pending] = []
+        self._history: list[tuple[float, dict[str, dict[str, float]]]] = [(0.0, self.readings())]
+        self._segments: list[runlog.Segment] = []
+        self._open_segment: dict[str, tuple[str, float, str, str]] = {}
+        self._collisions = 0
+        self._touching: set[tuple[int, int]] = set()
+        self._wall_start: float | None = None
+        self._sim_start = 0.0
+
+        self.client = int(p.connect(p.GUI if gui else p.DIRECT))
+        p.setGravity(0, 0, -9.81, physicsClientId=self.client)
+        p.setPhysicsEngineParameter(fixedTimeStep=time_step, physicsClientId=self.client)
+
+        fleet = fleet_of(world)
+        kinds = [robot_type(c) for c in fleet.classes]
+        self.bounds = scene.floor_bounds(world.regions, self.obstacles, [tuple(x) for x in fleet.positions], zone_size, 1.0)
+        biggest = max((k.radius * (math.sqrt(2) if k.shape == "box" else 1.0) for k in kinds), default=0.25)
+        self.grid = OccupancyGrid(self.bounds.as_tuple(), self.obstacles, resolution, inflate=biggest + 0.1)
+        scene.add_floor(self.client, self.bounds)
+        for i, region in enumerate(world.regions):
+            scene.add_zone(self.client, region.center, zone_size, scene.region_colour(i))
+        for ob in self.obstacles:
+            scene.add_obstacle(self.client, ob)
+        self._robots: dict[str, SimRobot] = {}
+        for i, rid in enumerate(fleet.ids):
+            pos = (float(fleet.positions[i, 0]), float(fleet.positions[i, 1]))
+            body = scene.add_robot(self.client, kinds[i], pos)
+            self._robots[rid] = SimRobot(
+                id=rid,
+                robot_class=fleet.classes[i],
+                kind=kinds[i],
+                body=body,
+                speed=float(fleet.speeds[i]) or kinds[i].speed,
+                capabilities=fleet.capabilities_of(i) or dict(kinds[i].capabilities),
+                position=pos,
+                trace=[(0.0, pos[0], pos[1])],
+            )
+        self._slots = _slot_offsets(len(self._robots), zone_size)
+
+    # --- lifecycle ----------------------------------------------------------------------
+    def close(self) -> None:
+        if self.client >= 0 and p.isConnected(self.client):
+            p.disconnect(self.client)
+        self.client = -1
+
+    def __enter__(self) -> PyBulletSimulator:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    # --- commands -------------------------------------------------------------------------
+    def execute(self, plan: Task | Mapping[str, Any]) -> Task:
+        """Start a task (or a solver repair dict: region, visits, allocation[].robot); returns it."""
+        task = plan if isinstance(plan, Task) else Task.from_repair(self.world, self._state, plan)
+        self._check_task(task)
+        team = {rid: self._robots[rid].capabilities for rid in task.robots}
+        planned = fleet_actions(self.world, self._state, task.issue, task.visits)
+        shares = robot_shares(self.world, team, planned)
+        self._tasks[task.id] = _TaskRun(task=task, started=self.time, planned=planned)
+        self._emit(EventKind.TASK_STARTED, task=task.id, region=task.region, detail=" -> ".join(task.visits))
+        for rid in task.robots:
+            robot = self._robots[rid]
+            for k, region in enumerate(task.visits):
+                robot.legs.append(Leg(task.id, k, region, self._goal(robot, region), shares[rid][k]))
+            robot.cargo.setdefault(task.id, {})
+        for pending in self._pending:
+            if pending.due is None and pending.event.after_task == task.region:
+                pending.due = self.time + pending.event.at
+                pending.task = task
+        return task
+
+    def reassign(self, task_id: str, robots: Sequence[str], visits: Sequence[str] | None = None) -> Task:
+        """Give what a task left undone to ``robots``: a new task for the region's current issue."""
+        run = self._run(task_id)
+        issue = describe(self.world, self._state, run.task.region)
+        if issue is None:
+            raise TaskError(f"{task_id}: nothing remains at {run.task.region}; its thresholds are met")
+        return self.execute(Task.from_issue(self.world, self._state, issue, robots, visits, formula=run.task.formula))
+
+    def fail_robot(self, robot_id: str, reason: str = "") -> None:
+        robot = self._robot(robot_id)
+        if not robot.alive:
+            return
+        left: dict[str, list[str]] = {}
+        for leg in robot.legs:
+            left.setdefault(leg.task, []).append(leg.region)
+        for task_id, regions in left.items():
+            run = self._tasks[task_id]
+            run.failed[robot_id] = tuple(regions)
+            run.stranded[robot_id] = {r: a for r, a in robot.cargo.get(task_id, {}).items() if a > EPSILON}
+        robot.legs.clear()
+        robot.path.clear()
+        self._set_status(robot, RobotStatus.FAILED)
+        # A broken robot is a static obstacle now: zero mass stops anything from pushing it around.
+        p.resetBaseVelocity(robot.body, (0, 0, 0), (0, 0, 0), physicsClientId=self.client)
+        p.changeDynamics(robot.body, -1, mass=0.0, physicsClientId=self.client)
+        p.changeVisualShape(robot.body, -1, rgbaColor=scene.FAILED_COLOUR, physicsClientId=self.client)
+        where = f"at ({robot.position[0]:.2f}, {robot.position[1]:.2f})"
+        cargo = ", ".join(f"{r} {a:g}" for r, a in robot.total_cargo().items()) or "nothing"
+        todo = "; ".join(f"{t}: {' -> '.join(v)}" for t, v in left.items()) or "no task"
+        self._emit(
+            EventKind.ROBOT_FAILED,
+            robot=robot_id,
+            task=next(iter(left), ""),
+            detail=f"{reason + '; ' if reason else ''}{where} carrying {cargo}; left undone {todo}",
+        )
+
+    def disturb(self, region: str, resource: str, delta: float, reason: str = "") -> float:
+        """An outside change: ``region`` gains (delta > 0) or loses (< 0) ``resource``; returns the new amount."""
+        self._check_region_resource(region, resource)
+        held = self._state[region]
+        new = max(0.0, held.get(resource, 0.0) + delta)
+        actual = new - held.get(resource, 0.0)
+        held[resource] = new
+        self._emit(EventKind.DISTURBANCE, region=region, resource=resource, amount=actual, detail=reason)
+        self._sample()
+        return new
+
+    def dry_supplier(self, region: str, resource: str) -> None:
+        """The supplier's stock of ``resource`` drops to zero (a reservoir runs dry)."""
+        self._check_region_resource(region, resource)
+        if not any(s.region == region for s in self.world.suppliers_of(resource)):
+            raise SimInputError(f"{region} does not supply {resource}")
+        lost = self._state[region].get(resource, 0.0)
+        self._state[region][resource] = 0.0
+        self._emit(EventKind.SUPPLIER_DRY, region=region, resource=resource, amount=-lost)
+        self._sample()
+
+    def schedule(self, scenario: Scenario | Iterable[ScenarioEvent]) -> None:
+        """Apply the scenario's events when their time comes (counted from now, or from ``after_task``)."""
+        events = scenario.events if isinstance(scenario, Scenario) else tuple(scenario)
+        for event in events:
+            self._pending.append(_Pending(event, None if event.after_task else self.time + event.at))
+
+    # --- time -----------------------------------------------------------------------------
+    def step(self, dt: float | None = None) -> list[SimEvent]:
+        """Advance simulated time by ``dt`` (default one physics step); returns the events it produced."""
+        first = len(self._events)
+        ticks = max(1, round((dt if dt is not None else self.time_step) / self.time_step))
+        for _ in range(ticks):
+            self._tick()
+        return self._events[first:]
+
+    def run(self, until: float | None = None, max_time: float = 3600.0) -> list[SimEvent]:
+        """Step until every task is over and no scenario event is due (or ``until``); returns the events."""
+        first = len(self._events)
+        limit = self.time + max_time if until is None else until
+        while self.time < limit - 1e-9:
+            if until is None and self.idle and not any(e.due is not None for e in self._pending):
+                break
+            self._tick()
+        return self._events[first:]
+
+    def run_task(self, task: Task | Mapping[str, Any], max_time: float = 3600.0) -> TaskOutcome:
+        """Execute one task and step until it is over."""
+        started = self.execute(task)
+        limit = self.time + max_time
+        while self._tasks[started.id].status is TaskStatus.RUNNING and self.time < limit:
+            self._tick()
+        return self.task(started.id)
+
+    @property
+    def idle(self) -> bool:
+        return all(run.status is not TaskStatus.RUNNING for run in self._tasks.values())
+
+    # --- queries ------------------------------------------------------------------------
+    def readings(self) -> dict[str, dict[str, float]]:
+        return {r: dict(v) for r, v in self._state.items()}
+
+    def robot(self, robot_id: str) -> RobotState:
+        r = self._robot(robot_id)
+        leg = r.leg
+        return RobotState(
+            id=r.id,
+            robot_class=r.robot_class,
+            position=r.position,
+            heading=r.heading,
+            status=r.status,
+            task=leg.task if leg else "",
+            target=leg.region if leg else "",
+            cargo=r.total_cargo(),
+        )
+
+    def robots(self) -> list[RobotState]:
+        return [self.robot(rid) for rid in self._robots]
+
+    def task(self, task_id: str) -> TaskOutcome:
+        run = self._run(task_id)
+        return TaskOutcome(
+            id=run.task.id,
+            region=run.task.region,
+            robots=run.task.robots,
+            visits=run.task.visits,
+            formula=run.task.formula,
+            status=run.status,
+            started=run.started,
+            ended=run.ended,
+            delivered=dict(run.delivered),
+            removed=dict(run.removed),
+            remainder=self.remainder(task_id) if run.status is TaskStatus.INCOMPLETE else None,
+        )
+
+    def tasks(self) -> list[TaskOutcome]:
+        return [self.task(t) for t in self._tasks]
+
+    def remainder(self, task_id: str) -> Remainder:
+        run = self._run(task_id)
+        want_in = run.planned_total("unload", region_is_dest=True)
+        want_out = run.planned_total("unload", region_is_dest=False)
+        return Remainder(
+            task=task_id,
+            region=run.task.region,
+            failed_robots=tuple(run.failed),
+            undelivered=_minus(want_in, run.delivered),
+            not_removed=_minus(want_out, run.removed),
+            visits_left=dict(run.failed),
+            stranded={r: dict(c) for r, c in run.stranded.items()},
+            still_broken=self.world.region(run.task.region).violations(self._state[run.task.region]),
+        )
+
+    @property
+    def events(self) -> list[SimEvent]:
+        return list(self._events)
+
+    def drain_events(self) -> list[SimEvent]:
+        """Events since the last drain (what the ``sim`` process publishes)."""
+        out = self._events[self._undrained :]
+        self._undrained = len(self._events)
+        return out
+
+    @property
+    def collisions(self) -> int:
+        """How many times two robot bodies came into contact (the planner should keep this at 0)."""
+        return self._collisions
+
+    def trajectories(self) -> dict[str, list[tuple[float, float, float]]]:
+        return {rid: list(r.trace) for rid, r in self._robots.items()}
+
+    def history(self) -> list[tuple[float, dict[str, dict[str, float]]]]:
+        return list(self._history)
+
+    def snapshot(self, path: str | Path, width: int = 800, height: int = 560, labels: bool = True) -> Path:
+        """Render the scene off-screen (TinyRenderer) and save it as a PNG."""
+        cam = scene.camera(self.bounds, width, height)
+        image = scene.render(self.client, cam)
+        marks: list[tuple[str, float, float]] = []
+        if labels:
+            marks += [(r.id, r.center[0], r.center[1] + self.zone_size * 0.75) for r in self.world.regions]
+            marks += [(rid, r.position[0], r.position[1] - 0.55) for rid, r in self._robots.items()]
+        return scene.save_png(image, Path(path), cam, marks)
+
+    def run_log(self, **extra: Any) -> runlog.RunLog:
+        """Everything ``mrta report`` draws, as a run log (see docs/report.md)."""
+        self._close_segments()
+        return runlog.RunLog(
+            site=self.world.site.name,
+            title=self.world.site.title,
+            units={r.name: r.unit for r in self.world.resources},
+            regions=[
+                runlog.RegionInfo(id=r.id, name=r.name, center=r.center, thresholds=dict(r.thresholds))
+                for r in self.world.regions
+            ],
+            robots=[
+                runlog.RobotInfo(id=r.id, robot_class=r.robot_class, colour=r.kind.colour, radius=r.radius)
+                for r in self._robots.values()
+            ],
+            obstacles=[runlog.ObstacleInfo(min=o.min, max=o.max, name=o.name) for o in self.obstacles],
+            bounds=self.bounds.as_tuple(),
+            samples=[runlog.Sample(t=t, readings=s) for t, s in self._history],
+            tracks={rid: [tuple(pt) for pt in r.trace] for rid, r in self._robots.items()},
+            segments=list(self._segments),
+            tasks=[_task_record(o) for o in self.tasks()],
+            events=[runlog.EventRecord(**e.to_dict()) for e in self._events],
+            **extra,
+        )
+
+    # --- one physics tick -------------------------------------------------------------------
+    def _tick(self) -> None:
+        self._pace()
+        dt = self.time_step
+        self._fire_due()
+        robots = list(self._robots.values())
+        for robot in robots:
+            if robot.alive:
+                self._advance(robot, robots, dt)
+        for robot in robots:
+            if robot.alive and robot.status is RobotStatus.MOVING:
+                x0, y0 = robot.position
+                target, robot.target = robot.target, None
+                if target is not None:
+                    v = ((target[0] - x0) / dt, (target[1] - y0) / dt, 0.0)
+                    p.resetBaseVelocity(robot.body, v, (0, 0, 0), physicsClientId=self.client)
+            elif robot.alive:
+                p.resetBaseVelocity(robot.body, (0, 0, 0), (0, 0, 0), physicsClientId=self.client)
+        p.stepSimulation(physicsClientId=self.client)
+        self.time += dt
+        self._sync_bodies(robots)
+        self._finish_tasks()
+
+    def _advance(self, robot: SimRobot, robots: list[SimRobot], dt: float) -> None:
+        leg = robot.leg
+        if leg is None:
+            if robot.status is not RobotStatus.IDLE:
+                self._set_status(robot, RobotStatus.IDLE)
+            return
+        if robot.status is RobotStatus.SERVICING:
+            robot.service_left -= dt
+            if robot.service_left <= 1e-9:
+                self._serve(robot, leg)
+                robot.legs.popleft()
+                nxt = robot.leg
+                if nxt is None or nxt.task != leg.task:
+                    self._emit(EventKind.ROBOT_DONE, robot=robot.id, task=leg.task, region=leg.region)
+                self._set_status(robot, RobotStatus.IDLE)
+            return
+        if robot.status is RobotStatus.IDLE:
+            if not self._start_leg(robot, leg):
+                return
+        target = robot.proposed_step(dt)
+        if target is None:
+            self._emit(EventKind.ARRIVED, robot=robot.id, task=leg.task, region=leg.region)
+            robot.service_left = self.service_time
+            self._set_status(robot, RobotStatus.SERVICING, leg)
+            return
+        blocker = robot.blocked_by(target, robots, self.clearance_margin)
+        if blocker is None:
+            robot.target = target
+            robot.waited = 0.0
+            if robot.status is RobotStatus.WAITING:
+                self._set_status(robot, RobotStatus.MOVING, leg)
+            return
+        if robot.status is not RobotStatus.WAITING:
+            self._emit(EventKind.WAITING, robot=robot.id, task=leg.task, region=leg.region, detail=f"yielding to {blocker.id}")
+            self._set_status(robot, RobotStatus.WAITING, leg)
+        robot.waited += dt
+        # A parked or broken robot will not make way: go around it at once. A moving one
+        # probably will, so give it ``patience`` seconds first.
+        parked = blocker.status in (RobotStatus.IDLE, RobotStatus.FAILED) and not blocker.legs
+        if parked or robot.waited >= self.patience:
+            robot.waited = 0.0
+            self._replan_around(robot, robots, leg)
+
+    def _start_leg(self, robot: SimRobot, leg: Leg) -> bool:
+        path = self.grid.plan(robot.position, leg.goal)
+        if path is None:
+            self._emit(EventKind.NO_PATH, robot=robot.id, task=leg.task, region=leg.region, detail="no path on the floor plan")
+            self.fail_robot(robot.id, reason=f"no path to {leg.region}")
+            return False
+        robot.path = path[1:]
+        self._emit(EventKind.DEPARTED, robot=robot.id, task=leg.task, region=leg.region)
+        self._set_status(robot, RobotStatus.MOVING, leg)
+        return True
+
+    def _replan_around(self, robot: SimRobot, robots: list[SimRobot], leg: Leg) -> None:
+        avoid: set[tuple[int, int]] = set()
+        for other in robots:
+            if other is not robot and math.dist(other.position, robot.position) < 4.0:
+                avoid |= self.grid.cells_near(other.position, robot.radius + other.radius + self.clearance_margin)
+        path = self.grid.plan(robot.position, leg.goal, avoid)
+        if path is not None:
+            robot.path = path[1:]
+            self._emit(EventKind.REPLANNED, robot=robot.id, task=leg.task, region=leg.region)
+
+    def _serve(self, robot: SimRobot, leg: Leg) -> None:
+        """Apply this robot's share of the visit, limited by what is really there now."""
+        run = self._tasks[leg.task]
+        load = robot.cargo.setdefault(leg.task, {})
+        held = self._state[leg.region]
+        changed = False
+        for action in leg.actions:
+            if action.kind == "load":
+                factor = 1.0
+                for res, cost in action.costs.items():
+                    if cost > EPSILON:
+                        factor = min(factor, self._available(leg.region, res) / cost)
+                factor = max(0.0, factor)
+                for res, cost in action.costs.items():
+                    held[res] = held.get(res, 0.0) - cost * factor
+                amount = action.amount * factor
+                load[action.resource] = load.get(action.resource, 0.0) + amount
+                kind = EventKind.LOADED
+            else:
+                amount = min(action.amount, load.get(action.resource, 0.0))
+                load[action.resource] = load.get(action.resource, 0.0) - amount
+                held[action.resource] = held.get(action.resource, 0.0) + amount
+                bucket = run.delivered if leg.region == run.task.region else run.removed
+                bucket[action.resource] = bucket.get(action.resource, 0.0) + amount
+                kind = EventKind.UNLOADED
+            changed = changed or amount > EPSILON
+            short = "" if amount >= action.amount - 1e-6 else f"planned {action.amount:g}, only {amount:g} available"
+            self._emit(kind, robot=robot.id, task=leg.task, region=leg.region, resource=action.resource, amount=amount, detail=short)
+        if changed:
+            self._sample()
+
+    def _available(self, region: str, resource: str) -> float:
+        for s in self.world.suppliers_of(resource):
+            if s.region == region:
+                return self.world.spare(s, self._state)
+        return max(0.0, self._state[region].get(resource, 0.0))
+
+    def _finish_tasks(self) -> None:
+        for run in self._tasks.values():
+            if run.status is not TaskStatus.RUNNING:
+                continue
+            busy = any(
+                leg.task == run.task.id for rid in run.task.robots for leg in self._robots[rid].legs if self._robots[rid].alive
+            )
+            if busy:
+                continue
+            run.ended = self.time
+            missed = _minus(run.planned_total("unload", True), run.delivered) or _minus(
+                run.planned_total("unload", False), run.removed
+            )
+            if run.failed or missed:
+                run.status = TaskStatus.INCOMPLETE
+                rem = self.remainder(run.task.id)
+                detail = (
+                    f"failed: {', '.join(rem.failed_robots) or 'none'}; undelivered {rem.undelivered}; "
+                    f"not removed {rem.not_removed}; still broken {rem.still_broken}"
+                )
+                self._emit(EventKind.TASK_INCOMPLETE, task=run.task.id, region=run.task.region, detail=detail)
+            else:
+                run.status = TaskStatus.FINISHED
+                self._emit(EventKind.TASK_FINISHED, task=run.task.id, region=run.task.region)
+            for rid in run.task.robots:
+                cargo = self._robots[rid].cargo
+                if rid not in run.failed and not any(v > EPSILON for v in cargo.get(run.task.id, {}).values()):
+                    cargo.pop(run.task.id, None)
+
+    def _fire_due(self) -> None:
+        due = [e for e in self._pending if e.due is not None and e.due <= self.time + 1e-9]
+        for pending in due:
+            self._pending.remove(pending)
+            event = pending.event
+            if isinstance(event, RobotFailure):
+                robot = event.robot
+                if robot == ANY_ROBOT:
+                    alive = [r for r in (pending.task.robots if pending.task else ()) if self._robots[r].alive]
+                    if not alive:
+                        continue
+                    robot = alive[0]
+                self.fail_robot(robot, reason="scenario")
+            elif isinstance(event, Disturbance):
+                self.disturb(event.region, event.resource, event.delta, reason="scenario")
+            elif isinstance(event, SupplierDry):
+                self.dry_supplier(event.region, event.resource)
+
+    def _sync_bodies(self, robots: list[SimRobot]) -> None:
+        for robot in robots:
+            pos, _ = p.getBasePositionAndOrientation(robot.body, physicsClientId=self.client)
+            robot.position = (float(pos[0]), float(pos[1]))
+            if robot.alive:
+                # Keep bodies upright and facing their heading; physics only handles contacts.
+                z = robot.kind.radius if robot.kind.shape == "sphere" else robot.kind.height / 2
+                orn = p.getQuaternionFromEuler((0, 0, robot.heading))
+                p.resetBasePositionAndOrientation(robot.body, (pos[0], pos[1], z + 0.002), orn, physicsClientId=self.client)
+            last = robot.trace[-1]
+            if robot.status is RobotStatus.MOVING and self.time - last[0] >= TRACE_INTERVAL - 1e-9:
+                robot.trace.append((self.time, *robot.position))
+        bodies = {r.body for r in robots}
+        touching = {
+            (min(c[1], c[2]), max(c[1], c[2]))
+            for c in p.getContactPoints(physicsClientId=self.client)
+            if c[1] in bodies and c[2] in bodies and c[1] != c[2] and c[8] < 0
+        }
+        # Count a collision when two robots come into contact, not for every step they stay so.
+        self._collisions += len(touching - self._touching)
+        self._touching = touching
+
+    def _pace(self) -> None:
+        if self.time_factor <= 0:
+            return
+        now = time.monotonic()
+        if self._wall_start is None:
+            self._wall_start, self._sim_start = now, self.time
+        ahead = (self.time - self._sim_start) / self.time_factor - (now - self._wall_start)
+        if ahead > 0:
+            time.sleep(ahead)
+
+    # --- bookkeeping ------------------------------------------------------------------------
+    def _emit(self, kind: EventKind, **fields: Any) -> None:
+        self._events.append(SimEvent(t=round(self.time, 6), kind=kind, **fields))
+
+    def _sample(self) -> None:
+        self._history.append((round(self.time, 6), self.readings()))
+
+    def _set_status(self, robot: SimRobot, status: RobotStatus, leg: Leg | None = None) -> None:
+        if robot.status is status and status is RobotStatus.IDLE:
+            return
+        self._close_segment(robot.id)
+        robot.status = status
+        if status is not RobotStatus.IDLE:
+            self._open_segment[robot.id] = (str(status), self.time, leg.task if leg else "", leg.region if leg else "")
+        robot.trace.append((self.time, *robot.position))
+
+    def _close_segment(self, robot_id: str) -> None:
+        opened = self._open_segment.pop(robot_id, None)
+        if opened is None:
+            return
+        status, start, task, region = opened
+        if self.time > start or status == "failed":
+            self._segments.append(runlog.Segment(robot=robot_id, status=status, start=start, end=self.time, task=task, region=region))
+
+    def _close_segments(self) -> None:
+        for rid in list(self._open_segment):
+            status, start, task, region = self._open_segment[rid]
+            self._segments.append(runlog.Segment(robot=rid, status=status, start=start, end=self.time, task=task, region=region))
+            self._open_segment[rid] = (status, self.time, task, region)
+
+    def _goal(self, robot: SimRobot, region: str) -> Point:
+        cx, cy = self.world.region(region).center
+        dx, dy = self._slots[list(self._robots).index(robot.id)]
+        return (cx + dx, cy + dy)
+
+    def _robot(self, robot_id: str) -> SimRobot:
+        try:
+            return self._robots[robot_id]
+        except KeyError:
+            raise SimInputError(f"unknown robot {robot_id!r}; known: {', '.join(list(self._robots)[:12])}") from None
+
+    def _run(self, task_id: str) -> _TaskRun:
+        try:
+            return self._tasks[task_id]
+        except KeyError:
+            raise SimInputError(f"unknown task {task_id!r}") from None
+
+    def _check_region_resource(self, region: str, resource: str) -> None:
+        if region not in self.world.region_by_id:
+            raise SimInputError(f"unknown region {region!r}; known: {', '.join(self.world.region_by_id)}")
+        if resource not in self.world.resource_by_name:
+            raise SimInputError(f"unknown resource {resource!r}; known: {', '.join(self.world.resource_by_name)}")
+
+    def _check_task(self, task: Task) -> None:
+        for region in (task.region, *task.visits):
+            if region not in self.world.region_by_id:
+                raise TaskError(f"{task.id}: unknown region {region!r}")
+        if not task.robots:
+            raise TaskError(f"{task.id}: no robots allocated")
+        for rid in task.robots:
+            if not self._robot(rid).alive:
+                raise TaskError(f"{task.id}: robot {rid} has failed; allocate another")
+        if task.id in self._tasks:
+            raise TaskError(f"{task.id} was already executed")
+
+
+def _obstacles(world: World, extra: Iterable[Obstacle | Mapping[str, Any]]) -> tuple[Obstacle, ...]:
+    """The site's own obstacles (once the schema has them) plus those passed in."""
+    out: list[Obstacle] = []
+    for ob in [*getattr(world, "obstacles", []), *extra]:
+        if isinstance(ob, Obstacle):
+            out.append(ob)
+        elif isinstance(ob, Mapping):
+            out.append(Obstacle(min=tuple(ob["min"]), max=tuple(ob["max"]), height=ob.get("height", 1.0), name=ob.get("name", "")))
+        else:  # a msgspec Struct from the world schema
+            out.append(Obstacle(min=tuple(ob.min), max=tuple(ob.max), height=getattr(ob, "height", 1.0), name=getattr(ob, "name", "")))
+    return tuple(out)
+
+
+def _slot_offsets(n: int, zone_size: float) -> list[Point]:
+    """A parking spot per robot around every region's centre, so a team never fights for one point."""
+    out: list[Point] = []
+    radius, spacing = 0.7, 0.75
+    while len(out) < n:
+        count = max(1, int(2 * math.pi * radius / spacing))
+        for k in range(count):
+            angle = 2 * math.pi * k / count + math.pi / 2
+            out.append((radius * math.cos(angle), radius * math.sin(angle)))
+        radius += spacing
+    del zone_size  # slots may spill past the painted zone for big fleets; that is fine
+    return out[:n]
+
+
+def _minus(want: Mapping[str, float], got: Mapping[str, float]) -> dict[str, float]:
+    return {r: round(w - got.get(r, 0.0), 9) for r, w in want.items() if w - got.get(r, 0.0) > 1e-6}
+
+
+def _task_record(o: TaskOutcome) -> runlog.TaskRecord:
+    return runlog.TaskRecord(
+        id=o.id,
+        region=o.region,
+        robots=list(o.robots),
+        visits=list(o.visits),
+        formula=o.formula,
+        status=str(o.status),
+        started=o.started,
+        ended=o.ended,
+        delivered=o.delivered,
+        removed=o.removed,
+        remainder=o.remainder.to_dict() if o.remainder else None,
+    )

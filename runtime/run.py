@@ -1,0 +1,175 @@
+"""``mrta run WORLD``: the built-in launch file, its own router, and a watcher on the bus.
+
+The watcher is a client session of its own that follows the verification state, tasks,
+plans and progress, so that ``--until-verified`` can stop everything once the
+environment LTL holds for ``n_s`` suffix cycles and print what it took.
+"""
+
+from __future__ import annotations
+
+import queue
+import signal
+import sys
+import tempfile
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import IO, Any
+
+from mrta.core.world import World
+from mrta.runtime import messages as m
+from mrta.runtime.bus.base import Sample
+from mrta.runtime.keys import Keys
+from mrta.runtime.launcher import Launcher
+from mrta.runtime.launchfile import LaunchFile, write_json
+
+
+@dataclass
+class Repair:
+    task_id: str
+    region: str
+    formula: str
+    robots: list[str] = field(default_factory=list)
+    revisions: int = 0
+    status: str = "inferred"
+    delivered: dict[str, float] = field(default_factory=dict)
+    removed: dict[str, float] = field(default_factory=dict)
+    sim_time: float = 0.0
+    wall: float = 0.0
+
+
+class RunWatcher:
+    """Follows one site's bus and keeps what a run summary needs."""
+
+    def __init__(self, world: World, bus: Any) -> None:
+        self.world = world
+        self.keys = Keys(world.site.name)
+        self.bus = bus
+        self.decoder = m.Decoder()
+        self.inbox: queue.Queue[Sample] = queue.Queue()
+        self.started = time.monotonic()
+        self.repairs: dict[str, Repair] = {}
+        self.completions: dict[str, int] = {}
+        self.state: m.VerificationState | None = None
+        self.verified_at: float | None = None
+        self.failsafes: list[m.FailSafe] = []
+        k = self.keys
+        for key in (k.verification(), k.task(), k.plan(), k.progress(), k.failsafe(), k.health()):
+            bus.subscribe(key, self.inbox.put)
+
+    def pump(self, timeout: float = 0.1) -> None:
+        try:
+            sample = self.inbox.get(timeout=timeout)
+        except queue.Empty:
+            return
+        while True:
+            self._handle(sample)
+            try:
+                sample = self.inbox.get_nowait()
+            except queue.Empty:
+                return
+
+    def _handle(self, sample: Sample) -> None:
+        msg = self.decoder.decode(sample.payload, sample.key)
+        now = time.monotonic() - self.started
+        if isinstance(msg, m.VerificationState):
+            self.state = msg
+            if msg.verified and self.verified_at is None:
+                self.verified_at = now
+            elif not msg.verified:
+                self.verified_at = None
+        elif isinstance(msg, m.VerifiedTask):
+            self.repairs.setdefault(msg.id, Repair(msg.id, msg.region, msg.formula, wall=now))
+        elif isinstance(msg, m.AllocationPlan):
+            r = self.repairs.setdefault(msg.task_id, Repair(msg.task_id, msg.region, msg.formula, wall=now))
+            r.robots = sorted(set(r.robots) | set(msg.robots))
+            r.revisions = max(r.revisions, msg.revision)
+            r.status = "allocated"
+        elif isinstance(msg, m.ExecutionProgress) and msg.status in {"completed", "aborted"}:
+            self.completions[msg.task_id] = self.completions.get(msg.task_id, 0) + 1
+            r = self.repairs.setdefault(msg.task_id, Repair(msg.task_id, msg.region, "", wall=now))
+            r.status, r.delivered, r.removed, r.sim_time, r.wall = msg.status, msg.delivered, msg.removed, msg.sim_time, now
+        elif isinstance(msg, m.FailSafe):
+            self.failsafes.append(msg)
+
+    @property
+    def verified(self) -> bool:
+        return self.state is not None and self.state.verified
+
+    def broken(self) -> list[str]:
+        if self.state is None:
+            return ["no verification state received"]
+        return [f"{r}: {self.world.region(r).violations(self.state.readings.get(r, {}))}"
+                for r in sorted(set(self.state.violated) | set(self.state.pending))]
+
+    def summary(self) -> str:
+        elapsed = time.monotonic() - self.started
+        done = [r for r in self.repairs.values() if r.status == "completed"]
+        robots = sorted({rid for r in done for rid in r.robots})
+        n_s = self.state.suffix_cycles if self.state else self.world.environment.suffix_cycles
+        lines = [
+            f"site {self.world.site.name}: " + (f"environment LTL verified for {n_s} suffix cycles" if self.verified
+                                                else "NOT verified"),
+            f"  {len(done)} repair(s), {len(robots)} robot(s) used: {', '.join(robots) or '-'}",
+            f"  wall time {elapsed:.1f} s" + (f", simulated time {max((r.sim_time for r in done), default=0):.1f} s"),
+        ]
+        for r in sorted(self.repairs.values(), key=lambda r: r.wall):
+            moved = ", ".join([f"+{a:g} {k}" for k, a in r.delivered.items()] + [f"-{a:g} {k}" for k, a in r.removed.items()])
+            realloc = f", {r.revisions} reallocation(s)" if r.revisions else ""
+            lines.append(f"  {r.task_id:<14} {r.region:<4} {r.status:<9} {r.formula:<28} robots {','.join(r.robots) or '-'}"
+                         f"{realloc}  {moved}  (t={r.sim_time:.1f} sim s)")
+        if self.state is not None:
+            lines.append("  final readings:")
+            for region in self.world.regions:
+                if not region.thresholds:
+                    continue
+                held = self.state.readings.get(region.id, {})
+                cells = ", ".join(f"{res}={held.get(res, 0.0):g}" for res in region.thresholds)
+                lines.append(f"    {region.id:<4} {region.name:<34} {cells}")
+        for f in self.failsafes:
+            lines.append(f"  fail-safe at {f.region}: {f.message}")
+        return "\n".join(lines)
+
+
+def run(world: World, launch: LaunchFile, *, until_verified: bool, timeout: float | None,
+        out: IO[str] | None = None) -> int:
+    """Start the launch file's site and (optionally) stop once verified; the exit code."""
+    from mrta.runtime.bus.zenoh_bus import ZenohBus
+
+    out = out if out is not None else sys.stdout
+    stop = threading.Event()
+    previous = {sig: signal.signal(sig, lambda *_: stop.set()) for sig in (signal.SIGINT, signal.SIGTERM)}
+    with tempfile.TemporaryDirectory(prefix="mrta-run-") as tmp:
+        path = write_json(launch, Path(tmp) / "launch.json")
+        launcher = Launcher(launch, path, out=out)
+        bus = None
+        code = 0
+        deadline = time.monotonic() + timeout if timeout else None
+        try:
+            launcher.start()
+            bus = ZenohBus.open([launcher.connect], timeout=15.0)
+            watcher = RunWatcher(world, bus)
+            while not stop.is_set():
+                watcher.pump(0.1)
+                step = launcher.step()
+                if step is not None:
+                    code = step or 1  # the site ending on its own before verification is a failure
+                    launcher.group.say(f"[run] the launch ended before verification (exit {step})")
+                    break
+                if until_verified and watcher.verified:
+                    code = 0
+                    break
+                if deadline is not None and time.monotonic() > deadline:
+                    launcher.group.say(f"[run] timed out after {timeout:g} s; still broken: "
+                                       f"{'; '.join(watcher.broken()) or 'nothing (not yet verified)'}")
+                    code = 1
+                    break
+            launcher.group.say("[run] summary\n" + watcher.summary())
+        finally:
+            if bus is not None:
+                bus.close()
+            launcher.stop()
+            for sig, handler in previous.items():
+                signal.signal(sig, handler)
+    return code

@@ -1,0 +1,29 @@
+"""``mrta bench`` smoke test on the smallest points (never asserting on wall time)."""
+
+from __future__ import annotations
+
+import json
+
+from mrta.core import bench
+
+
+def test_bench_smallest_points_json(cli) -> None:
+    out = cli("bench", "robots", "--points", "6", "--repeat", "1", "--json")
+    assert out.code == 0, out.err
+    (point,) = json.loads(out.out)["points"]
+    assert point["sweep"] == "robots" and point["size"] == 6
+    assert point["paper_s"] == 2.638 and point["satisfied"] and point["repairs"] >= 1
+    assert point["median_s"] > 0 and point["speedup"] > 0
+
+
+def test_bench_table_and_monolithic_baseline(cli) -> None:
+    out = cli("bench", "regions", "--points", "1", "--repeat", "1", "--baseline", "monolithic")
+    assert out.code == 0, out.err
+    assert "regions" in out.out and "0.330" in out.out and "monolithic" in out.out
+
+
+def test_generated_worlds_break_what_the_paper_says() -> None:
+    assert bench.robots_world(60).robot_count == 60
+    w = bench.resources_world(20)
+    assert len(w.region("p7").violations()) == 20 and w.robot_count == 30
+    assert [r for r in ("p1", "p2", "p3") if bench.regions_world(3).region(r).violations()] == ["p1", "p2", "p3"]

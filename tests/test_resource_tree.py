@@ -1,0 +1,96 @@
+"""Tree^M (Alg. 1): Example 2's partition, the three pruning rules, cost (2), branch-local repairs."""
+
+from __future__ import annotations
+
+import pytest
+from mrta.core.loader import apply_overrides
+from mrta.core.resource_tree import Repair, ResourcePlanningTree, assume_restored, next_stage, partition
+
+
+def test_example_2_stage_partition(chemlab) -> None:
+    ok = apply_overrides(chemlab, ["p1.water=9", "p2.water=5"])
+    tree = ResourcePlanningTree(ok, formula="GF pi1 & GF pi2", suffix_cycles=2)
+    plan = tree.search()
+    assert plan.satisfied and len(plan.path) == 7
+    assert plan.stages == {"pre": [0, 1, 2], "suf1": [3, 4], "suf2": [5, 6]}
+    assert [n.stage for n in plan.path] == ["pre", "pre", "suf1", "suf1", "suf2", "suf2", "end"]
+    accepting = tree.automaton.accepting
+    assert plan.path[2].state in accepting and plan.path[-1].state in accepting  # prefix reaches acceptance
+    for stage in ("suf1", "suf2"):  # each suffix cycle inspects both regions
+        regions = {plan.path[i].region for i in plan.stages[stage]}
+        assert regions == {"p1", "p2"}
+    assert plan.cost == pytest.approx(6 * ok.environment.verification_cost)  # (2) with nothing broken
+    assert plan.repairs == ()
+
+
+def test_stage_rule_and_partition_helpers() -> None:
+    assert [next_stage(g, True, 2) for g in range(4)] == [1, 2, 3, 3]
+    assert next_stage(1, False, 2) == 1
+    assert partition([0, 0, 1, 2], 2) == {"pre": [0, 1, 2], "suf1": [3], "suf2": []}
+
+
+def test_pruning_rules_all_fire_and_no_state_repeats_in_a_stage(chemlab) -> None:
+    tree = ResourcePlanningTree(chemlab, repair=assume_restored(chemlab, 2.0))
+    plan = tree.search()
+    assert plan.satisfied
+    assert tree.stats.pruned_repeated > 0  # (iii)
+    assert tree.stats.pruned_cost > 0  # (i)
+    assert plan.path[-1].stage == "end" and sum(n.stage == "end" for n in plan.path) == 1  # (ii)
+    for stage in ("pre", "suf1", "suf2"):
+        states = [n.state for n in plan.path if n.stage == stage]
+        assert len(states) == len(set(states))
+
+
+def test_cost_accumulates_verification_and_repair_costs(chemlab) -> None:
+    tree = ResourcePlanningTree(chemlab, repair=assume_restored(chemlab, 10.0), verification_cost=0.5)
+    plan = tree.search()
+    steps = len(plan.path) - 1
+    assert len(plan.repairs) == 5  # p1..p5 all broken, each repaired once on the branch
+    assert plan.cost == pytest.approx(steps * 0.5 + 5 * 10.0)
+    costs = [n.cost for n in plan.path]
+    assert costs == sorted(costs)
+
+
+def test_repairs_memoised_and_local_to_the_branch(chemlab) -> None:
+    calls: list[str] = []
+
+    def repair(state, region):
+        calls.append(region)
+        return assume_restored(chemlab, 1.0)(state, region)
+
+    tree = ResourcePlanningTree(chemlab, repair=repair)
+    before = chemlab.initial_state()
+    plan = tree.search(before)
+    assert before == chemlab.initial_state()  # the caller's state is never touched
+    assert len(calls) == len(set(calls)) == 5  # same region, same values: asked once
+    assert plan.final["p1"]["water"] == 8.0 and plan.final["p2"]["water"] == 10.0
+    assert tree.stats.repair_memo_hits > 0
+
+
+def test_pending_mode_reports_the_violations_on_the_path(chemlab) -> None:
+    plan = ResourcePlanningTree(chemlab, repair=assume_restored(chemlab, 3.0)).search()
+    pending = plan.violations
+    assert all(r.pending for _, r in pending)
+    assert {r.region for _, r in pending} == {"p1", "p2", "p3", "p4", "p5"}
+    for index, repair in pending:
+        assert plan.path[index].region == repair.region
+
+
+def test_without_repairs_a_broken_site_is_not_satisfied(chemlab) -> None:
+    plan = ResourcePlanningTree(chemlab).search()
+    assert not plan.satisfied and plan.failures
+
+
+def test_unrepairable_region_prunes_the_branch(chemlab) -> None:
+    def repair(state, region):
+        if region == "p3":
+            return None
+        return assume_restored(chemlab, 1.0)(state, region)
+
+    tree = ResourcePlanningTree(chemlab, repair=repair)
+    assert not tree.search().satisfied and tree.stats.pruned_unrepaired > 0
+
+    def bad(state, region):
+        return Repair(region=region, cost=1.0, changes={})  # claims a repair but restores nothing
+
+    assert not ResourcePlanningTree(chemlab, repair=bad).search().satisfied
