@@ -207,44 +207,42 @@ class Outcome:
 def apply(world: World, state: State, issue: Issue, visits: Sequence[str]) -> Outcome:
     """Execute a repair offline along ``visits`` and return the new resource state.
 
-    Loading happens only at regions visited before the destination, unloading of
-    surplus only at acceptors visited after it: a formula that visits them in the wrong
-    order moves nothing, which is exactly what the verifier guards against.
+    The fleet loads what is still needed at every source it passes, unloads at every
+    visit to the destination, picks surplus up there and drops it at the acceptors it
+    visits afterwards. Order matters: a source visited only after the last visit to the
+    destination, or an acceptor only before the first, moves nothing — exactly what the
+    verifier's obligations guard against. Visiting the destination twice (take the
+    excess water away, then bring instruments: Table III S3) works.
     """
     new: dict[str, dict[str, float]] = {r: dict(v) for r, v in state.items()}
     dest = issue.region
     carried: dict[str, float] = {}
     outcome = Outcome(state=new)
-    need = dict(issue.deficits)
-    excess: dict[str, float] = {}
-    reached = False
+    need = dict(issue.deficits)  # still to load
+    left = dict(issue.surpluses)  # still to pick up at the destination
+    excess: dict[str, float] = {}  # picked up, not yet dropped
     for region in visits:
-        if region == dest and not reached:
-            reached = True
-            held = new.setdefault(dest, {})
-            for resource, amount in list(carried.items()):
-                give = min(amount, issue.deficits.get(resource, 0.0))
-                if give > EPSILON:
-                    held[resource] = held.get(resource, 0.0) + give
-                    outcome.delivered[resource] = outcome.delivered.get(resource, 0.0) + give
-                    outcome.moves.append(("fleet", dest, resource, give))
-                    carried[resource] = amount - give
-            for resource, amount in issue.surpluses.items():
-                take = min(amount, held.get(resource, 0.0))
+        if region != dest:
+            _load(world, new, region, need, carried, outcome)
+            _unload(world, new, region, excess, outcome)
+            continue
+        held = new.setdefault(dest, {})
+        for resource, amount in list(carried.items()):
+            if amount > EPSILON:
+                held[resource] = held.get(resource, 0.0) + amount
+                outcome.delivered[resource] = outcome.delivered.get(resource, 0.0) + amount
+                outcome.moves.append(("fleet", dest, resource, amount))
+                carried[resource] = 0.0
+        for resource, amount in left.items():
+            take = min(amount, held.get(resource, 0.0))
+            if take > EPSILON:
                 held[resource] = held.get(resource, 0.0) - take
                 excess[resource] = excess.get(resource, 0.0) + take
+                left[resource] = amount - take
                 outcome.moves.append((dest, "fleet", resource, take))
-            continue
-        if not reached:
-            _load(world, new, region, need, carried, outcome)
-        else:
-            _unload(world, new, region, excess, outcome)
-    for resource, amount in excess.items():
-        if amount > EPSILON:
-            # Nowhere accepted it: the fleet still holds it; record it as not removed.
-            outcome.removed[resource] = issue.surpluses[resource] - amount
-        else:
-            outcome.removed[resource] = issue.surpluses[resource]
+    for resource, total in issue.surpluses.items():
+        # What the fleet still holds, or never picked up, was not removed.
+        outcome.removed[resource] = total - left.get(resource, 0.0) - excess.get(resource, 0.0)
     return outcome
 
 

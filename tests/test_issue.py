@@ -17,7 +17,9 @@ def test_deficit_and_surplus_amounts(chemlab):
 
 
 def test_signature_ignores_amounts_but_not_direction(chemlab):
-    a = describe(apply_overrides(chemlab, ["p4.reagent=1"]), apply_overrides(chemlab, ["p4.reagent=1"]).initial_state(), "p4")
+    a = describe(
+        apply_overrides(chemlab, ["p4.reagent=1"]), apply_overrides(chemlab, ["p4.reagent=1"]).initial_state(), "p4"
+    )
     w2 = apply_overrides(chemlab, ["p4.reagent=4"])
     b = describe(w2, w2.initial_state(), "p4")
     assert a is not None and b is not None
@@ -34,7 +36,9 @@ def test_text_singular_and_plural(chemlab):
     assert (
         "The instruments in the Analytical Chemistry Laboratory (p4) are insufficient: 2 pcs of at least 4 pcs." in text
     )
-    assert "The water in the Analytical Chemistry Laboratory (p4) is excessive: 9 L where at most 6 L is allowed." in text
+    assert (
+        "The water in the Analytical Chemistry Laboratory (p4) is excessive: 9 L where at most 6 L is allowed." in text
+    )
 
 
 def test_text_of_the_paper_example(chemlab):

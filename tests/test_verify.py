@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import pytest
 import spot
-
 from mrta.core import ltl
 from mrta.core.issue import describe
 from mrta.core.loader import apply_overrides, load_world
@@ -43,7 +42,7 @@ def check(chemlab, case, formula, extra=()):
 
 
 def test_s1_states_the_paper_issue(chemlab):
-    world, _, issue = setup(chemlab, "S1")
+    _, _, issue = setup(chemlab, "S1")
     assert issue.deficits == {"reagent": 3.0} and not issue.surpluses
 
 

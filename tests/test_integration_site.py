@@ -1,0 +1,279 @@
+"""A whole chemlab site over a real loopback Zenoh router, every process its own OS process.
+
+One site runs for the whole module (starting one costs seconds); the tests run in order
+and each leaves the site verified for the next. Everything is stopped in the fixture's
+``finally``: children, router, and the test's own session.
+"""
+
+from __future__ import annotations
+
+import io
+import os
+import queue
+import signal
+import threading
+import time
+from collections import Counter
+
+import pytest
+
+from mrta.runtime import messages as m
+from mrta.runtime.keys import Keys
+from mrta.runtime.launchfile import default_launch_path, load_launch_file, override_args
+from tests.conftest import CHEMLAB
+
+pytestmark = [pytest.mark.integration, pytest.mark.slow]
+
+KINDS = ("monitor", "infer", "allocate", "sim", "supervise")
+
+
+class Site:
+    def __init__(self) -> None:
+        from mrta.runtime.bus.zenoh_bus import ZenohBus
+        from mrta.runtime.launcher import Launcher
+
+        launch = override_args(load_launch_file(default_launch_path(), world=str(CHEMLAB)), "sim", "--speedup", "10")
+        launch = override_args(launch, "allocate", "--silence-timeout", "5")
+        self.out = io.StringIO()
+        self.launcher = Launcher(launch, default_launch_path(), out=self.out)
+        self.keys = Keys("chemlab")
+        self.q: queue.Queue = queue.Queue()
+        self.seen: list[m.Message] = []
+        self.stop_event = threading.Event()
+        self.bus = None
+        self.thread: threading.Thread | None = None
+        self.launcher.start()
+        self.bus = ZenohBus.open([self.launcher.connect], timeout=15)
+        decoder = m.Decoder()
+
+        def on(sample):
+            msg = decoder.decode(sample.payload)
+            if msg is not None:
+                self.q.put(msg)
+
+        self.bus.subscribe("mrta/chemlab/**", on)
+        self.thread = threading.Thread(target=self._poll, daemon=True)
+        self.thread.start()
+
+    def _poll(self) -> None:
+        while not self.stop_event.is_set():
+            self.launcher.step()
+            time.sleep(0.05)
+
+    def close(self) -> None:
+        self.stop_event.set()
+        if self.thread is not None:
+            self.thread.join(timeout=5)
+        if self.bus is not None:
+            self.bus.close()
+        self.launcher.stop()
+
+    # --- watching ------------------------------------------------------------------
+    def mark(self) -> int:
+        self._pump(0.0)
+        return len(self.seen)
+
+    def _pump(self, timeout: float) -> None:
+        try:
+            self.seen.append(self.q.get(timeout=timeout))
+            while True:
+                self.seen.append(self.q.get_nowait())
+        except queue.Empty:
+            pass
+
+    def wait(self, pred, since: int = 0, timeout: float = 40.0):
+        deadline = time.monotonic() + timeout
+        checked = since
+        while True:
+            for msg in self.seen[checked:]:
+                if pred(msg):
+                    return msg
+            checked = len(self.seen)
+            if time.monotonic() > deadline:
+                raise AssertionError(f"timed out; launcher output:\n{self.out.getvalue()[-3000:]}")
+            self._pump(0.1)
+
+    def after(self, since: int, kind: type) -> list:
+        self._pump(0.0)
+        return [x for x in self.seen[since:] if isinstance(x, kind)]
+
+    def verified(self, since: int = 0, timeout: float = 40.0) -> m.VerificationState:
+        return self.wait(lambda x: isinstance(x, m.VerificationState) and x.verified, since, timeout)
+
+    def heartbeat(self, process: str, since: int, pred=lambda hb: True) -> m.Heartbeat:
+        return self.wait(lambda x: isinstance(x, m.Heartbeat) and x.process == process and pred(x), since)
+
+    def publish(self, key: str, msg: m.Message) -> None:
+        assert self.bus is not None
+        self.bus.publish(key, m.encode(m.stamp(msg, "test")))
+
+    def check_no_task_lost_or_done_twice(self) -> None:
+        self._pump(0.0)
+        tasks = {x.id for x in self.seen if isinstance(x, m.VerifiedTask)}
+        done = Counter(x.task_id for x in self.seen if isinstance(x, m.ExecutionProgress) and x.status == "completed")
+        assert set(done) == tasks, (tasks, done)
+        assert all(n == 1 for n in done.values()), done
+        first_plans = Counter(x.task_id for x in self.seen if isinstance(x, m.AllocationPlan) and x.revision == 0)
+        assert all(n == 1 for n in first_plans.values()), first_plans
+
+
+@pytest.fixture(scope="module")
+def site():
+    s = None
+    try:
+        s = Site()
+        yield s
+    finally:
+        if s is not None:
+            s.close()
+
+
+def test_chemlab_ends_verified(site):
+    state = site.verified(timeout=60)
+    assert not state.violated and not state.pending
+    site.check_no_task_lost_or_done_twice()
+    regions = {x.region for x in site.seen if isinstance(x, m.VerifiedTask)}
+    assert regions == {"p1", "p2", "p3", "p4", "p5"}
+
+
+def test_every_process_holds_a_liveliness_token(site):
+    alive = site.bus.query  # noqa: F841 — tokens are checked through a liveliness subscription below
+    seen: queue.Queue = queue.Queue()
+    handle = site.bus.subscribe_liveliness(site.keys.alive(), lambda k, up: seen.put((k, up)), history=True)
+    try:
+        names = set()
+        deadline = time.monotonic() + 10
+        while not set(KINDS) <= names and time.monotonic() < deadline:
+            try:
+                key, up = seen.get(timeout=0.2)
+            except queue.Empty:
+                continue
+            if up:
+                names.add(site.keys.last_chunk(key))
+        assert set(KINDS) <= names
+    finally:
+        handle.undeclare()
+
+
+def test_garbage_on_every_key_is_counted_and_survived(site):
+    since = site.mark()
+    before = {k: site.heartbeat(k, 0) for k in KINDS}
+    for key in site.keys.every_key():
+        for junk in (b"\xc1\xc1garbage", b"\x93\x01\x02\x03", b'{"kind": "Violation"}', os.urandom(64),
+                     b"\x00" * (m.MAX_SIZE + 16)):
+            site.bus.publish(key, junk)
+    for kind in KINDS:
+        hb = site.heartbeat(kind, since, lambda h, k=kind: h.dropped > before[k].dropped)
+        assert hb.pid == before[kind].pid, f"{kind} was restarted"
+    # And still working: a disturbance is repaired.
+    mark = site.mark()
+    site.publish(site.keys.disturbance("p5"), m.Disturbance(region="p5", resource="instruments", amount=2.0))
+    site.wait(lambda x: isinstance(x, m.ExecutionProgress) and x.status == "completed" and x.region == "p5", mark)
+    site.verified(mark)
+
+
+def _socket_inodes(pid: int) -> set[str]:
+    inodes = set()
+    for fd in os.listdir(f"/proc/{pid}/fd"):
+        try:
+            target = os.readlink(f"/proc/{pid}/fd/{fd}")
+        except OSError:
+            continue
+        if target.startswith("socket:["):
+            inodes.add(target[8:-1])
+    return inodes
+
+
+def _inet_table() -> dict[str, tuple[str, str, str]]:
+    """inode -> (table, local address, remote address) for every TCP/UDP socket."""
+    rows = {}
+    for table in ("tcp", "tcp6", "udp", "udp6"):
+        with open(f"/proc/net/{table}") as f:
+            next(f)
+            for line in f:
+                cols = line.split()
+                rows[cols[9]] = (table, cols[1], cols[2])
+    return rows
+
+
+def _loopback(hex_addr: str) -> bool:
+    addr = hex_addr.split(":")[0]
+    if len(addr) == 8:  # IPv4, little-endian: first octet is the last byte
+        return int(addr[6:8], 16) == 127
+    # IPv6: ::1 or ::ffff:127.x.y.z
+    words = [addr[i : i + 8] for i in range(0, 32, 8)]
+    if words == ["00000000", "00000000", "00000000", "01000000"]:
+        return True
+    return words[:2] == ["00000000", "00000000"] and words[2] == "FFFF0000" and int(words[3][6:8], 16) == 127
+
+
+def test_no_process_opens_a_socket_outside_loopback(site):
+    pids = {c.pid for c in site.launcher.group.children.values() if c.running}
+    pids |= {site.heartbeat(k, 0).pid for k in KINDS}
+    table = _inet_table()
+    checked = 0
+    for pid in pids:
+        for inode in _socket_inodes(pid):
+            if inode not in table:
+                continue  # a unix socket or a pipe-like socket: not on the network
+            kind, local, remote = table[inode]
+            checked += 1
+            assert _loopback(local), f"pid {pid}: {kind} socket bound to {local}"
+            if remote.split(":")[0].strip("0"):
+                assert _loopback(remote), f"pid {pid}: {kind} socket connected to {remote}"
+    assert checked >= len(pids)  # every process has at least its link to the router
+
+
+def test_loopback_parser_is_strict():
+    assert _loopback("0100007F:1F90") and not _loopback("0101A8C0:1F90") and not _loopback("00000000:1F90")
+    assert _loopback("00000000000000000000000001000000:1F90")
+    assert not _loopback("00000000000000000000000000000000:1F90")
+
+
+def test_a_disturbance_triggers_a_new_repair(site):
+    from mrta.runtime.sensor import Sensor
+
+    mark = site.mark()
+    with Sensor("chemlab", site.launcher.connect, name="test-sensor") as sensor:
+        sensor.publish("p1", "water", 2.5, "L")
+    v = site.wait(lambda x: isinstance(x, m.Violation) and x.region == "p1", mark)
+    assert v.issue.deficits == {"water": 5.5}
+    task = site.wait(lambda x: isinstance(x, m.VerifiedTask) and x.violation_id == v.id, mark)
+    site.wait(lambda x: isinstance(x, m.ExecutionProgress) and x.task_id == task.id and x.status == "completed", mark)
+    state = site.verified(mark)
+    assert state.readings["p1"]["water"] >= 8.0
+    site.check_no_task_lost_or_done_twice()
+
+
+def test_a_robot_failure_reallocates_the_rest_of_the_task(site):
+    mark = site.mark()
+    site.publish(site.keys.disturbance("p3"), m.Disturbance(region="p3", resource="water", amount=6.0))
+    plan = site.wait(lambda x: isinstance(x, m.AllocationPlan) and x.region == "p3" and x.revision == 0, mark)
+    lost = plan.robots[0]
+    site.publish(site.keys.robot_failure(lost), m.RobotFailure(robot=lost, reason="test: battery"))
+    again = site.wait(lambda x: isinstance(x, m.AllocationPlan) and x.task_id == plan.task_id and x.revision == 1, mark)
+    assert lost not in again.robots and again.reason.startswith("reallocation")
+    assert again.done + again.visits == again.task_visits
+    site.wait(lambda x: isinstance(x, m.ExecutionProgress) and x.task_id == plan.task_id and x.status == "completed",
+              mark)
+    site.verified(mark)
+    site.check_no_task_lost_or_done_twice()
+    site.publish(site.keys.command("fleet"), m.SupervisorCommand(action="repair_robot", robot=lost))
+
+
+def test_killing_the_allocator_mid_run_loses_no_task(site):
+    mark = site.mark()
+    old = site.heartbeat("allocate", 0).pid
+    site.publish(site.keys.disturbance("p1"), m.Disturbance(region="p1", resource="water", amount=1.0))
+    site.wait(lambda x: isinstance(x, m.AllocationPlan) and x.region == "p1", mark)
+    os.kill(old, signal.SIGKILL)
+    # While it is down, another region breaks: that task must wait for the restarted allocator.
+    site.publish(site.keys.disturbance("p2"), m.Disturbance(region="p2", resource="water", amount=15.0))
+    site.wait(lambda x: isinstance(x, m.VerifiedTask) and x.region == "p2", mark)
+    hb = site.heartbeat("allocate", mark, lambda h: h.pid != old)
+    assert hb.pid != old
+    health = site.wait(lambda x: isinstance(x, m.Health) and x.processes.get("allocate", m.ProcessHealth(alive=False)).restarts >= 1, mark)
+    assert health.processes["allocate"].alive
+    site.wait(lambda x: isinstance(x, m.ExecutionProgress) and x.region == "p2" and x.status == "completed", mark)
+    site.verified(mark)
+    site.check_no_task_lost_or_done_twice()

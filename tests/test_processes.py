@@ -1,0 +1,268 @@
+"""Each process on the in-memory bus, in threads of this test (no router, no subprocess)."""
+
+from __future__ import annotations
+
+import queue
+import re
+import threading
+import time
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+
+import pytest
+
+from mrta.core.loader import world_from_toml
+from mrta.runtime import messages as m
+from mrta.runtime.bus import MemoryBus, MemoryHub
+from mrta.runtime.keys import Keys
+from mrta.runtime.process import Process
+from tests.conftest import CHEMLAB
+
+
+class Tap:
+    """A test's own view of the bus: every decoded message on the site, in arrival order."""
+
+    def __init__(self, hub: MemoryHub, site: str) -> None:
+        self.bus = MemoryBus(hub)
+        self.keys = Keys(site)
+        self.q: queue.Queue[tuple[str, m.Message]] = queue.Queue()
+        self.seen: list[tuple[str, m.Message]] = []
+        decoder = m.Decoder()
+
+        def on(sample):
+            msg = decoder.decode(sample.payload)
+            if msg is not None:
+                self.q.put((sample.key, msg))
+
+        self.bus.subscribe(f"mrta/{site}/**", on)
+
+    def publish(self, key: str, msg: m.Message) -> None:
+        self.bus.publish(key, m.encode(m.stamp(msg, "test")))
+
+    def wait(self, pred: Callable[[m.Message], bool], timeout: float = 20.0) -> m.Message:
+        for _, msg in self.seen:
+            if pred(msg):
+                return msg
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            try:
+                key, msg = self.q.get(timeout=0.1)
+            except queue.Empty:
+                continue
+            self.seen.append((key, msg))
+            if pred(msg):
+                return msg
+        raise AssertionError("timed out waiting for a message")
+
+    def drain(self, seconds: float) -> None:
+        deadline = time.monotonic() + seconds
+        while time.monotonic() < deadline:
+            try:
+                self.seen.append(self.q.get(timeout=0.05))
+            except queue.Empty:
+                pass
+
+    def of(self, kind: type) -> list:
+        return [msg for _, msg in self.seen if isinstance(msg, kind)]
+
+
+@contextmanager
+def running(*processes: Process) -> Iterator[None]:
+    threads = []
+    try:
+        for p in processes:
+            p.setup()
+            t = threading.Thread(target=p.run, name=p.id, daemon=True)
+            t.start()
+            threads.append(t)
+        yield
+    finally:
+        for p in processes:
+            p.stop()
+        for t in threads:
+            t.join(timeout=5)
+        for p in processes:
+            p.shutdown()
+            p.bus.close()
+
+
+def without_instrument_carriers():
+    """Chemlab without r5 and r6: nobody carries instruments, so p5's shortage cannot be served."""
+    text = re.sub(r"\[\[robots\]\]\nid = \"r[56]\"\n(?:[^\[\n].*\n)*", "", CHEMLAB.read_text())
+    return world_from_toml(text, "chemlab-no-instruments")
+
+
+def build(kind: str, world, hub: MemoryHub, **kw) -> Process:
+    from mrta.runtime.processes.allocate import AllocateProcess
+    from mrta.runtime.processes.infer import InferProcess
+    from mrta.runtime.processes.monitor import MonitorProcess
+    from mrta.runtime.processes.sim import SimProcess
+    from mrta.runtime.processes.supervise import SuperviseProcess
+
+    cls = {"monitor": MonitorProcess, "infer": InferProcess, "allocate": AllocateProcess, "sim": SimProcess,
+           "supervise": SuperviseProcess}[kind]
+    return cls(world, MemoryBus(hub), **kw)
+
+
+def test_monitor_reports_each_broken_region_once_and_the_verification_state(chemlab):
+    hub = MemoryHub()
+    tap = Tap(hub, "chemlab")
+    with running(build("monitor", chemlab, hub, republish=60.0)):
+        state = tap.wait(lambda x: isinstance(x, m.VerificationState))
+        assert not state.verified and set(state.violated) == {"p1", "p2", "p3", "p4", "p5"}
+        tap.drain(1.5)  # several periodic evaluations
+        violations = tap.of(m.Violation)
+        assert sorted(v.region for v in violations) == ["p1", "p2", "p3", "p4", "p5"]
+        p1 = next(v for v in violations if v.region == "p1")
+        assert p1.issue.deficits == {"water": 5.0} and p1.state["p7"]["water"] == 4.0
+        # A sensor restores p1: the monitor forgets it (no task was under way).
+        tap.publish(tap.keys.resource("p1"), m.ResourceReading(region="p1", resource="water", amount=9.0))
+        tap.wait(lambda x: isinstance(x, m.VerificationState) and "p1" not in x.violated and "p1" not in x.pending)
+
+
+def test_monitor_ignores_an_older_reading_from_the_same_source(chemlab):
+    hub = MemoryHub()
+    tap = Tap(hub, "chemlab")
+    monitor = build("monitor", chemlab, hub)
+    with running(monitor):
+        tap.publish(tap.keys.resource("p1"), m.ResourceReading(region="p1", resource="water", amount=9.0, seq=5))
+        tap.publish(tap.keys.resource("p1"), m.ResourceReading(region="p1", resource="water", amount=3.0, seq=4))
+        tap.wait(lambda x: isinstance(x, m.VerificationState) and x.readings["p1"]["water"] == 9.0)
+        tap.drain(0.3)
+        assert tap.of(m.VerificationState)[-1].readings["p1"]["water"] == 9.0
+
+
+def test_infer_turns_a_violation_into_one_verified_task_even_when_repeated(chemlab):
+    from mrta.core.issue import describe
+
+    hub = MemoryHub()
+    tap = Tap(hub, "chemlab")
+    issue = describe(chemlab, chemlab.initial_state(), "p1")
+    v = m.Violation(id="v1", region="p1", issue=m.IssueData.of(issue), state=chemlab.initial_state())
+    with running(build("infer", chemlab, hub)):
+        for _ in range(3):
+            tap.publish(tap.keys.violation("p1"), v)
+        task = tap.wait(lambda x: isinstance(x, m.VerifiedTask))
+        tap.drain(0.5)
+        assert len(tap.of(m.VerifiedTask)) == 1
+        assert task.violation_id == "v1" and "p1" in task.formula and task.required == {"carry_water": 5.0}
+        # The open task is answered to a restarted allocator.
+        replies = tap.bus.query(tap.keys.task())
+        assert [tap.keys.last_chunk(r.key) for r in replies] == [task.id]
+
+
+def _task(world, region: str, formula: str, task_id: str = "t1") -> m.VerifiedTask:
+    from mrta.core.issue import describe
+
+    issue = describe(world, world.initial_state(), region)
+    return m.VerifiedTask(id=task_id, violation_id="v1", region=region, formula=formula, issue=m.IssueData.of(issue),
+                          required=issue.required(world))
+
+
+def test_allocator_plans_a_task_and_reallocates_the_rest_when_a_robot_fails(chemlab):
+    hub = MemoryHub()
+    tap = Tap(hub, "chemlab")
+    with running(build("allocate", chemlab, hub, allocator="ortools")):
+        tap.publish(tap.keys.task("t1"), _task(chemlab, "p1", "F(p6 & F(p7 & F p1))"))
+        plan = tap.wait(lambda x: isinstance(x, m.AllocationPlan))
+        assert plan.visits == ["p6", "p7", "p1"] and plan.revision == 0
+        assert sum(plan.capabilities[r].get("carry_water", 0) for r in plan.robots) >= 5.0
+        # The team has made its first visit, then one of its robots fails.
+        tap.publish(tap.keys.progress("t1"), m.ExecutionProgress(task_id="t1", status="visited", visited=["p6"]))
+        lost = plan.robots[0]
+        time.sleep(0.1)
+        tap.publish(tap.keys.robot_failure(lost), m.RobotFailure(robot=lost, reason="battery"))
+        again = tap.wait(lambda x: isinstance(x, m.AllocationPlan) and x.revision == 1)
+        assert lost not in again.robots
+        assert again.visits == ["p7", "p1"] and again.done == ["p6"] and again.task_visits == ["p6", "p7", "p1"]
+        assert sum(again.capabilities[r].get("carry_water", 0) for r in again.robots) >= 5.0
+
+
+def test_allocator_sends_an_uncoverable_task_back_to_inference():
+    world = without_instrument_carriers()
+    assert {r.id for r in world.robots} == {"r1", "r2", "r3", "r4", "r7"}
+    hub = MemoryHub()
+    tap = Tap(hub, "chemlab")
+    with running(build("allocate", world, hub)):
+        tap.publish(tap.keys.task("t5"), _task(world, "p5", "F(p1 & F p5)", "t5"))
+        failed = tap.wait(lambda x: isinstance(x, m.TaskFailed))
+        assert failed.task_id == "t5" and "carry_instruments" in failed.detail
+        assert not tap.of(m.AllocationPlan)
+
+
+def test_sim_executes_a_plan_applies_its_effects_and_reports_progress(chemlab):
+    hub = MemoryHub()
+    tap = Tap(hub, "chemlab")
+    task = _task(chemlab, "p1", "F(p6 & F(p7 & F p1))")
+    plan = m.AllocationPlan(task_id="t1", region="p1", visits=["p6", "p7", "p1"], robots=["r1", "r7"], issue=task.issue,
+                            task_visits=["p6", "p7", "p1"])
+    with running(build("sim", chemlab, hub, speedup=400.0)):
+        tap.publish(tap.keys.plan("t1"), plan)
+        tap.publish(tap.keys.plan("t1"), plan)  # a repeat is ignored
+        done = tap.wait(lambda x: isinstance(x, m.ExecutionProgress) and x.status == "completed")
+        assert done.delivered == {"water": 5.0}
+        assert {(r.region, r.resource): r.amount for r in done.readings}[("p1", "water")] == 8.0
+        visited = [p.visited[-1] for p in tap.of(m.ExecutionProgress) if p.status == "visited"]
+        assert visited == ["p6", "p7", "p1"]
+        tap.drain(0.3)
+        assert len([p for p in tap.of(m.ExecutionProgress) if p.status == "completed"]) == 1
+        # Disturbance: the site changes and the new reading is published.
+        tap.publish(tap.keys.disturbance("p1"), m.Disturbance(region="p1", resource="water", amount=-2.0, mode="add"))
+        tap.wait(lambda x: isinstance(x, m.ResourceReading) and x.region == "p1" and x.amount == 6.0)
+
+
+def test_every_process_counts_garbage_and_keeps_working(chemlab):
+    hub = MemoryHub()
+    tap = Tap(hub, "chemlab")
+    procs = [build(k, chemlab, hub) for k in ("monitor", "infer", "allocate", "supervise")]
+    procs.append(build("sim", chemlab, hub, speedup=400.0))
+    with running(*procs):
+        for key in tap.keys.every_key():
+            for junk in (b"\xc1\xc1", b"\x93\x01\x02\x03", b'{"kind": "Violation"}', b"\x00" * (m.MAX_SIZE + 1)):
+                tap.bus.publish(key, junk)
+        hub.flush()
+        time.sleep(0.3)
+        for p in procs:
+            assert p.decoder.dropped_total > 0, p.kind
+        # Still working: the site is verified after the repairs.
+        tap.wait(lambda x: isinstance(x, m.VerificationState) and x.verified, timeout=60)
+
+
+def test_the_whole_loop_on_the_memory_bus_ends_verified(chemlab):
+    hub = MemoryHub()
+    tap = Tap(hub, "chemlab")
+    procs = [build("sim", chemlab, hub, speedup=400.0), build("monitor", chemlab, hub), build("infer", chemlab, hub),
+             build("allocate", chemlab, hub)]
+    with running(*procs):
+        final = tap.wait(lambda x: isinstance(x, m.VerificationState) and x.verified, timeout=60)
+    for region in chemlab.regions:
+        assert not region.violations(final.readings[region.id]), region.id
+    completed = [p.task_id for p in tap.of(m.ExecutionProgress) if p.status == "completed"]
+    assert len(completed) == len(set(completed)) >= 5
+
+
+def test_supervisor_turns_a_failsafe_into_standby_and_a_human_request(chemlab):
+    hub = MemoryHub()
+    tap = Tap(hub, "chemlab")
+    with running(build("supervise", chemlab, hub)):
+        tap.publish(tap.keys.failsafe("p1"), m.FailSafe(violation_id="v1", region="p1", standby="p0", message="gave up"))
+        command = tap.wait(lambda x: isinstance(x, m.SupervisorCommand))
+        human = tap.wait(lambda x: isinstance(x, m.HumanInterventionRequest))
+        health = tap.wait(lambda x: isinstance(x, m.Health) and x.failsafes == 1)
+    assert (command.action, command.region) == ("standby", "p0")
+    assert human.region == "p1" and human.message == "gave up"
+    assert "supervise" in health.processes
+
+
+def test_infer_falls_back_to_the_failsafe_after_repeated_infeasibility():
+    world = without_instrument_carriers()
+    hub = MemoryHub()
+    tap = Tap(hub, "chemlab")
+    with running(build("monitor", world, hub), build("infer", world, hub), build("allocate", world, hub),
+                 build("supervise", world, hub)):
+        fs = tap.wait(lambda x: isinstance(x, m.FailSafe) and x.region == "p5", timeout=30)
+        tap.wait(lambda x: isinstance(x, m.HumanInterventionRequest) and x.region == "p5")
+    assert fs.standby == "p0"
+    # The allocator's reason went back to inference as feedback, and is in the fail-safe.
+    assert [f.region for f in tap.of(m.TaskFailed)] == ["p5"]
+    assert "carry_instruments" in fs.message
