@@ -218,7 +218,7 @@ def apply(world: World, state: State, issue: Issue, visits: Sequence[str]) -> Ou
     dest = issue.region
     carried: dict[str, float] = {}
     outcome = Outcome(state=new)
-    need = dict(issue.deficits)  # still to load
+    need = _planned_loads(world, state, issue, visits)  # (region, resource) -> still to load there
     left = dict(issue.surpluses)  # still to pick up at the destination
     excess: dict[str, float] = {}  # picked up, not yet dropped
     for region in visits:
@@ -246,32 +246,59 @@ def apply(world: World, state: State, issue: Issue, visits: Sequence[str]) -> Ou
     return outcome
 
 
+def _planned_loads(world: World, state: State, issue: Issue, visits: Sequence[str]) -> dict[tuple[str, str], float]:
+    """How much of each deficit to load at which visited region.
+
+    Suppliers come first and converters cover only what they cannot, whatever the visit
+    order: recycling is the fallback (the paper's p6 -> p7 -> p1 takes the reservoir's
+    water and recycles the rest), not a way to spare the reservoir.
+    """
+    index = site_index(world)
+    visited = [r for r in dict.fromkeys(visits) if r != issue.region]
+    loads: dict[tuple[str, str], float] = {}
+    for resource, need in issue.deficits.items():
+        remaining = need
+        for s in index.suppliers_of(resource):
+            if s.region in visited and remaining > EPSILON:
+                take = min(world.spare(s, state), remaining)
+                if take > EPSILON:
+                    loads[(s.region, resource)] = loads.get((s.region, resource), 0.0) + take
+                    remaining -= take
+        for c in index.converters_to(resource):
+            if c.region in visited and remaining > EPSILON:
+                take = min(world.convertible(c, state), remaining)
+                if take > EPSILON:
+                    loads[(c.region, resource)] = loads.get((c.region, resource), 0.0) + take
+                    remaining -= take
+    return loads
+
+
 def _load(
     world: World,
     state: dict[str, dict[str, float]],
     region: str,
-    need: dict[str, float],
+    need: dict[tuple[str, str], float],
     carried: dict[str, float],
     outcome: Outcome,
 ) -> None:
-    for resource, remaining in need.items():
-        if remaining <= EPSILON:
+    index = site_index(world)
+    for (where, resource), planned in need.items():
+        if where != region or planned <= EPSILON:
             continue
         take = 0.0
-        index = site_index(world)
         for s in index.suppliers_of(resource):
             if s.region == region:
-                take = min(world.spare(s, state), remaining)
+                take = min(world.spare(s, state), planned)
                 state[region][resource] = state[region].get(resource, 0.0) - take
                 break
-        if take <= EPSILON:
-            for c in index.converters_to(resource):
-                if c.region == region:
-                    take = min(world.convertible(c, state), remaining)
-                    state[region][c.input] = state[region].get(c.input, 0.0) - take / c.ratio
-                    break
+        for c in index.converters_to(resource):
+            if c.region == region and planned - take > EPSILON:
+                extra = min(world.convertible(c, state), planned - take)
+                state[region][c.input] = state[region].get(c.input, 0.0) - extra / c.ratio
+                take += extra
+                break
         if take > EPSILON:
-            need[resource] = remaining - take
+            need[(where, resource)] = planned - take
             carried[resource] = carried.get(resource, 0.0) + take
             outcome.moves.append((region, "fleet", resource, take))
 

@@ -137,7 +137,6 @@ def test_chemlab_ends_verified(site):
 
 
 def test_every_process_holds_a_liveliness_token(site):
-    alive = site.bus.query  # noqa: F841 — tokens are checked through a liveliness subscription below
     seen: queue.Queue = queue.Queue()
     handle = site.bus.subscribe_liveliness(site.keys.alive(), lambda k, up: seen.put((k, up)), history=True)
     try:
@@ -272,8 +271,11 @@ def test_killing_the_allocator_mid_run_loses_no_task(site):
     site.wait(lambda x: isinstance(x, m.VerifiedTask) and x.region == "p2", mark)
     hb = site.heartbeat("allocate", mark, lambda h: h.pid != old)
     assert hb.pid != old
-    health = site.wait(lambda x: isinstance(x, m.Health) and x.processes.get("allocate", m.ProcessHealth(alive=False)).restarts >= 1, mark)
-    assert health.processes["allocate"].alive
+    def restarted(x: m.Message) -> bool:
+        entry = x.processes.get("allocate") if isinstance(x, m.Health) else None
+        return entry is not None and entry.restarts >= 1 and entry.alive
+
+    site.wait(restarted, mark)
     site.wait(lambda x: isinstance(x, m.ExecutionProgress) and x.region == "p2" and x.status == "completed", mark)
     site.verified(mark)
     site.check_no_task_lost_or_done_twice()
