@@ -133,10 +133,10 @@ def validate(world: World) -> None:
     if not world.regions:
         raise WorldError(src, "regions", "a site needs at least one region; add a [[regions]] table")
 
-    for i, res in enumerate(world.resources):
-        if not res.name.isidentifier():
+    for i, declared in enumerate(world.resources):
+        if not declared.name.isidentifier():
             raise WorldError(
-                src, f"resources[{i}].name", f"{res.name!r} must be a plain identifier (letters, digits, _)"
+                src, f"resources[{i}].name", f"{declared.name!r} must be a plain identifier (letters, digits, _)"
             )
 
     for i, region in enumerate(world.regions):

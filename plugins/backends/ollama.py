@@ -9,7 +9,6 @@ from __future__ import annotations
 
 from collections.abc import Callable
 
-import ollama
 from mrta.core.hookspecs import hookimpl
 from mrta.core.inference import GenerationRequest
 from mrta.plugins.backends._chat import messages, number, setting
@@ -27,6 +26,10 @@ class OllamaBackend:
         self.model = setting(model, "MRTA_OLLAMA_MODEL", "llama3.1") or "llama3.1"
         self.timeout = number("ollama", "timeout", timeout)
         self.temperature = number("ollama", "temperature", temperature)
+        # Imported here: the client library takes about a second to import, and every
+        # `mrta` command loads the plugin registry.
+        import ollama
+
         self.client = ollama.Client(host=self.host, timeout=self.timeout)
 
     def _ask(self, request: GenerationRequest) -> str:

@@ -11,7 +11,6 @@ from __future__ import annotations
 
 from collections.abc import Callable
 
-import openai
 from mrta.core.errors import InputError
 from mrta.core.hookspecs import hookimpl
 from mrta.core.inference import GenerationRequest
@@ -40,6 +39,10 @@ class OpenAIBackend:
             key = "not-needed"  # local OpenAI-compatible servers ignore it, the client insists on one
         self.timeout = number("openai", "timeout", timeout)
         self.temperature = number("openai", "temperature", temperature)
+        # Imported here: the client library takes about a second to import, and every
+        # `mrta` command loads the plugin registry.
+        import openai
+
         self.client = openai.OpenAI(
             api_key=key,
             base_url=base,

@@ -1,0 +1,1 @@
+"""mrta-hello: the smallest plugin package that provides one thing of each kind."""
