@@ -14,6 +14,7 @@ processes directly.
 
 from __future__ import annotations
 
+import contextlib
 import os
 import signal
 import socket
@@ -171,19 +172,15 @@ class ProcessGroup:
                 break
             for c in alive:
                 assert c.popen is not None
-                try:
+                with contextlib.suppress(ProcessLookupError):
                     c.popen.send_signal(sig)
-                except ProcessLookupError:
-                    pass
             deadline = time.monotonic() + (self.grace if sig != signal.SIGKILL else 5.0)
             while time.monotonic() < deadline and any(c.running for c in alive):
                 time.sleep(0.02)
         for c in children:
             if c.popen is not None:
-                try:
+                with contextlib.suppress(subprocess.TimeoutExpired):
                     c.popen.wait(timeout=1.0)
-                except subprocess.TimeoutExpired:
-                    pass
             if c.state in {"running", "backoff", "pending"}:
                 c.state = "stopped"
 
@@ -242,7 +239,17 @@ class Launcher:
         world = settings.world
         if settings.supervised and any(s.kind and s.kind != "supervise" for s in self.launch.process):
             spec = ProcessSpec(id="supervise", kind="supervise", restart="on-failure", max_restarts=3)
-            argv = [*MRTA, "process", "supervise", "--world", world, "--connect", self.connect, "--launch", self.launch_path]
+            argv = [
+                *MRTA,
+                "process",
+                "supervise",
+                "--world",
+                world,
+                "--connect",
+                self.connect,
+                "--launch",
+                self.launch_path,
+            ]
             if world:
                 argv += ["--launch-world", world]
             # The supervisor prefixes its children's lines itself; its own lines carry its id.

@@ -29,7 +29,6 @@ from pathlib import Path
 from typing import Literal
 
 import msgspec
-
 from mrta.core.errors import InputError
 
 PROCESS_KINDS = ("monitor", "infer", "allocate", "sim", "supervise")
@@ -125,7 +124,7 @@ def check(launch: LaunchFile) -> None:
             raise InputError(f"{where}: id {spec.id!r} is used twice; ids must be unique")
         seen.add(spec.id)
         if bool(spec.kind) == bool(spec.command):
-            raise InputError(f"{where}: give exactly one of kind = \"monitor\"|… or command = [...]")
+            raise InputError(f'{where}: give exactly one of kind = "monitor"|… or command = [...]')
         if spec.kind and spec.kind not in PROCESS_KINDS:
             raise InputError(f"{where}: unknown kind {spec.kind!r}; one of {', '.join(PROCESS_KINDS)}")
         if spec.max_restarts < 0 or spec.backoff < 0 or spec.health_timeout <= 0:

@@ -26,7 +26,6 @@ from collections import Counter
 from typing import Literal
 
 import msgspec
-
 from mrta.core.issue import Issue
 
 SCHEMA = 1
@@ -331,5 +330,11 @@ class Decoder:
         # Rate-limited: garbage flooding a key must not flood the log as well.
         if now - self._last_log >= self._log_every:
             self._last_log = now
-            log.warning("dropped a %s message on %s: %s (%d dropped so far)", reason, key or "?", detail[:200], self.dropped_total)
+            log.warning(
+                "dropped a %s message on %s: %s (%d dropped so far)",
+                reason,
+                key or "?",
+                detail[:200],
+                self.dropped_total,
+            )
         return None

@@ -89,7 +89,13 @@ class RunWatcher:
         elif isinstance(msg, m.ExecutionProgress) and msg.status in {"completed", "aborted"}:
             self.completions[msg.task_id] = self.completions.get(msg.task_id, 0) + 1
             r = self.repairs.setdefault(msg.task_id, Repair(msg.task_id, msg.region, "", wall=now))
-            r.status, r.delivered, r.removed, r.sim_time, r.wall = msg.status, msg.delivered, msg.removed, msg.sim_time, now
+            r.status, r.delivered, r.removed, r.sim_time, r.wall = (
+                msg.status,
+                msg.delivered,
+                msg.removed,
+                msg.sim_time,
+                now,
+            )
         elif isinstance(msg, m.FailSafe):
             self.failsafes.append(msg)
 
@@ -100,8 +106,10 @@ class RunWatcher:
     def broken(self) -> list[str]:
         if self.state is None:
             return ["no verification state received"]
-        return [f"{r}: {self.world.region(r).violations(self.state.readings.get(r, {}))}"
-                for r in sorted(set(self.state.violated) | set(self.state.pending))]
+        return [
+            f"{r}: {self.world.region(r).violations(self.state.readings.get(r, {}))}"
+            for r in sorted(set(self.state.violated) | set(self.state.pending))
+        ]
 
     def summary(self) -> str:
         elapsed = time.monotonic() - self.started
@@ -109,16 +117,20 @@ class RunWatcher:
         robots = sorted({rid for r in done for rid in r.robots})
         n_s = self.state.suffix_cycles if self.state else self.world.environment.suffix_cycles
         lines = [
-            f"site {self.world.site.name}: " + (f"environment LTL verified for {n_s} suffix cycles" if self.verified
-                                                else "NOT verified"),
+            f"site {self.world.site.name}: "
+            + (f"environment LTL verified for {n_s} suffix cycles" if self.verified else "NOT verified"),
             f"  {len(done)} repair(s), {len(robots)} robot(s) used: {', '.join(robots) or '-'}",
             f"  wall time {elapsed:.1f} s" + (f", simulated time {max((r.sim_time for r in done), default=0):.1f} s"),
         ]
         for r in sorted(self.repairs.values(), key=lambda r: r.wall):
-            moved = ", ".join([f"+{a:g} {k}" for k, a in r.delivered.items()] + [f"-{a:g} {k}" for k, a in r.removed.items()])
+            moved = ", ".join(
+                [f"+{a:g} {k}" for k, a in r.delivered.items()] + [f"-{a:g} {k}" for k, a in r.removed.items()]
+            )
             realloc = f", {r.revisions} reallocation(s)" if r.revisions else ""
-            lines.append(f"  {r.task_id:<14} {r.region:<4} {r.status:<9} {r.formula:<28} robots {','.join(r.robots) or '-'}"
-                         f"{realloc}  {moved}  (t={r.sim_time:.1f} sim s)")
+            lines.append(
+                f"  {r.task_id:<14} {r.region:<4} {r.status:<9} {r.formula:<28} robots {','.join(r.robots) or '-'}"
+                f"{realloc}  {moved}  (t={r.sim_time:.1f} sim s)"
+            )
         if self.state is not None:
             lines.append("  final readings:")
             for region in self.world.regions:
@@ -132,8 +144,9 @@ class RunWatcher:
         return "\n".join(lines)
 
 
-def run(world: World, launch: LaunchFile, *, until_verified: bool, timeout: float | None,
-        out: IO[str] | None = None) -> int:
+def run(
+    world: World, launch: LaunchFile, *, until_verified: bool, timeout: float | None, out: IO[str] | None = None
+) -> int:
     """Start the launch file's site and (optionally) stop once verified; the exit code."""
     from mrta.runtime.bus.zenoh_bus import ZenohBus
 
@@ -161,8 +174,10 @@ def run(world: World, launch: LaunchFile, *, until_verified: bool, timeout: floa
                     code = 0
                     break
                 if deadline is not None and time.monotonic() > deadline:
-                    launcher.group.say(f"[run] timed out after {timeout:g} s; still broken: "
-                                       f"{'; '.join(watcher.broken()) or 'nothing (not yet verified)'}")
+                    launcher.group.say(
+                        f"[run] timed out after {timeout:g} s; still broken: "
+                        f"{'; '.join(watcher.broken()) or 'nothing (not yet verified)'}"
+                    )
                     code = 1
                     break
             launcher.group.say("[run] summary\n" + watcher.summary())

@@ -23,8 +23,15 @@ from mrta.runtime.keys import Keys, check_chunk
 
 
 class Sensor:
-    def __init__(self, site: str, connect: str | Sequence[str] | None = None, *, name: str = "sensor",
-                 bus: Bus | None = None, timeout: float = 10.0) -> None:
+    def __init__(
+        self,
+        site: str,
+        connect: str | Sequence[str] | None = None,
+        *,
+        name: str = "sensor",
+        bus: Bus | None = None,
+        timeout: float = 10.0,
+    ) -> None:
         self.keys = Keys(site)
         self.name = check_chunk(name, "sensor name")
         self._own = bus is None
@@ -36,15 +43,15 @@ class Sensor:
         self.bus = bus
 
     def publish(self, region: str, resource: str, amount: float, unit: str = "") -> None:
-        reading = m.ResourceReading(region=check_chunk(region, "region"), resource=resource, amount=float(amount),
-                                    unit=unit)
+        reading = m.ResourceReading(
+            region=check_chunk(region, "region"), resource=resource, amount=float(amount), unit=unit
+        )
         self.bus.publish(self.keys.resource(region), m.encode(m.stamp(reading, self.name)))
 
     def disturb(self, region: str, resource: str, amount: float, mode: str = "set") -> None:
         if mode not in {"set", "add"}:
             raise ValueError("mode is 'set' or 'add'")
-        d = m.Disturbance(region=check_chunk(region, "region"), resource=resource, amount=float(amount),
-                          mode=mode)  # type: ignore[arg-type]
+        d = m.Disturbance(region=check_chunk(region, "region"), resource=resource, amount=float(amount), mode=mode)  # type: ignore[arg-type]
         self.bus.publish(self.keys.disturbance(region), m.encode(m.stamp(d, self.name)))
 
     def fail_robot(self, robot: str, reason: str = "injected") -> None:
@@ -59,5 +66,7 @@ class Sensor:
     def __enter__(self) -> Sensor:
         return self
 
-    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None) -> None:
+    def __exit__(
+        self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None
+    ) -> None:
         self.close()

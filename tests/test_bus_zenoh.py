@@ -8,7 +8,6 @@ import threading
 import time
 
 import pytest
-
 from mrta.core.errors import BusError
 from mrta.runtime.bus import config as zconfig
 
@@ -50,7 +49,10 @@ def test_default_configs_are_loopback_without_multicast():
 def test_publish_subscribe_callback_runs_on_a_zenoh_thread(site):
     a, b = site
     got: queue.Queue = queue.Queue()
-    b.subscribe("mrta/t/resource/*", lambda s: got.put((s.key, s.payload, threading.current_thread() is threading.main_thread())))
+    b.subscribe(
+        "mrta/t/resource/*",
+        lambda s: got.put((s.key, s.payload, threading.current_thread() is threading.main_thread())),
+    )
     # A subscription reaches the router asynchronously: publish until it is delivered.
     deadline = time.monotonic() + 5
     while got.empty() and time.monotonic() < deadline:

@@ -16,10 +16,10 @@ import time
 from collections import Counter
 
 import pytest
-
 from mrta.runtime import messages as m
 from mrta.runtime.keys import Keys
 from mrta.runtime.launchfile import default_launch_path, load_launch_file, override_args
+
 from tests.conftest import CHEMLAB
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
@@ -158,8 +158,13 @@ def test_garbage_on_every_key_is_counted_and_survived(site):
     since = site.mark()
     before = {k: site.heartbeat(k, 0) for k in KINDS}
     for key in site.keys.every_key():
-        for junk in (b"\xc1\xc1garbage", b"\x93\x01\x02\x03", b'{"kind": "Violation"}', os.urandom(64),
-                     b"\x00" * (m.MAX_SIZE + 16)):
+        for junk in (
+            b"\xc1\xc1garbage",
+            b"\x93\x01\x02\x03",
+            b'{"kind": "Violation"}',
+            os.urandom(64),
+            b"\x00" * (m.MAX_SIZE + 16),
+        ):
             site.bus.publish(key, junk)
     for kind in KINDS:
         hb = site.heartbeat(kind, since, lambda h, k=kind: h.dropped > before[k].dropped)
@@ -253,8 +258,9 @@ def test_a_robot_failure_reallocates_the_rest_of_the_task(site):
     again = site.wait(lambda x: isinstance(x, m.AllocationPlan) and x.task_id == plan.task_id and x.revision == 1, mark)
     assert lost not in again.robots and again.reason.startswith("reallocation")
     assert again.done + again.visits == again.task_visits
-    site.wait(lambda x: isinstance(x, m.ExecutionProgress) and x.task_id == plan.task_id and x.status == "completed",
-              mark)
+    site.wait(
+        lambda x: isinstance(x, m.ExecutionProgress) and x.task_id == plan.task_id and x.status == "completed", mark
+    )
     site.verified(mark)
     site.check_no_task_lost_or_done_twice()
     site.publish(site.keys.command("fleet"), m.SupervisorCommand(action="repair_robot", robot=lost))
@@ -271,6 +277,7 @@ def test_killing_the_allocator_mid_run_loses_no_task(site):
     site.wait(lambda x: isinstance(x, m.VerifiedTask) and x.region == "p2", mark)
     hb = site.heartbeat("allocate", mark, lambda h: h.pid != old)
     assert hb.pid != old
+
     def restarted(x: m.Message) -> bool:
         entry = x.processes.get("allocate") if isinstance(x, m.Health) else None
         return entry is not None and entry.restarts >= 1 and entry.alive

@@ -9,7 +9,6 @@ import threading
 import time
 
 import pytest
-
 from mrta.core.errors import InputError
 from mrta.runtime.launcher import Launcher, ProcessGroup, process_argv
 from mrta.runtime.launchfile import ProcessSpec, load_launch_file
@@ -46,8 +45,10 @@ def test_output_is_prefixed_with_the_process_id(group):
 
 
 def test_on_failure_restarts_up_to_max_then_gives_up(group):
-    group.add(ProcessSpec(id="bad", command=["x"], restart="on-failure", max_restarts=2, backoff=0.01),
-              py("import sys; sys.exit(3)"))
+    group.add(
+        ProcessSpec(id="bad", command=["x"], restart="on-failure", max_restarts=2, backoff=0.01),
+        py("import sys; sys.exit(3)"),
+    )
     group.start()
     run_until(group, lambda: group.finished)
     child = group.children["bad"]
@@ -101,8 +102,10 @@ def test_shutdown_escalates_sigint_sigterm_sigkill(group):
 
 
 def test_kill_counts_as_a_failure_and_restarts(group):
-    group.add(ProcessSpec(id="hung", command=["x"], restart="on-failure", max_restarts=1, backoff=0.01),
-              py("import time; time.sleep(60)"))
+    group.add(
+        ProcessSpec(id="hung", command=["x"], restart="on-failure", max_restarts=1, backoff=0.01),
+        py("import time; time.sleep(60)"),
+    )
     group.start()
     first = group.children["hung"].pid
     group.kill("hung", "test")
@@ -112,8 +115,9 @@ def test_kill_counts_as_a_failure_and_restarts(group):
 
 def test_launch_file_errors_name_the_problem(tmp_path):
     bad = tmp_path / "bad.toml"
-    bad.write_text('[[process]]\nid = "a"\nkind = "monitor"\n[[process]]\nid = "a"\nkind = "infer"\n'
-                   '[launch]\nworld = "w.toml"\n')
+    bad.write_text(
+        '[[process]]\nid = "a"\nkind = "monitor"\n[[process]]\nid = "a"\nkind = "infer"\n[launch]\nworld = "w.toml"\n'
+    )
     with pytest.raises(InputError, match="used twice"):
         load_launch_file(bad)
     bad.write_text('[[process]]\nid = "a"\nkind = "nope"\n[launch]\nworld = "w"\n')
@@ -129,11 +133,21 @@ def test_launch_file_errors_name_the_problem(tmp_path):
 
 def test_process_argv_fills_placeholders_and_builds_mrta_commands():
     spec = ProcessSpec(id="sensor", command=["my-sensor", "--to", "{connect}"], args=["--world", "{world}"])
-    assert process_argv(spec, "w.toml", "tcp/127.0.0.1:1") == ["my-sensor", "--to", "tcp/127.0.0.1:1", "--world", "w.toml"]
+    assert process_argv(spec, "w.toml", "tcp/127.0.0.1:1") == [
+        "my-sensor",
+        "--to",
+        "tcp/127.0.0.1:1",
+        "--world",
+        "w.toml",
+    ]
     spec = ProcessSpec(id="m2", kind="monitor", args=["--period", "2"])
     argv = process_argv(spec, "w.toml", "tcp/127.0.0.1:1")
-    assert argv[-9:] == ["process", "monitor", "--world", "w.toml", "--connect", "tcp/127.0.0.1:1", "--id", "m2",
-                         "--period", "2"][-9:]
+    assert (
+        argv[-9:]
+        == ["process", "monitor", "--world", "w.toml", "--connect", "tcp/127.0.0.1:1", "--id", "m2", "--period", "2"][
+            -9:
+        ]
+    )
 
 
 def test_packaged_default_launch_file_is_valid(chemlab):
@@ -148,15 +162,18 @@ def test_packaged_default_launch_file_is_valid(chemlab):
 def test_launcher_starts_a_router_and_a_command_and_stops_them(tmp_path):
     # The command connects to the launcher's router and exits 0 once linked: proof the router is up.
     client = tmp_path / "client.py"
-    client.write_text(textwrap.dedent("""
+    client.write_text(
+        textwrap.dedent("""
         import sys
         from mrta.runtime.bus.zenoh_bus import ZenohBus
         bus = ZenohBus.open([sys.argv[1]], timeout=10)
         print("linked", flush=True)
         bus.close()
-    """))
+    """)
+    )
     launch_file = tmp_path / "site.toml"
-    launch_file.write_text(textwrap.dedent(f"""
+    launch_file.write_text(
+        textwrap.dedent(f"""
         [launch]
         router = "tcp/127.0.0.1:0"
         grace = 1.0
@@ -164,7 +181,8 @@ def test_launcher_starts_a_router_and_a_command_and_stops_them(tmp_path):
         id = "client"
         command = ["{sys.executable}", "{client}", "{{connect}}"]
         restart = "never"
-    """))
+    """)
+    )
     out = io.StringIO()
     launcher = Launcher(load_launch_file(launch_file), launch_file, out=out)
     code = launcher.run(threading.Event())

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import msgspec
 import pytest
-
 from mrta.runtime import messages as m
 
 
@@ -20,7 +19,9 @@ def _all_messages() -> list[m._Msg]:
         m.FailSafe(violation_id="v1", region="p1", standby="p0", history=["F p1: bypass"]),
         m.AllocationPlan(task_id="t1", region="p1", visits=["p7", "p1"], robots=["r1"], issue=issue),
         m.RobotState(robot="r1", status="moving", position=(1.0, 2.0)),
-        m.ExecutionProgress(task_id="t1", status="completed", readings=[m.ResourceReading(region="p1", resource="water", amount=8.0)]),
+        m.ExecutionProgress(
+            task_id="t1", status="completed", readings=[m.ResourceReading(region="p1", resource="water", amount=8.0)]
+        ),
         m.RobotFailure(robot="r1", reason="battery"),
         m.SupervisorCommand(action="standby", region="p0"),
         m.HumanInterventionRequest(region="p1", message="help"),

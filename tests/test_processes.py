@@ -7,15 +7,14 @@ import re
 import threading
 import time
 from collections.abc import Callable, Iterator
-from contextlib import contextmanager
-
-import pytest
+from contextlib import contextmanager, suppress
 
 from mrta.core.loader import world_from_toml
 from mrta.runtime import messages as m
 from mrta.runtime.bus import MemoryBus, MemoryHub
 from mrta.runtime.keys import Keys
 from mrta.runtime.process import Process
+
 from tests.conftest import CHEMLAB
 
 
@@ -57,10 +56,8 @@ class Tap:
     def drain(self, seconds: float) -> None:
         deadline = time.monotonic() + seconds
         while time.monotonic() < deadline:
-            try:
+            with suppress(queue.Empty):
                 self.seen.append(self.q.get(timeout=0.05))
-            except queue.Empty:
-                pass
 
     def of(self, kind: type) -> list:
         return [msg for _, msg in self.seen if isinstance(msg, kind)]
@@ -99,8 +96,13 @@ def build(kind: str, world, hub: MemoryHub, **kw) -> Process:
     from mrta.runtime.processes.sim import SimProcess
     from mrta.runtime.processes.supervise import SuperviseProcess
 
-    cls = {"monitor": MonitorProcess, "infer": InferProcess, "allocate": AllocateProcess, "sim": SimProcess,
-           "supervise": SuperviseProcess}[kind]
+    cls = {
+        "monitor": MonitorProcess,
+        "infer": InferProcess,
+        "allocate": AllocateProcess,
+        "sim": SimProcess,
+        "supervise": SuperviseProcess,
+    }[kind]
     return cls(world, MemoryBus(hub), **kw)
 
 
@@ -155,8 +157,14 @@ def _task(world, region: str, formula: str, task_id: str = "t1") -> m.VerifiedTa
     from mrta.core.issue import describe
 
     issue = describe(world, world.initial_state(), region)
-    return m.VerifiedTask(id=task_id, violation_id="v1", region=region, formula=formula, issue=m.IssueData.of(issue),
-                          required=issue.required(world))
+    return m.VerifiedTask(
+        id=task_id,
+        violation_id="v1",
+        region=region,
+        formula=formula,
+        issue=m.IssueData.of(issue),
+        required=issue.required(world),
+    )
 
 
 def test_allocator_plans_a_task_and_reallocates_the_rest_when_a_robot_fails(chemlab):
@@ -194,8 +202,14 @@ def test_sim_executes_a_plan_applies_its_effects_and_reports_progress(chemlab):
     hub = MemoryHub()
     tap = Tap(hub, "chemlab")
     task = _task(chemlab, "p1", "F(p6 & F(p7 & F p1))")
-    plan = m.AllocationPlan(task_id="t1", region="p1", visits=["p6", "p7", "p1"], robots=["r1", "r7"], issue=task.issue,
-                            task_visits=["p6", "p7", "p1"])
+    plan = m.AllocationPlan(
+        task_id="t1",
+        region="p1",
+        visits=["p6", "p7", "p1"],
+        robots=["r1", "r7"],
+        issue=task.issue,
+        task_visits=["p6", "p7", "p1"],
+    )
     with running(build("sim", chemlab, hub, speedup=400.0)):
         tap.publish(tap.keys.plan("t1"), plan)
         tap.publish(tap.keys.plan("t1"), plan)  # a repeat is ignored
@@ -231,8 +245,12 @@ def test_every_process_counts_garbage_and_keeps_working(chemlab):
 def test_the_whole_loop_on_the_memory_bus_ends_verified(chemlab):
     hub = MemoryHub()
     tap = Tap(hub, "chemlab")
-    procs = [build("sim", chemlab, hub, speedup=400.0), build("monitor", chemlab, hub), build("infer", chemlab, hub),
-             build("allocate", chemlab, hub)]
+    procs = [
+        build("sim", chemlab, hub, speedup=400.0),
+        build("monitor", chemlab, hub),
+        build("infer", chemlab, hub),
+        build("allocate", chemlab, hub),
+    ]
     with running(*procs):
         final = tap.wait(lambda x: isinstance(x, m.VerificationState) and x.verified, timeout=60)
     for region in chemlab.regions:
@@ -245,7 +263,9 @@ def test_supervisor_turns_a_failsafe_into_standby_and_a_human_request(chemlab):
     hub = MemoryHub()
     tap = Tap(hub, "chemlab")
     with running(build("supervise", chemlab, hub)):
-        tap.publish(tap.keys.failsafe("p1"), m.FailSafe(violation_id="v1", region="p1", standby="p0", message="gave up"))
+        tap.publish(
+            tap.keys.failsafe("p1"), m.FailSafe(violation_id="v1", region="p1", standby="p0", message="gave up")
+        )
         command = tap.wait(lambda x: isinstance(x, m.SupervisorCommand))
         human = tap.wait(lambda x: isinstance(x, m.HumanInterventionRequest))
         health = tap.wait(lambda x: isinstance(x, m.Health) and x.failsafes == 1)
@@ -258,8 +278,12 @@ def test_infer_falls_back_to_the_failsafe_after_repeated_infeasibility():
     world = without_instrument_carriers()
     hub = MemoryHub()
     tap = Tap(hub, "chemlab")
-    with running(build("monitor", world, hub), build("infer", world, hub), build("allocate", world, hub),
-                 build("supervise", world, hub)):
+    with running(
+        build("monitor", world, hub),
+        build("infer", world, hub),
+        build("allocate", world, hub),
+        build("supervise", world, hub),
+    ):
         fs = tap.wait(lambda x: isinstance(x, m.FailSafe) and x.region == "p5", timeout=30)
         tap.wait(lambda x: isinstance(x, m.HumanInterventionRequest) and x.region == "p5")
     assert fs.standby == "p0"

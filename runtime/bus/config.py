@@ -62,11 +62,16 @@ def client_settings(connect: Sequence[str]) -> dict[str, Any]:
     return settings
 
 
-def router_settings(listen: Sequence[str], connect: Sequence[str] = ()) -> dict[str, Any]:
-    """A site router: listens on ``listen``, links to other routers on ``connect``."""
+def router_settings(listen: Sequence[str] | None, connect: Sequence[str] | None = ()) -> dict[str, Any]:
+    """A site router: listens on ``listen``, links to other routers on ``connect``.
+
+    ``None`` leaves the endpoints to the config file (``mrta router --zenoh-config``).
+    """
     settings = _base("router")
-    settings["listen/endpoints"] = [check_endpoint(e) for e in listen]
-    settings["connect/endpoints"] = [check_endpoint(e) for e in connect]
+    if listen is not None:
+        settings["listen/endpoints"] = [check_endpoint(e) for e in listen]
+    if connect is not None:
+        settings["connect/endpoints"] = [check_endpoint(e) for e in connect]
     # The router answers admin queries only on loopback clients' request; no REST plugin.
     settings["adminspace/enabled"] = False
     return settings

@@ -14,6 +14,7 @@ Zenoh pitfalls handled here, once, so no process has to remember them:
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import threading
 import time
@@ -36,10 +37,9 @@ class _ZenohHandle(Handle):
         with self._lock:
             obj, self._obj = self._obj, None
         if obj is not None:
-            try:
+            # Already gone with its session: nothing left to undeclare.
+            with contextlib.suppress(Exception):
                 obj.undeclare()
-            except Exception:  # already gone with its session
-                pass
 
 
 class ZenohBus(Bus):
@@ -164,10 +164,12 @@ class ZenohBus(Bus):
 class Router:
     """The site's router session (``mode: "router"``), listening on loopback by default."""
 
-    def __init__(self, listen: Sequence[str], connect: Sequence[str] = (), config_file: str | None = None) -> None:
+    def __init__(
+        self, listen: Sequence[str] | None, connect: Sequence[str] | None = (), config_file: str | None = None
+    ) -> None:
         import zenoh
 
-        self.listen = list(listen)
+        self.listen = list(listen or ["(from the config file)"])
         try:
             self.session = zenoh.open(zconfig.build(zconfig.router_settings(self.listen, connect), config_file))
         except zenoh.ZError as exc:

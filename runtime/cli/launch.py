@@ -12,21 +12,28 @@ from mrta.runtime.launchfile import default_launch_path, load_launch_file, overr
 
 def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     launch = sub.add_parser(
-        "launch", help="start the processes of a launch file",
+        "launch",
+        help="start the processes of a launch file",
         description="Start a site router and the processes of a launch file, restart them by their policy, "
-                    "and stop everything in order (SIGINT → SIGTERM → SIGKILL) on Ctrl-C.",
-        epilog="example: mrta launch examples/chemlab/launch.toml")
+        "and stop everything in order (SIGINT → SIGTERM → SIGKILL) on Ctrl-C.",
+        epilog="example: mrta launch examples/chemlab/launch.toml",
+    )
     launch.add_argument("file", metavar="FILE.toml")
     launch.add_argument("--world", help="override the launch file's [launch] world")
     launch.set_defaults(handler=run_launch)
 
     run = sub.add_parser(
-        "run", help="run a whole site: router, monitor, inference, allocation, simulator, supervisor",
+        "run",
+        help="run a whole site: router, monitor, inference, allocation, simulator, supervisor",
         description="Run a site with the built-in launch file and its own loopback router on a free port.",
-        epilog="example: mrta run examples/chemlab --until-verified --timeout 60")
+        epilog="example: mrta run examples/chemlab --until-verified --timeout 60",
+    )
     run.add_argument("world", metavar="WORLD", help="site file (TOML) or a folder holding world.toml")
-    run.add_argument("--until-verified", action="store_true",
-                     help="exit 0 once the environment LTL is verified for n_s cycles, with a summary")
+    run.add_argument(
+        "--until-verified",
+        action="store_true",
+        help="exit 0 once the environment LTL is verified for n_s cycles, with a summary",
+    )
     run.add_argument("--timeout", type=float, metavar="S", help="exit 1 after S seconds, saying what is still broken")
     run.add_argument("--launch", metavar="FILE", help="a launch file instead of the built-in one")
     run.add_argument("--backend", help="LLM backend plugin for inference (default: the launch file's, symbolic)")
@@ -52,8 +59,12 @@ def run_run(args: argparse.Namespace) -> int:
     world_path = resolve_world_path(args.world).resolve()
     world = load_world(world_path)
     launch = load_launch_file(args.launch or default_launch_path(), world=str(world_path))
-    for value, kind, flag in ((args.backend, "infer", "--backend"), (args.prompt_set, "infer", "--prompt-set"),
-                              (args.allocator, "allocate", "--allocator"), (args.speedup, "sim", "--speedup")):
+    for value, kind, flag in (
+        (args.backend, "infer", "--backend"),
+        (args.prompt_set, "infer", "--prompt-set"),
+        (args.allocator, "allocate", "--allocator"),
+        (args.speedup, "sim", "--speedup"),
+    ):
         if value is not None:
             launch = override_args(launch, kind, flag, str(value))
     return run(world, launch, until_verified=args.until_verified, timeout=args.timeout)

@@ -9,9 +9,12 @@ from mrta.runtime.cli.common import print_json
 
 
 def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
-    parser = sub.add_parser("plugins", help="list installed plugins (backends, prompt sets, allocators, robot types)",
-                            description="List every backend, prompt set, allocator and robot type, built-in "
-                                        "or installed through the `mrta` entry-point group.")
+    parser = sub.add_parser(
+        "plugins",
+        help="list installed plugins (backends, prompt sets, allocators, robot types)",
+        description="List every backend, prompt set, allocator and robot type, built-in "
+        "or installed through the `mrta` entry-point group.",
+    )
     parser.add_argument("--json", action="store_true", help="print a JSON list")
     parser.set_defaults(handler=run)
 

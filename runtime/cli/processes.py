@@ -29,8 +29,11 @@ PROCESSES = {
 
 
 def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
-    group = sub.add_parser("process", help="run one bus process of a site (monitor, infer, allocate, sim, supervise)",
-                           description="Run one process of a site on the bus, connected to the site router.")
+    group = sub.add_parser(
+        "process",
+        help="run one bus process of a site (monitor, infer, allocate, sim, supervise)",
+        description="Run one process of a site on the bus, connected to the site router.",
+    )
     kinds = group.add_subparsers(dest="process_kind", metavar="KIND")
     group.set_defaults(handler=lambda _args: (group.print_help(), 2)[1])
     for name in PROCESSES:
@@ -42,10 +45,20 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
         help="open the site's Zenoh router (loopback by default)",
         description="Open the site's Zenoh router session (mode router). Every process connects to it.",
     )
-    router.add_argument("--listen", action="append", default=[], metavar="ENDPOINT",
-                        help=f"endpoint to listen on (default {DEFAULT_ENDPOINT}; repeatable)")
-    router.add_argument("--connect", action="append", default=[], metavar="ENDPOINT",
-                        help="another site router to link to (multi-host sites; repeatable)")
+    router.add_argument(
+        "--listen",
+        action="append",
+        default=[],
+        metavar="ENDPOINT",
+        help=f"endpoint to listen on (default {DEFAULT_ENDPOINT}; repeatable)",
+    )
+    router.add_argument(
+        "--connect",
+        action="append",
+        default=[],
+        metavar="ENDPOINT",
+        help="another site router to link to (multi-host sites; repeatable)",
+    )
     router.add_argument("--zenoh-config", metavar="FILE", help="a zenohd-style JSON5 config to start from")
     router.set_defaults(handler=run_router)
 
@@ -61,11 +74,18 @@ def add_process_parser(sub: argparse._SubParsersAction, name: str) -> argparse.A
 
 def add_process_arguments(parser: argparse.ArgumentParser, name: str) -> None:
     parser.add_argument("--world", required=True, metavar="WORLD", help="site file (TOML) or folder")
-    parser.add_argument("--connect", action="append", default=[], metavar="ENDPOINT",
-                        help=f"router endpoint (default $MRTA_CONNECT or {DEFAULT_ENDPOINT}; repeatable)")
+    parser.add_argument(
+        "--connect",
+        action="append",
+        default=[],
+        metavar="ENDPOINT",
+        help=f"router endpoint (default $MRTA_CONNECT or {DEFAULT_ENDPOINT}; repeatable)",
+    )
     parser.add_argument("--id", default=name, help=f"process id for liveliness and logs (default {name})")
     parser.add_argument("--log-level", default="INFO", choices=["DEBUG", "INFO", "WARNING", "ERROR"])
-    parser.add_argument("--zenoh-config", metavar="FILE", help="a Zenoh JSON5 config (TLS, access control) to start from")
+    parser.add_argument(
+        "--zenoh-config", metavar="FILE", help="a Zenoh JSON5 config (TLS, access control) to start from"
+    )
     parser.add_argument("--connect-timeout", type=float, default=15.0, help="seconds to wait for the router")
 
 
@@ -91,11 +111,15 @@ def run_router(args: argparse.Namespace) -> int:
     from mrta.runtime.process import configure_logging
 
     configure_logging()
-    listen = args.listen or [DEFAULT_ENDPOINT]
+    # With a config file and no flags, its own endpoints stand (multi-host deployments).
+    from_file = args.zenoh_config and not args.listen
+    listen = None if from_file else (args.listen or [DEFAULT_ENDPOINT])
+    connect = None if args.zenoh_config and not args.connect else args.connect
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
-    with Router(listen, args.connect, config_file=args.zenoh_config):
+    with Router(listen, connect, config_file=args.zenoh_config) as router:
+        listen = router.listen
         print(f"router listening on {', '.join(listen)}", flush=True)
         stop.wait()
     return 0

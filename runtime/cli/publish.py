@@ -10,20 +10,30 @@ from mrta.runtime.bus.config import DEFAULT_ENDPOINT
 
 
 def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
-    group = sub.add_parser("publish", help="publish a reading, disturbance or robot failure on the bus",
-                           description="Publish one message on a running site's bus (see mrta.runtime.sensor).")
+    group = sub.add_parser(
+        "publish",
+        help="publish a reading, disturbance or robot failure on the bus",
+        description="Publish one message on a running site's bus (see mrta.runtime.sensor).",
+    )
     kinds = group.add_subparsers(dest="publish_kind", metavar="KIND")
     group.set_defaults(handler=lambda _a: (group.print_help(), 2)[1])
 
     def common(p: argparse.ArgumentParser) -> None:
         p.add_argument("--world", required=True, metavar="WORLD", help="site file or folder (names the site)")
-        p.add_argument("--connect", action="append", default=[], metavar="ENDPOINT",
-                       help=f"router endpoint (default $MRTA_CONNECT or {DEFAULT_ENDPOINT})")
+        p.add_argument(
+            "--connect",
+            action="append",
+            default=[],
+            metavar="ENDPOINT",
+            help=f"router endpoint (default $MRTA_CONNECT or {DEFAULT_ENDPOINT})",
+        )
         p.add_argument("--name", default="cli", help="sensor name recorded as the message source")
 
-    res = kinds.add_parser("resource", help="a sensor reading: REGION holds AMOUNT of RESOURCE",
-                           epilog="example: mrta publish resource --world examples/chemlab --region p1 "
-                                  "--resource water --amount 2.5")
+    res = kinds.add_parser(
+        "resource",
+        help="a sensor reading: REGION holds AMOUNT of RESOURCE",
+        epilog="example: mrta publish resource --world examples/chemlab --region p1 --resource water --amount 2.5",
+    )
     common(res)
     res.add_argument("--region", required=True)
     res.add_argument("--resource", required=True)

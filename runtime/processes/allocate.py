@@ -22,10 +22,9 @@ from collections import deque
 from dataclasses import dataclass, field
 
 import numpy as np
-
 from mrta.core import registry
 from mrta.core.fleet import Fleet, fleet_of
-from mrta.core.robot_tree import RobotPlan, RoboticPlanningTree
+from mrta.core.robot_tree import RoboticPlanningTree, RobotPlan
 from mrta.core.world import World
 from mrta.runtime import messages as m
 from mrta.runtime.bus.base import Bus
@@ -61,8 +60,15 @@ def sequence_formula(visits: list[str]) -> str:
 class AllocateProcess(Process):
     kind = "allocate"
 
-    def __init__(self, world: World, bus: Bus, process_id: str | None = None, *, allocator: str = "ortools",
-                 silence_timeout: float = 3.0) -> None:
+    def __init__(
+        self,
+        world: World,
+        bus: Bus,
+        process_id: str | None = None,
+        *,
+        allocator: str = "ortools",
+        silence_timeout: float = 3.0,
+    ) -> None:
         super().__init__(world, bus, process_id)
         self.allocator = registry.create("allocator", allocator)
         self.fleet = fleet_of(world)
@@ -93,8 +99,14 @@ class AllocateProcess(Process):
         for sample in self.bus.query(self.keys.plan(), timeout=1.0):
             plan = self.decoder.decode(sample.payload, sample.key)
             if isinstance(plan, m.AllocationPlan) and plan.task_id not in self.jobs:
-                task = m.VerifiedTask(id=plan.task_id, violation_id="", region=plan.region, formula=plan.formula,
-                                      issue=plan.issue, required=plan.issue.to_issue().required(self.world))
+                task = m.VerifiedTask(
+                    id=plan.task_id,
+                    violation_id="",
+                    region=plan.region,
+                    formula=plan.formula,
+                    issue=plan.issue,
+                    required=plan.issue.to_issue().required(self.world),
+                )
                 self.jobs[plan.task_id] = Job(task=task, plan=plan, done=list(plan.done))
         for sample in self.bus.query(self.keys.task(), timeout=1.0):
             task = self.decoder.decode(sample.payload, sample.key)
@@ -116,7 +128,11 @@ class AllocateProcess(Process):
 
     def _busy(self) -> set[str]:
         busy = {r for j in self.jobs.values() if j.plan is not None and not j.finished for r in j.plan.robots}
-        busy |= {r for r, v in self.robots.items() if v.task_id and v.task_id in self.jobs and not self.jobs[v.task_id].finished}
+        busy |= {
+            r
+            for r, v in self.robots.items()
+            if v.task_id and v.task_id in self.jobs and not self.jobs[v.task_id].finished
+        }
         return busy
 
     def _subfleet(self, ids: list[str]) -> Fleet:
@@ -152,25 +168,47 @@ class AllocateProcess(Process):
                 job.finished = True
                 detail = whole.message or "the working fleet cannot cover the task"
                 self.log.warning("task %s infeasible: %s", task_id, detail)
-                self.publish(self.keys.task_failed(task_id), m.TaskFailed(
-                    task_id=task_id, violation_id=job.task.violation_id, region=job.task.region,
-                    reason="infeasible", detail=detail, formula=job.task.formula))
+                self.publish(
+                    self.keys.task_failed(task_id),
+                    m.TaskFailed(
+                        task_id=task_id,
+                        violation_id=job.task.violation_id,
+                        region=job.task.region,
+                        reason="infeasible",
+                        detail=detail,
+                        formula=job.task.formula,
+                    ),
+                )
             # else: feasible once robots come free; stays queued.
 
     def _publish_plan(self, job: Job, plan: RobotPlan, revision: int, done: list[str], reason: str) -> None:
         task = job.task
         full = list(job.plan.task_visits) if job.plan is not None else list(plan.visits)
         out = m.AllocationPlan(
-            task_id=task.id, revision=revision, region=task.region, formula=task.formula,
-            visits=list(plan.visits), robots=list(plan.robot_ids),
+            task_id=task.id,
+            revision=revision,
+            region=task.region,
+            formula=task.formula,
+            visits=list(plan.visits),
+            robots=list(plan.robot_ids),
             capabilities={r: dict(c) for r, c in zip(plan.robot_ids, plan.capabilities, strict=True)},
-            cost=float(plan.cost), issue=task.issue, done=done, task_visits=full, reason=reason,
+            cost=float(plan.cost),
+            issue=task.issue,
+            done=done,
+            task_visits=full,
+            reason=reason,
             detected=task.detected,
         )
         job.plan, job.done = out, list(done)
         self.publish(self.keys.plan(task.id), out)
-        self.log.info("plan %s r%d: %s with %s (makespan %.1f)", task.id, revision, " → ".join(out.visits),
-                      ", ".join(out.robots), out.cost)
+        self.log.info(
+            "plan %s r%d: %s with %s (makespan %.1f)",
+            task.id,
+            revision,
+            " → ".join(out.visits),
+            ", ".join(out.robots),
+            out.cost,
+        )
 
     # --- execution feedback ------------------------------------------------------------
     def on_progress(self, p: m.ExecutionProgress, _key: str) -> None:
@@ -211,7 +249,7 @@ class AllocateProcess(Process):
         assert job.plan is not None
         full = list(job.plan.task_visits or job.plan.visits)
         done = list(job.done)
-        remaining = full[len(done):] if full[: len(done)] == done else [v for v in full if v not in done]
+        remaining = full[len(done) :] if full[: len(done)] == done else [v for v in full if v not in done]
         if not remaining:
             return
         survivors = [r for r in job.plan.robots if r not in self.failed]
@@ -223,10 +261,17 @@ class AllocateProcess(Process):
         if plan is None or not plan.feasible:
             # Not coverable now: hand the task back to inference and let the executor stop it.
             job.finished = True
-            self.publish(self.keys.task_failed(job.task.id), m.TaskFailed(
-                task_id=job.task.id, violation_id=job.task.violation_id, region=job.task.region,
-                reason="infeasible", detail=(plan.message if plan is not None else "no robot left"),
-                formula=job.task.formula))
+            self.publish(
+                self.keys.task_failed(job.task.id),
+                m.TaskFailed(
+                    task_id=job.task.id,
+                    violation_id=job.task.violation_id,
+                    region=job.task.region,
+                    reason="infeasible",
+                    detail=(plan.message if plan is not None else "no robot left"),
+                    formula=job.task.formula,
+                ),
+            )
             return
         self._publish_plan(job, plan, revision=job.plan.revision + 1, done=done, reason=f"reallocation: {robot} {why}")
 
@@ -244,8 +289,12 @@ class AllocateProcess(Process):
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--allocator", default="ortools", help="allocator plugin (see `mrta plugins`)")
-    parser.add_argument("--silence-timeout", type=float, default=3.0,
-                        help="seconds without a robot state before a working robot counts as failed")
+    parser.add_argument(
+        "--silence-timeout",
+        type=float,
+        default=3.0,
+        help="seconds without a robot state before a working robot counts as failed",
+    )
 
 
 def build(world: World, bus: Bus, args: argparse.Namespace) -> Process:

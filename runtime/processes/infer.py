@@ -1,8 +1,9 @@
 """The inference process: violations → verified robot tasks.
 
-Each violation is inferred once: a region already being handled (inference running, a
-task out, or the fail-safe engaged) is not inferred again until its task completes or
-aborts, or the monitor stops reporting it. Model calls run on a worker thread so the
+Each violation is inferred once: a violation already being handled (inference running, a
+task out, or the fail-safe engaged) is not inferred again, however often the monitor
+repeats it. The region is free again when its task completes or aborts, the monitor
+stops reporting it, or the monitor reports a violation with a new id there. Model calls run on a worker thread so the
 process thread keeps taking messages; the result comes back through ``post``.
 
 An allocator that cannot serve a task (``TaskFailed``) sends it back here: the formula
@@ -43,14 +44,28 @@ class Handling:
 class InferProcess(Process):
     kind = "infer"
 
-    def __init__(self, world: World, bus: Bus, process_id: str | None = None, *, backend: str = "symbolic",
-                 prompt_set: str = "default", max_regenerations: int = 3, max_retries: int = 3) -> None:
+    def __init__(
+        self,
+        world: World,
+        bus: Bus,
+        process_id: str | None = None,
+        *,
+        backend: str = "symbolic",
+        prompt_set: str = "default",
+        max_regenerations: int = 3,
+        max_retries: int = 3,
+    ) -> None:
         super().__init__(world, bus, process_id)
         from mrta.core.inference import Inference, MemoryTaskLibrary
 
         # The task library lives as long as the process: a repeated issue costs no model call.
-        self.inference = Inference(world, backend=backend, prompt_set=prompt_set, max_regenerations=max_regenerations,
-                                   library=MemoryTaskLibrary())
+        self.inference = Inference(
+            world,
+            backend=backend,
+            prompt_set=prompt_set,
+            max_regenerations=max_regenerations,
+            library=MemoryTaskLibrary(),
+        )
         self.max_retries = max_retries
         self.handling: dict[str, Handling] = {}
         self.tasks: dict[str, Handling] = {}
@@ -76,8 +91,15 @@ class InferProcess(Process):
         if v.region not in self.world.region_by_id:
             self.log.warning("violation for unknown region %r dropped", v.region)
             return
-        if v.region in self.handling:
-            return  # already being handled: the monitor repeats itself until the task is done
+        current = self.handling.get(v.region)
+        if current is not None:
+            if current.violation.id == v.id or current.running:
+                return  # already being handled: the monitor repeats itself until the task is done
+            # A new violation id for the region: the monitor issues one only after the old
+            # one was resolved, so our old task is done even if its completion is late
+            # (Zenoh orders messages within one subscription, not across keys).
+            self.tasks.pop(current.task_id, None)
+            self._close(current.task_id)
         self.handling[v.region] = Handling(violation=v)
         self._start(self.handling[v.region])
 
@@ -142,8 +164,13 @@ class InferProcess(Process):
         self.log.warning("fail-safe for %s: %s", h.violation.region, message)
         self.publish(
             self.keys.failsafe(h.violation.region),
-            m.FailSafe(violation_id=h.violation.id, region=h.violation.region, standby=standby,
-                       message=message, history=history),
+            m.FailSafe(
+                violation_id=h.violation.id,
+                region=h.violation.region,
+                standby=standby,
+                message=message,
+                history=history,
+            ),
         )
 
     # --- feedback ------------------------------------------------------------------
@@ -199,5 +226,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def build(world: World, bus: Bus, args: argparse.Namespace) -> Process:
-    return InferProcess(world, bus, args.id, backend=args.backend, prompt_set=args.prompt_set,
-                        max_regenerations=args.max_regenerations)
+    return InferProcess(
+        world, bus, args.id, backend=args.backend, prompt_set=args.prompt_set, max_regenerations=args.max_regenerations
+    )

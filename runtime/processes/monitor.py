@@ -41,8 +41,9 @@ class Outstanding:
 class MonitorProcess(Process):
     kind = "monitor"
 
-    def __init__(self, world: World, bus: Bus, process_id: str | None = None, *, period: float = 1.0,
-                 republish: float = 3.0) -> None:
+    def __init__(
+        self, world: World, bus: Bus, process_id: str | None = None, *, period: float = 1.0, republish: float = 3.0
+    ) -> None:
         super().__init__(world, bus, process_id)
         self.period = period
         self.republish = republish
@@ -135,17 +136,30 @@ class MonitorProcess(Process):
             issue = describe(self.world, self.readings, region)
             if issue is None:
                 continue
-            v = m.Violation(id=f"v-{region}-{uuid.uuid4().hex[:8]}", region=region, issue=m.IssueData.of(issue),
-                            state={r: dict(a) for r, a in self.readings.items()}, detected=detected)
+            v = m.Violation(
+                id=f"v-{region}-{uuid.uuid4().hex[:8]}",
+                region=region,
+                issue=m.IssueData.of(issue),
+                state={r: dict(a) for r, a in self.readings.items()},
+                detected=detected,
+            )
             self.outstanding[region] = Outstanding(v, time.monotonic())
             self.publish(self.keys.violation(region), v)
             self.log.info("violation %s: %s", v.id, issue.text(self.world))
         self._changed_at = 0.0
         verified = plan.satisfied and not violated and not self.outstanding
-        self.publish(self.keys.verification(), m.VerificationState(
-            verified=verified, suffix_cycles=self.tree.suffix_cycles, violated=violated,
-            pending=sorted(self.outstanding), path=[n.region for n in plan.path if n.region is not None],
-            readings={r: dict(a) for r, a in self.readings.items()}, evaluations=self.evaluations))
+        self.publish(
+            self.keys.verification(),
+            m.VerificationState(
+                verified=verified,
+                suffix_cycles=self.tree.suffix_cycles,
+                violated=violated,
+                pending=sorted(self.outstanding),
+                path=[n.region for n in plan.path if n.region is not None],
+                readings={r: dict(a) for r, a in self.readings.items()},
+                evaluations=self.evaluations,
+            ),
+        )
 
     def on_tick(self, now: float) -> None:
         if self._dirty or now - self._last_eval >= self.period:
@@ -161,8 +175,9 @@ class MonitorProcess(Process):
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--period", type=float, default=1.0, help="seconds between verifications without changes")
-    parser.add_argument("--republish", type=float, default=3.0,
-                        help="seconds before an unanswered violation is published again")
+    parser.add_argument(
+        "--republish", type=float, default=3.0, help="seconds before an unanswered violation is published again"
+    )
 
 
 def build(world: World, bus: Bus, args: argparse.Namespace) -> Process:

@@ -98,8 +98,9 @@ class SimProcess(Process):
     def _reading(self, region: str, resource: str) -> m.ResourceReading:
         unit = self.world.resource_by_name[resource].unit if resource in self.world.resource_by_name else ""
         self.seq += 1
-        return m.ResourceReading(region=region, resource=resource, amount=self.state[region].get(resource, 0.0),
-                                 unit=unit, seq=self.seq)
+        return m.ResourceReading(
+            region=region, resource=resource, amount=self.state[region].get(resource, 0.0), unit=unit, seq=self.seq
+        )
 
     def _publish_readings(self, changed: list[tuple[str, str]]) -> list[m.ResourceReading]:
         sent = []
@@ -111,10 +112,14 @@ class SimProcess(Process):
         return sent
 
     def _refresh_readings(self) -> None:
-        self._refresh_snapshot("resource", [
-            (self.keys.resource(region), self._reading(region, res))
-            for region, held in self.state.items() for res in held
-        ])
+        self._refresh_snapshot(
+            "resource",
+            [
+                (self.keys.resource(region), self._reading(region, res))
+                for region, held in self.state.items()
+                for res in held
+            ],
+        )
 
     def _publish_all_readings(self) -> None:
         self._publish_readings([(r, res) for r, held in self.state.items() for res in held])
@@ -159,16 +164,24 @@ class SimProcess(Process):
                 self.log.warning("robot %s taken from %s for %s", rid, robot.task_id, plan.task_id)
             robot.task_id, robot.status = plan.task_id, "moving"
         self.executions[plan.task_id] = Execution(plan=plan, done=list(plan.done))
-        self.publish(self.keys.progress(plan.task_id), m.ExecutionProgress(
-            task_id=plan.task_id, revision=plan.revision, region=plan.region, status="started",
-            visited=list(plan.done), remaining=list(plan.visits), robots=list(plan.robots), sim_time=self.sim_time))
+        self.publish(
+            self.keys.progress(plan.task_id),
+            m.ExecutionProgress(
+                task_id=plan.task_id,
+                revision=plan.revision,
+                region=plan.region,
+                status="started",
+                visited=list(plan.done),
+                remaining=list(plan.visits),
+                robots=list(plan.robots),
+                sim_time=self.sim_time,
+            ),
+        )
         self._refresh_plans()
         self._publish_robot_states()
 
     def _refresh_plans(self) -> None:
-        self._refresh_snapshot("plan", [
-            (self.keys.plan(tid), msg_with_done(e)) for tid, e in self.executions.items()
-        ])
+        self._refresh_snapshot("plan", [(self.keys.plan(tid), msg_with_done(e)) for tid, e in self.executions.items()])
 
     def _release(self, robot: SimRobot) -> None:
         robot.task_id, robot.target = "", None
@@ -232,8 +245,11 @@ class SimProcess(Process):
         return False
 
     def _advance(self, task_id: str, e: Execution, dt: float) -> None:
-        team = [self.robots[r] for r in e.plan.robots if self.robots[r].status != "failed"
-                and self.robots[r].task_id == task_id]
+        team = [
+            self.robots[r]
+            for r in e.plan.robots
+            if self.robots[r].status != "failed" and self.robots[r].task_id == task_id
+        ]
         if not team:
             return  # everyone failed: wait for the allocator's next revision
         target = e.plan.visits[e.index]
@@ -244,10 +260,20 @@ class SimProcess(Process):
             return
         e.done.append(target)
         e.index += 1
-        remaining = list(e.plan.visits[e.index:])
-        self.publish(self.keys.progress(task_id), m.ExecutionProgress(
-            task_id=task_id, revision=e.plan.revision, region=e.plan.region, status="visited",
-            visited=list(e.done), remaining=remaining, robots=[r.id for r in team], sim_time=self.sim_time))
+        remaining = list(e.plan.visits[e.index :])
+        self.publish(
+            self.keys.progress(task_id),
+            m.ExecutionProgress(
+                task_id=task_id,
+                revision=e.plan.revision,
+                region=e.plan.region,
+                status="visited",
+                visited=list(e.done),
+                remaining=remaining,
+                robots=[r.id for r in team],
+                sim_time=self.sim_time,
+            ),
+        )
         if remaining:
             self._refresh_plans()
             return
@@ -259,20 +285,41 @@ class SimProcess(Process):
         before = {r: dict(v) for r, v in self.state.items()}
         outcome = logistics.apply(self.world, self.state, issue, visits)
         self.state = {r: dict(v) for r, v in outcome.state.items()}
-        changed = [(r, res) for r, held in self.state.items() for res, amount in held.items()
-                   if abs(before.get(r, {}).get(res, math.nan) - amount) > EPSILON or res not in before.get(r, {})]
+        changed = [
+            (r, res)
+            for r, held in self.state.items()
+            for res, amount in held.items()
+            if abs(before.get(r, {}).get(res, math.nan) - amount) > EPSILON or res not in before.get(r, {})
+        ]
         # Readings first: whoever sees "completed" has already seen what it changed.
         readings = self._publish_readings(changed)
         for robot in team:
             self._release(robot)
         del self.executions[task_id]
         self.completed.add(task_id)
-        self.publish(self.keys.progress(task_id), m.ExecutionProgress(
-            task_id=task_id, revision=e.plan.revision, region=e.plan.region, status="completed",
-            visited=list(e.done), remaining=[], robots=[r.id for r in team], delivered=dict(outcome.delivered),
-            removed=dict(outcome.removed), sim_time=self.sim_time, readings=readings))
-        self.log.info("task %s completed at t=%.1f: delivered %s removed %s", task_id, self.sim_time,
-                      outcome.delivered or "-", outcome.removed or "-")
+        self.publish(
+            self.keys.progress(task_id),
+            m.ExecutionProgress(
+                task_id=task_id,
+                revision=e.plan.revision,
+                region=e.plan.region,
+                status="completed",
+                visited=list(e.done),
+                remaining=[],
+                robots=[r.id for r in team],
+                delivered=dict(outcome.delivered),
+                removed=dict(outcome.removed),
+                sim_time=self.sim_time,
+                readings=readings,
+            ),
+        )
+        self.log.info(
+            "task %s completed at t=%.1f: delivered %s removed %s",
+            task_id,
+            self.sim_time,
+            outcome.delivered or "-",
+            outcome.removed or "-",
+        )
         self._refresh_plans()
         self._publish_robot_states()
 
@@ -280,8 +327,13 @@ class SimProcess(Process):
         self._last_states = time.monotonic()
         items = []
         for robot in self.robots.values():
-            state = m.RobotState(robot=robot.id, status=robot.status, position=robot.position,  # type: ignore[arg-type]
-                                 task_id=robot.task_id, sim_time=self.sim_time)
+            state = m.RobotState(
+                robot=robot.id,
+                status=robot.status,
+                position=robot.position,  # type: ignore[arg-type]
+                task_id=robot.task_id,
+                sim_time=self.sim_time,
+            )
             self.publish(self.keys.robot_state(robot.id), state)
             items.append((self.keys.robot_state(robot.id), state))
         self._refresh_snapshot("robot", items)

@@ -41,8 +41,16 @@ class Seen:
 class SuperviseProcess(Process):
     kind = "supervise"
 
-    def __init__(self, world: World, bus: Bus, process_id: str | None = None, *, launch: LaunchFile | None = None,
-                 connect: str = "", world_path: str = "") -> None:
+    def __init__(
+        self,
+        world: World,
+        bus: Bus,
+        process_id: str | None = None,
+        *,
+        launch: LaunchFile | None = None,
+        connect: str = "",
+        world_path: str = "",
+    ) -> None:
         super().__init__(world, bus, process_id)
         self.seen: dict[str, Seen] = {}
         self.group: ProcessGroup | None = None
@@ -85,12 +93,17 @@ class SuperviseProcess(Process):
         self.failsafes += 1
         region = f.standby or self.world.site.standby
         self.log.warning("fail-safe for %s: %s; fleet to standby %s, asking for a human", f.region, f.message, region)
-        self.publish(self.keys.command("fleet"), m.SupervisorCommand(action="standby", target="fleet", region=region,
-                                                                     reason=f.message))
+        self.publish(
+            self.keys.command("fleet"),
+            m.SupervisorCommand(action="standby", target="fleet", region=region, reason=f.message),
+        )
         self.human_requests += 1
-        self.publish(self.keys.human(), m.HumanInterventionRequest(region=f.region, message=f.message,
-                                                                   history=list(f.history),
-                                                                   violation_id=f.violation_id))
+        self.publish(
+            self.keys.human(),
+            m.HumanInterventionRequest(
+                region=f.region, message=f.message, history=list(f.history), violation_id=f.violation_id
+            ),
+        )
 
     def on_tick(self, now: float) -> None:
         if self.group is not None:
@@ -134,8 +147,10 @@ class SuperviseProcess(Process):
             )
             for name in sorted(names)
         }
-        self.publish(self.keys.health(), m.Health(processes=processes, failsafes=self.failsafes,
-                                                  human_requests=self.human_requests))
+        self.publish(
+            self.keys.health(),
+            m.Health(processes=processes, failsafes=self.failsafes, human_requests=self.human_requests),
+        )
 
     def status(self) -> str:
         return f"watching {len(self.seen)}"

@@ -432,9 +432,22 @@ class PyBulletSimulator:
             self._set_status(robot, RobotStatus.SERVICING, leg)
             return
         blocker = robot.blocked_by(target, robots, self.clearance_margin)
+        if blocker is None and robot.detoured:
+            # Back on course after sidestepping: the old waypoints may now cut a wall corner.
+            robot.detoured = False
+            self._replan(robot, leg)
+            target = robot.proposed_step(dt) or target
+            blocker = robot.blocked_by(target, robots, self.clearance_margin)
         if blocker is None:
             robot.target = target
             robot.waited = 0.0
+            if robot.status is RobotStatus.WAITING:
+                self._set_status(robot, RobotStatus.MOVING, leg)
+            return
+        side = robot.sidestep(target, robots, self.clearance_margin, self.grid.is_free)
+        if side is not None:
+            robot.target = side
+            robot.detoured = True
             if robot.status is RobotStatus.WAITING:
                 self._set_status(robot, RobotStatus.MOVING, leg)
             return
@@ -450,7 +463,9 @@ class PyBulletSimulator:
             self._replan_around(robot, robots, leg)
 
     def _start_leg(self, robot: SimRobot, leg: Leg) -> bool:
-        path = self.grid.plan(robot.position, leg.goal)
+        path = self.grid.plan(robot.position, leg.goal, discs=self._discs(robot, only_parked=True))
+        if path is None:
+            path = self.grid.plan(robot.position, leg.goal)
         if path is None:
             self._emit(EventKind.NO_PATH, robot=robot.id, task=leg.task, region=leg.region, detail="no path on the floor plan")
             self.fail_robot(robot.id, reason=f"no path to {leg.region}")
@@ -460,12 +475,25 @@ class PyBulletSimulator:
         self._set_status(robot, RobotStatus.MOVING, leg)
         return True
 
+    def _discs(self, robot: SimRobot, only_parked: bool) -> list[tuple[Point, float]]:
+        """Other robots near ``robot`` as discs for the planner (parked ones only, or all)."""
+        pad = self.clearance_margin + self.grid.resolution / 2
+        moving = (RobotStatus.MOVING, RobotStatus.WAITING)
+        return [
+            (other.position, robot.radius + other.radius + pad)
+            for other in self._robots.values()
+            if other is not robot
+            and math.dist(other.position, robot.position) < 4.0
+            and not (only_parked and other.status in moving)
+        ]
+
+    def _replan(self, robot: SimRobot, leg: Leg) -> None:
+        path = self.grid.plan(robot.position, leg.goal, discs=self._discs(robot, only_parked=True))
+        if path is not None:
+            robot.path = path[1:]
+
     def _replan_around(self, robot: SimRobot, robots: list[SimRobot], leg: Leg) -> None:
-        avoid: set[tuple[int, int]] = set()
-        for other in robots:
-            if other is not robot and math.dist(other.position, robot.position) < 4.0:
-                avoid |= self.grid.cells_near(other.position, robot.radius + other.radius + self.clearance_margin)
-        path = self.grid.plan(robot.position, leg.goal, avoid)
+        path = self.grid.plan(robot.position, leg.goal, discs=self._discs(robot, only_parked=False))
         if path is not None:
             robot.path = path[1:]
             self._emit(EventKind.REPLANNED, robot=robot.id, task=leg.task, region=leg.region)
@@ -596,11 +624,16 @@ class PyBulletSimulator:
     def _set_status(self, robot: SimRobot, status: RobotStatus, leg: Leg | None = None) -> None:
         if robot.status is status and status is RobotStatus.IDLE:
             return
-        self._close_segment(robot.id)
+        travel = {RobotStatus.MOVING, RobotStatus.WAITING}
+        # Waiting for another robot is part of travelling: it flickers tick by tick in a
+        # crowd, and one Gantt bar per flicker would bury the picture (and the run log).
+        if not (robot.status in travel and status in travel):
+            self._close_segment(robot.id)
+            if status is not RobotStatus.IDLE:
+                kind = "moving" if status in travel else str(status)
+                self._open_segment[robot.id] = (kind, self.time, leg.task if leg else "", leg.region if leg else "")
+            robot.trace.append((self.time, *robot.position))
         robot.status = status
-        if status is not RobotStatus.IDLE:
-            self._open_segment[robot.id] = (str(status), self.time, leg.task if leg else "", leg.region if leg else "")
-        robot.trace.append((self.time, *robot.position))
 
     def _close_segment(self, robot_id: str) -> None:
         opened = self._open_segment.pop(robot_id, None)
@@ -668,7 +701,7 @@ def _obstacles(world: World, extra: Iterable[Obstacle | Mapping[str, Any]]) -> t
 def _slot_offsets(n: int, zone_size: float) -> list[Point]:
     """A parking spot per robot around every region's centre, so a team never fights for one point."""
     out: list[Point] = []
-    radius, spacing = 0.7, 0.75
+    radius, spacing = 0.8, 0.8
     while len(out) < n:
         count = max(1, int(2 * math.pi * radius / spacing))
         for k in range(count):

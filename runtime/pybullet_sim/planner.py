@@ -105,17 +105,20 @@ class OccupancyGrid:
         return out
 
     # --- search -------------------------------------------------------------------------
-    def plan(self, start: Point, goal: Point, avoid: Iterable[Cell] = ()) -> list[Point] | None:
+    def plan(
+        self, start: Point, goal: Point, avoid: Iterable[Cell] = (), discs: Sequence[tuple[Point, float]] = ()
+    ) -> list[Point] | None:
         """Waypoints from ``start`` to ``goal`` (both included), or ``None`` when no path exists.
 
-        ``avoid`` marks extra cells as blocked for this query only. The start cell is always
-        usable (a robot standing in an inflated margin must still be able to leave it), and a
-        goal inside a blocked cell is moved to the nearest free cell.
+        ``avoid`` marks extra cells as blocked for this query only; ``discs`` (centre, radius)
+        block the cells around other robots. A disc that already contains the start only
+        blocks the cells closer to its centre than the start is, so a robot parked tight
+        against another can always drive away from it. The start cell is always usable, and
+        a goal inside a blocked cell moves to the nearest free cell.
         """
         s = self.cell(start)
-        # Never wall a robot in: the cells right around its start stay usable, and the
-        # motion controller keeps it from actually touching the robot it is avoiding.
-        extra = set(avoid) - {(s[0] + di, s[1] + dj) for di in (-1, 0, 1) for dj in (-1, 0, 1)}
+        extra = set(avoid) | self._disc_cells(start, discs)
+        extra.discard(s)
         g = self._nearest_free(self.cell(goal), extra)
         if g is None:
             return None
@@ -124,6 +127,18 @@ class OccupancyGrid:
             return None
         points = [start] + [self.centre(c) for c in cells[1:-1]] + [goal if self.cell(goal) == g else self.centre(g)]
         return self._shorten(points, extra)
+
+    def _disc_cells(self, start: Point, discs: Sequence[tuple[Point, float]]) -> set[Cell]:
+        out: set[Cell] = set()
+        for centre, radius in discs:
+            inside = math.dist(start, centre)
+            for cell in self.cells_near(centre, radius):
+                # Leaving the disc is allowed; a cell of slack because the start is a point
+                # and cells are not (the motion controller still prevents contact).
+                if inside < radius and math.dist(self.centre(cell), centre) >= inside - self.resolution:
+                    continue
+                out.add(cell)
+        return out
 
     def _free(self, c: Cell, extra: set[Cell]) -> bool:
         return 0 <= c[0] < self.nx and 0 <= c[1] < self.ny and not self.blocked[c] and c not in extra

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import math
 from collections import deque
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 from mrta.core.world import EPSILON
@@ -23,6 +24,7 @@ from mrta.runtime.pybullet_sim.task import Action
 ARRIVAL_TOLERANCE = 0.02
 # Closest two bodies may come while passing (metres between their footprints).
 CONTACT_MARGIN = 0.04
+SIDESTEPS = (30.0, -30.0, 60.0, -60.0, 90.0, -90.0)
 
 
 @dataclass
@@ -51,6 +53,8 @@ class SimRobot:
     path: list[Point] = field(default_factory=list)
     # The step the controller chose this tick, turned into a body velocity before stepping physics.
     target: Point | None = None
+    # Took a sidestep around another robot since the path was planned.
+    detoured: bool = False
     service_left: float = 0.0
     waited: float = 0.0
     # Task id -> resource -> amount on board for that task.
@@ -91,22 +95,42 @@ class SimRobot:
             return (self.position[0] + dx / dist * step, self.position[1] + dy / dist * step)
         return None
 
+    def sidestep(self, target: Point, others: list[SimRobot], margin: float, is_free: Callable[[Point], bool]) -> Point | None:
+        """A step of the same length turned up to 90° off course that crowds nobody, if any.
+
+        Every robot tries turning left first, so two robots meeting head-on pass each
+        other on opposite sides; a robot in a tight parking row slides out along its
+        neighbours. The planner takes over again once the way is clear.
+        """
+        dx, dy = target[0] - self.position[0], target[1] - self.position[1]
+        for degrees in SIDESTEPS:
+            a = math.radians(degrees)
+            cand = (
+                self.position[0] + dx * math.cos(a) - dy * math.sin(a),
+                self.position[1] + dx * math.sin(a) + dy * math.cos(a),
+            )
+            if is_free(cand) and self.blocked_by(cand, others, margin) is None:
+                return cand
+        return None
+
     def blocked_by(self, target: Point, others: list[SimRobot], margin: float) -> SimRobot | None:
         """The robot this step would crowd, if any.
 
-        Entering another robot's clearance disc (radii + ``margin``) while closing in is not
-        allowed; inside it (robots parked close together) a robot may still move as long as
-        it stays clear of contact, so neighbours can always leave a tight parking row.
+        Coming within contact distance of any robot is never allowed. Closing in on a
+        robot that is itself on the move is stopped earlier, at its clearance disc (radii +
+        ``margin``), so two robots meeting head-on both stop and one replans around the
+        other. Past a parked robot a robot may brush by: the planner routes around it.
         """
         for other in others:
             if other is self:
                 continue
-            touching = self.radius + other.radius + CONTACT_MARGIN
-            clearance = self.radius + other.radius + margin
             now = math.dist(self.position, other.position)
             then = math.dist(target, other.position)
             if then >= now - 1e-9:
-                continue
-            if then < touching or (then < clearance and now >= clearance):
+                continue  # moving away (or sideways) is always allowed
+            if then < self.radius + other.radius + CONTACT_MARGIN:
+                return other
+            moving = other.status in (RobotStatus.MOVING, RobotStatus.WAITING)
+            if moving and then < self.radius + other.radius + margin <= now:
                 return other
         return None

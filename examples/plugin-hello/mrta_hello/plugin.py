@@ -34,14 +34,14 @@ class HelloPrompts:
 
     name = "hello"
 
-    def __init__(self) -> None:
+    def render(
+        self, kind: str, world: object, state: object, issue: object, attempts: object, formula: str | None = None
+    ) -> str:
+        # Look the default up when used, not at registration: the registry is being built then.
         from mrta.core import registry
 
-        self.base = registry.lookup("prompt_set", "default")
-
-    def render(self, kind: str, world: object, state: object, issue: object, attempts: object,
-               formula: str | None = None) -> str:
-        return "Hello! " + self.base.render(kind, world, state, issue, attempts, formula)
+        base = registry.lookup("prompt_set", "default")
+        return "Hello! " + base.render(kind, world, state, issue, attempts, formula)
 
 
 class NearestFirst:
@@ -83,5 +83,14 @@ def register_allocators(register: Callable[..., None]) -> None:
 def register_robot_types(register: Callable[..., None]) -> None:
     from mrta.plugins.robots.types import RobotType
 
-    register("hello_bot", RobotType(name="hello_bot", shape="sphere", radius=0.3, height=0.6,
-                                    colour=(1.0, 0.8, 0.0, 1.0), capabilities={"carry_water": 2.0}))
+    register(
+        "hello_bot",
+        RobotType(
+            name="hello_bot",
+            shape="sphere",
+            radius=0.3,
+            height=0.6,
+            colour=(1.0, 0.8, 0.0, 1.0),
+            capabilities={"carry_water": 2.0},
+        ),
+    )

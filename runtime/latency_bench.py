@@ -1,0 +1,166 @@
+"""Latency of the bus pipeline: reading published → violation → verified task → plan.
+
+Starts a loopback router and the monitor, inference and allocation processes (each its
+own OS process), then plays the executor itself: for each of ``n`` disturbances it
+publishes a reading that breaks p1, waits for the plan, then reports the task completed
+with the region restored (so the next disturbance is a new violation). The latency of
+one disturbance is plan arrival minus reading publication, minus the model time the
+inference process reports (``VerifiedTask.model_seconds``; the symbolic backend has
+no model, and the task library answers repeats). Target: p99 < 50 ms.
+
+    python -m mrta.runtime.latency_bench --n 200
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import queue
+import statistics
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+from mrta.core.loader import load_world
+from mrta.runtime import messages as m
+from mrta.runtime.bus.config import loopback_endpoint
+from mrta.runtime.keys import Keys
+
+CHEMLAB = Path(__file__).resolve().parent.parent / "examples" / "chemlab" / "world.toml"
+
+
+def run(
+    n: int = 200, world_path: str | Path = CHEMLAB, region: str = "p1", resource: str = "water"
+) -> dict[str, float]:
+    """Measure ``n`` disturbances; returns milliseconds: median, p99, max, and the model time excluded."""
+    from mrta.runtime.bus.zenoh_bus import Router, ZenohBus
+
+    world = load_world(world_path)
+    keys = Keys(world.site.name)
+    reg = world.region(region)
+    broken, restored = 0.0, abs(reg.thresholds[resource]) + 1.0
+    endpoint = loopback_endpoint()
+    router = Router([endpoint])
+    children: list[subprocess.Popen[bytes]] = []
+    bus = None
+    try:
+        for kind in ("monitor", "infer", "allocate"):
+            children.append(
+                subprocess.Popen(
+                    [
+                        sys.executable,
+                        "-m",
+                        "mrta.runtime",
+                        "process",
+                        kind,
+                        "--world",
+                        str(world_path),
+                        "--connect",
+                        endpoint,
+                        "--log-level",
+                        "WARNING",
+                    ],
+                    stdin=subprocess.DEVNULL,
+                )
+            )
+        bus = ZenohBus.open([endpoint], timeout=15)
+        inbox: queue.Queue[m.Message] = queue.Queue()
+        decoder = m.Decoder()
+        for key in (keys.plan(), keys.task(), keys.heartbeat()):
+            bus.subscribe(key, lambda s: inbox.put(decoder.decode(s.payload)))
+
+        def publish(key: str, msg: m._Msg) -> None:
+            assert bus is not None
+            bus.publish(key, m.encode(m.stamp(msg, "bench")))
+
+        # Wait for all three processes, then clear the site's other violations.
+        ready: set[str] = set()
+        deadline = time.monotonic() + 30
+        while ready != {"monitor", "infer", "allocate"} and time.monotonic() < deadline:
+            try:
+                msg = inbox.get(timeout=0.2)
+            except queue.Empty:
+                continue
+            if isinstance(msg, m.Heartbeat):
+                ready.add(msg.process)
+        for r in world.regions:
+            for res, th in r.thresholds.items():
+                publish(keys.resource(r.id), m.ResourceReading(region=r.id, resource=res, amount=th if th > 0 else 0.0))
+        _drain_plans(inbox, publish, keys, 2.0)
+        latencies, model = [], []
+        for i in range(n):
+            sent = time.perf_counter()
+            publish(keys.resource(region), m.ResourceReading(region=region, resource=resource, amount=broken, seq=0))
+            task_model = 0.0
+            plan = None
+            deadline = time.monotonic() + 10
+            while plan is None and time.monotonic() < deadline:
+                try:
+                    msg = inbox.get(timeout=0.5)
+                except queue.Empty:
+                    continue
+                if isinstance(msg, m.VerifiedTask) and msg.region == region:
+                    task_model = msg.model_seconds
+                elif isinstance(msg, m.AllocationPlan) and msg.region == region:
+                    plan = msg
+            if plan is None:
+                raise RuntimeError(f"disturbance {i}: no plan within 10 s")
+            latencies.append((time.perf_counter() - sent - task_model) * 1000)
+            model.append(task_model * 1000)
+            # Play the executor: the region is restored and the task completed.
+            restore = m.ResourceReading(region=region, resource=resource, amount=restored)
+            publish(keys.resource(region), restore)
+            publish(
+                keys.progress(plan.task_id),
+                m.ExecutionProgress(task_id=plan.task_id, region=region, status="completed", readings=[restore]),
+            )
+            time.sleep(0.02)
+        latencies.sort()
+        return {
+            "n": float(n),
+            "median_ms": statistics.median(latencies),
+            "p99_ms": latencies[min(len(latencies) - 1, int(round(0.99 * len(latencies))) - 1)],
+            "max_ms": latencies[-1],
+            "model_ms_excluded": sum(model),
+        }
+    finally:
+        if bus is not None:
+            bus.close()
+        for child in children:
+            child.terminate()
+        for child in children:
+            try:
+                child.wait(timeout=5)
+            except subprocess.TimeoutExpired:
+                child.kill()
+        router.close()
+
+
+def _drain_plans(inbox: queue.Queue[m.Message], publish, keys: Keys, seconds: float) -> None:
+    """Complete whatever the initial violations produced, so the bench starts from a quiet site."""
+    deadline = time.monotonic() + seconds
+    while time.monotonic() < deadline:
+        try:
+            msg = inbox.get(timeout=0.1)
+        except queue.Empty:
+            continue
+        if isinstance(msg, m.AllocationPlan):
+            publish(
+                keys.progress(msg.task_id),
+                m.ExecutionProgress(task_id=msg.task_id, region=msg.region, status="completed"),
+            )
+            deadline = time.monotonic() + seconds
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--n", type=int, default=200)
+    parser.add_argument("--world", default=str(CHEMLAB))
+    args = parser.parse_args(argv)
+    print(json.dumps(run(args.n, args.world), indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
