@@ -101,14 +101,15 @@ def run_story(out: Path, gui: bool = False, quiet: bool = False) -> runlog.RunLo
                     break
                 continue
             region = broken[0]
-            label = LABELS.get(region, f"repair {region}") if region not in labels.values() else ""
-            if any(t.region == region for t in sim.tasks()):
-                label = f"(h) disturbance: {region} repaired again"
+            repeated = any(t.region == region for t in sim.tasks())
+            label = f"(h) disturbance: {region} repaired again" if repeated else LABELS.get(region, f"repair {region}")
             task = plan_repair(world, sim, region, label)
             if task is None:
                 break
             labels[task.id] = label
-            outcome = sim.run_task(task)
+            outcome = sim.run_task(task, max_time=600)
+            if outcome.status is TaskStatus.RUNNING:
+                raise SystemExit(f"task {task.id} still running after 600 s of simulated time")
             while outcome.status is TaskStatus.INCOMPLETE and outcome.remainder and outcome.remainder.still_broken:
                 rem = outcome.remainder
                 print(f"  t={sim.time:6.1f}s task {task.id} incomplete: {', '.join(rem.failed_robots)} failed, "
@@ -117,7 +118,7 @@ def run_story(out: Path, gui: bool = False, quiet: bool = False) -> runlog.RunLo
                 if task is None:
                     break
                 labels[task.id] = f"(d) remainder of {region} reallocated"
-                outcome = sim.run_task(task)
+                outcome = sim.run_task(task, max_time=600)
         sim.snapshot(out / "scene-end.png")
         verification = report_json(solve(world))
         log = sim.run_log(verification=verification, snapshots=["scene-start.png", "scene-end.png"])

@@ -31,10 +31,16 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
             "formally, regenerate with the failures as negative examples, and give up with a fail-safe "
             "after --max-regenerations. Exit 0 with a verified formula, 1 on the fail-safe, 2 on bad input."
         ),
-        epilog="example: mrta infer examples/chemlab --region p1 --json",
+        epilog=(
+            "examples:\n"
+            "  mrta infer examples/chemlab --region p1 --json          one task, offline\n"
+            "  mrta infer --world examples/chemlab --connect tcp/127.0.0.1:7447\n"
+            "                                                          the inference process on a site bus"
+        ),
+        formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    add_world_argument(infer)
-    infer.add_argument("--region", required=True, metavar="R", help="the region to repair, e.g. p1")
+    infer.add_argument("world", nargs="?", metavar="WORLD", help="site file (TOML) or a folder holding world.toml")
+    infer.add_argument("--region", metavar="R", help="the region to repair, e.g. p1 (offline mode)")
     add_override_arguments(infer)
     infer.add_argument("--backend", default="symbolic", help="LLM backend plugin (default: symbolic, no network)")
     infer.add_argument(
@@ -54,6 +60,13 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     )
     infer.add_argument("--no-cache", action="store_true", help="bypass the task library (no lookup, no store)")
     infer.add_argument("--json", action="store_true", help="print the whole result as JSON")
+    bus = infer.add_argument_group("as a bus process (given --connect; same as `mrta process infer`)")
+    bus.add_argument("--world", dest="world_option", metavar="WORLD", help="site file, as for the other processes")
+    bus.add_argument("--connect", action="append", default=[], metavar="ENDPOINT", help="router endpoint")
+    bus.add_argument("--id", default="infer", help="process id for liveliness and logs (default infer)")
+    bus.add_argument("--log-level", default="INFO", choices=["DEBUG", "INFO", "WARNING", "ERROR"])
+    bus.add_argument("--zenoh-config", metavar="FILE", help="a Zenoh JSON5 config to start from")
+    bus.add_argument("--connect-timeout", type=float, default=15.0, help="seconds to wait for the router")
     infer.set_defaults(handler=run_infer)
 
     check = sub.add_parser(
@@ -117,6 +130,16 @@ def run_verify(args: argparse.Namespace) -> int:
 
 
 def run_infer(args: argparse.Namespace) -> int:
+    args.world = args.world or args.world_option
+    if not args.world:
+        raise InputError("mrta infer: give a site (WORLD or --world), e.g. mrta infer examples/chemlab --region p1")
+    if args.connect:
+        # One command name, two jobs: with --connect this is the site's inference process.
+        from mrta.runtime.cli.processes import run_process
+
+        return run_process("mrta.runtime.processes.infer", args)
+    if not args.region:
+        raise InputError("mrta infer: --region is required offline (or give --connect to run the bus process)")
     world = world_from_args(args)
     if _issue(world, args.region) is None:
         print(f"{world.region(args.region).label} meets all its thresholds: nothing to repair")

@@ -28,7 +28,7 @@ from mrta.core.world import EPSILON, World
 from mrta.plugins.robots import robot_type
 from mrta.runtime import runlog
 from mrta.runtime.pybullet_sim import scene
-from mrta.runtime.pybullet_sim.planner import Obstacle, OccupancyGrid, Point
+from mrta.runtime.pybullet_sim.planner import Disc, Obstacle, OccupancyGrid, Point
 from mrta.runtime.pybullet_sim.records import (
     EventKind,
     Remainder,
@@ -38,7 +38,7 @@ from mrta.runtime.pybullet_sim.records import (
     TaskOutcome,
     TaskStatus,
 )
-from mrta.runtime.pybullet_sim.robot import Leg, SimRobot
+from mrta.runtime.pybullet_sim.robot import CONTACT_MARGIN, Leg, SimRobot
 from mrta.runtime.pybullet_sim.scenario import ANY_ROBOT, Disturbance, RobotFailure, Scenario, ScenarioEvent, SupplierDry
 from mrta.runtime.pybullet_sim.task import Action, SimInputError, Task, TaskError, fleet_actions, robot_shares
 
@@ -475,12 +475,15 @@ class PyBulletSimulator:
         self._set_status(robot, RobotStatus.MOVING, leg)
         return True
 
-    def _discs(self, robot: SimRobot, only_parked: bool) -> list[tuple[Point, float]]:
+    def _discs(self, robot: SimRobot, only_parked: bool) -> list[Disc]:
         """Other robots near ``robot`` as discs for the planner (parked ones only, or all)."""
-        pad = self.clearance_margin + self.grid.resolution / 2
         moving = (RobotStatus.MOVING, RobotStatus.WAITING)
         return [
-            (other.position, robot.radius + other.radius + pad)
+            Disc(
+                other.position,
+                soft=robot.radius + other.radius + self.clearance_margin + self.grid.resolution / 2,
+                hard=robot.radius + other.radius + CONTACT_MARGIN,
+            )
             for other in self._robots.values()
             if other is not robot
             and math.dist(other.position, robot.position) < 4.0

@@ -55,6 +55,17 @@ class Obstacle:
         return ((self.max[0] - self.min[0]) / 2, (self.max[1] - self.min[1]) / 2)
 
 
+@dataclass(frozen=True)
+class Disc:
+    """Another robot, for one query: paths stay out of ``soft`` (a comfortable distance)
+    unless the start is already inside it, and always out of ``hard`` (contact), except
+    for a first step away from it when a robot starts pressed against another."""
+
+    centre: Point
+    soft: float
+    hard: float
+
+
 class OccupancyGrid:
     """Free/blocked cells over a rectangle of the floor, and A* between points on it."""
 
@@ -105,16 +116,12 @@ class OccupancyGrid:
         return out
 
     # --- search -------------------------------------------------------------------------
-    def plan(
-        self, start: Point, goal: Point, avoid: Iterable[Cell] = (), discs: Sequence[tuple[Point, float]] = ()
-    ) -> list[Point] | None:
+    def plan(self, start: Point, goal: Point, avoid: Iterable[Cell] = (), discs: Sequence[Disc] = ()) -> list[Point] | None:
         """Waypoints from ``start`` to ``goal`` (both included), or ``None`` when no path exists.
 
-        ``avoid`` marks extra cells as blocked for this query only; ``discs`` (centre, radius)
-        block the cells around other robots. A disc that already contains the start only
-        blocks the cells closer to its centre than the start is, so a robot parked tight
-        against another can always drive away from it. The start cell is always usable, and
-        a goal inside a blocked cell moves to the nearest free cell.
+        ``avoid`` marks extra cells as blocked for this query only; ``discs`` keep paths
+        away from other robots (see ``Disc``). The start cell is always usable, and a goal
+        inside a blocked cell moves to the nearest free cell.
         """
         s = self.cell(start)
         extra = set(avoid) | self._disc_cells(start, discs)
@@ -128,15 +135,18 @@ class OccupancyGrid:
         points = [start] + [self.centre(c) for c in cells[1:-1]] + [goal if self.cell(goal) == g else self.centre(g)]
         return self._shorten(points, extra)
 
-    def _disc_cells(self, start: Point, discs: Sequence[tuple[Point, float]]) -> set[Cell]:
+    def _disc_cells(self, start: Point, discs: Sequence[Disc]) -> set[Cell]:
         out: set[Cell] = set()
-        for centre, radius in discs:
-            inside = math.dist(start, centre)
-            for cell in self.cells_near(centre, radius):
-                # Leaving the disc is allowed; a cell of slack because the start is a point
-                # and cells are not (the motion controller still prevents contact).
-                if inside < radius and math.dist(self.centre(cell), centre) >= inside - self.resolution:
-                    continue
+        near_start = 1.5 * self.resolution
+        for disc in discs:
+            inside = math.dist(start, disc.centre)
+            core = disc.hard + self.resolution / 2
+            for cell in self.cells_near(disc.centre, max(disc.soft, core)):
+                d = math.dist(self.centre(cell), disc.centre)
+                if d >= core and inside < disc.soft:
+                    continue  # already in the soft ring: brushing past is fine
+                if d < core and math.dist(self.centre(cell), start) <= near_start and d >= inside - self.resolution:
+                    continue  # the first step out of a tight spot, away from the robot
                 out.add(cell)
         return out
 
