@@ -3,11 +3,9 @@
 from __future__ import annotations
 
 import argparse
-import importlib
-import json
-import sys
 from typing import Any
 
+from mrta.core.loader import load_world, resolve_world_path
 from mrta.runtime.cli.common import print_json
 
 SWEEPS = ("robots", "resources", "regions")
@@ -23,12 +21,21 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
             "figure. 'inference' times the Inference Module instead."
         ),
     )
-    parser.add_argument("sweep", nargs="?", default="all", choices=[*SWEEPS, "inference", "all"])
+    parser.add_argument("sweep", nargs="?", default="all", choices=[*SWEEPS, "inference", "latency", "all"])
     parser.add_argument("--repeat", type=int, default=3, metavar="N", help="runs per point; the median is shown")
     parser.add_argument("--points", default="", metavar="N,N,...", help="only these sizes (e.g. 6,60)")
     parser.add_argument("--allocator", default="ortools", help="allocator plugin (default: ortools)")
     parser.add_argument("--baseline", choices=["monolithic"], help="also solve each point as one global ILP")
     parser.add_argument("--seed", type=int, default=0, help="seed for the inference benchmark")
+    parser.add_argument(
+        "--world",
+        default="examples/chemlab",
+        metavar="WORLD",
+        help="site for 'inference' and 'latency' (default: examples/chemlab)",
+    )
+    parser.add_argument(
+        "--disturbances", type=int, default=200, metavar="N", help="disturbances for 'latency' (default: 200)"
+    )
     parser.add_argument("--json", action="store_true", help="print results as JSON")
     parser.set_defaults(handler=run)
 
@@ -37,7 +44,7 @@ def run(args: argparse.Namespace) -> int:
     from mrta.core import bench  # imported here: OR-Tools and Spot load only for this command
 
     points = [int(p) for p in args.points.split(",") if p.strip()] or None
-    sweeps = list(SWEEPS) if args.sweep == "all" else [args.sweep] if args.sweep != "inference" else []
+    sweeps = list(SWEEPS) if args.sweep == "all" else [args.sweep] if args.sweep in SWEEPS else []
     doc: dict[str, Any] = {}
     if sweeps:
 
@@ -57,25 +64,48 @@ def run(args: argparse.Namespace) -> int:
         )
         doc["points"] = [p.as_dict() for p in results]
     if args.sweep in ("inference", "all"):
-        try:
-            inference_bench = importlib.import_module("mrta.core.inference_bench")
-        except ModuleNotFoundError:
-            print("mrta bench inference: mrta.core.inference_bench is not installed; skipped", file=sys.stderr)
-            if args.sweep == "inference":
-                return 1
-        else:
-            result = inference_bench.run(repeat=args.repeat, seed=args.seed)
-            doc["inference"] = result
-            if not args.json:
-                print()
-                print(result if isinstance(result, str) else _inference_text(result))
+        from mrta.core import inference_bench
+
+        result = inference_bench.run(repeat=args.repeat, seed=args.seed, world=load_world(args.world))
+        doc["inference"] = result
+        if not args.json:
+            print()
+            print(_inference_text(result))
+    if args.sweep == "latency":
+        # Not part of "all": it starts a router and the processes, and takes about a minute.
+        from mrta.runtime import latency_bench
+
+        latency = latency_bench.run(args.disturbances, world_path=resolve_world_path(args.world))
+        doc["latency"] = latency
+        if not args.json:
+            print(
+                f"latency over {args.disturbances} disturbances (reading → violation → task → plan, model time "
+                f"excluded): median {latency['median_ms']:.1f} ms, p99 {latency['p99_ms']:.1f} ms "
+                f"(target p99 < 50 ms), max {latency['max_ms']:.1f} ms"
+            )
     if args.json:
         print_json(doc)
     return 0
 
 
-def _inference_text(result: Any) -> str:
-    render = getattr(result, "table", None)
-    if callable(render):
-        return str(render())
-    return json.dumps(result, indent=2, default=str) if isinstance(result, dict) else str(result)
+# Table IV of the paper (time in s, success rates), for the rows we can compare with.
+PAPER_TABLE_IV = {
+    "rule_based": (2.41, 0.42, 0.68, 0.26, 0.64, 0.08),
+    "symbolic": (8.17, 0.99, 1.00, 1.00, 1.00, 0.96),  # the paper's LLM method ("Ours")
+}
+
+
+def _inference_text(result: dict[str, Any]) -> str:
+    """Success rate per scenario category (Table IV), ours beside the paper's."""
+    cols = ("success_rate", "SR-SS", "SR-SM", "SR-MS", "SR-MM")
+    lines = [
+        f"inference on {result['site']}: {len(result['scenarios'])} scenarios x {result['repeat']} repeat(s)",
+        f"{'method':<12}{'time s':>10}{'SR':>7}{'SR-SS':>7}{'SR-SM':>7}{'SR-MS':>7}{'SR-MM':>7}   paper (time, SR…)",
+    ]
+    for method, row in result["methods"].items():
+        paper = PAPER_TABLE_IV.get(method)
+        ref = "  ".join(f"{v:g}" for v in paper) if paper else "-"
+        rates = "".join(f"{row[c]:>7.2f}" for c in cols)
+        lines.append(f"{method:<12}{row['time_s']:>10.4f}{rates}   {ref}")
+    lines.append("paper: 'symbolic' is compared with the paper's LLM method (GPT-4o), 'rule_based' with its baseline")
+    return "\n".join(lines)
