@@ -26,6 +26,7 @@ from typing import Protocol
 
 import numpy as np
 import numpy.typing as npt
+
 from mrta.core.fleet import Fleet, FloatArray
 from mrta.core.world import EPSILON
 

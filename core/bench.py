@@ -23,6 +23,8 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+from ortools.linear_solver import pywraplp
+
 from mrta.core import ltl, registry
 from mrta.core.fleet import fleet_of
 from mrta.core.issue import describe
@@ -31,7 +33,6 @@ from mrta.core.resource_tree import ResourcePlanningTree
 from mrta.core.robot_tree import RoboticPlanningTree
 from mrta.core.solve import CachedInference, InferenceLike, Solver, make_inference
 from mrta.core.world import World
-from ortools.linear_solver import pywraplp
 
 # The paper's tree-search times in seconds (MATLAB, i9-13900K).
 PAPER: dict[str, dict[int, float]] = {

@@ -11,6 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import numpy.typing as npt
+
 from mrta.core.world import FleetSpec, World
 
 FloatArray = npt.NDArray[np.float64]

@@ -30,6 +30,7 @@ from typing import Any, Literal, Protocol, runtime_checkable
 
 import msgspec
 import spot
+
 from mrta.core import logistics, ltl, registry
 from mrta.core.errors import InferenceError, InputError, LTLError
 from mrta.core.issue import Issue, State, describe

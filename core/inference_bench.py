@@ -23,6 +23,7 @@ from pathlib import Path
 from typing import Any
 
 import msgspec
+
 from mrta.core import logistics
 from mrta.core.inference import Inference
 from mrta.core.issue import Issue, State, describe

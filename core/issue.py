@@ -11,6 +11,7 @@ from __future__ import annotations
 from collections.abc import Mapping
 
 import msgspec
+
 from mrta.core.world import World
 
 State = Mapping[str, Mapping[str, float]]

@@ -18,6 +18,7 @@ from pathlib import Path
 from typing import Any
 
 import msgspec
+
 from mrta.core import ltl
 from mrta.core.errors import LTLError, OverrideError, WorldError
 from mrta.core.world import World

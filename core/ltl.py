@@ -20,8 +20,9 @@ from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 
 import spot
-from mrta.core.errors import LTLError
 from spot import buddy
+
+from mrta.core.errors import LTLError
 
 VOID = 0  # the letter in which no proposition holds (task state q_0)
 

@@ -8,6 +8,7 @@ from collections.abc import Callable
 from typing import Any
 
 import pluggy
+
 from mrta.core import hookspecs
 from mrta.core.errors import InputError
 

@@ -30,6 +30,7 @@ from typing import Literal
 
 import msgspec
 import spot
+
 from mrta.core import logistics, ltl
 from mrta.core.errors import LTLError
 from mrta.core.issue import Issue, State

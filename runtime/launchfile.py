@@ -29,6 +29,7 @@ from pathlib import Path
 from typing import Literal
 
 import msgspec
+
 from mrta.core.errors import InputError
 
 PROCESS_KINDS = ("monitor", "infer", "allocate", "sim", "supervise")

@@ -26,6 +26,7 @@ from collections import Counter
 from typing import Literal
 
 import msgspec
+
 from mrta.core.issue import Issue
 
 SCHEMA = 1

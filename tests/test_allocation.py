@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+
 from mrta.core import registry
 from mrta.core.allocation import AllocationProblem, covers, reduce
 from mrta.core.fleet import Fleet

@@ -14,6 +14,7 @@ from collections.abc import Iterator
 from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 
 import pytest
+
 from mrta.core import registry
 from mrta.core.inference import Inference
 from mrta.core.loader import apply_overrides

@@ -5,6 +5,7 @@ from __future__ import annotations
 import threading
 
 import pytest
+
 from mrta.core.errors import BusError
 from mrta.runtime.bus import MemoryBus, MemoryHub
 from mrta.runtime.keys import Keys, matches

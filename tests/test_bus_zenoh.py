@@ -8,6 +8,7 @@ import threading
 import time
 
 import pytest
+
 from mrta.core.errors import BusError
 from mrta.runtime.bus import config as zconfig
 

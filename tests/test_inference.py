@@ -5,6 +5,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 
 import pytest
+
 from mrta.core import inference_bench
 from mrta.core.errors import InputError
 from mrta.core.inference import (

@@ -16,10 +16,10 @@ import time
 from collections import Counter
 
 import pytest
+
 from mrta.runtime import messages as m
 from mrta.runtime.keys import Keys
 from mrta.runtime.launchfile import default_launch_path, load_launch_file, override_args
-
 from tests.conftest import CHEMLAB
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow]

@@ -9,6 +9,7 @@ import threading
 import time
 
 import pytest
+
 from mrta.core.errors import InputError
 from mrta.runtime.launcher import Launcher, ProcessGroup, process_argv
 from mrta.runtime.launchfile import ProcessSpec, load_launch_file

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import pytest
+
 from mrta.core import ltl
 from mrta.core.errors import LTLError
 

@@ -14,7 +14,6 @@ from mrta.runtime import messages as m
 from mrta.runtime.bus import MemoryBus, MemoryHub
 from mrta.runtime.keys import Keys
 from mrta.runtime.process import Process
-
 from tests.conftest import CHEMLAB
 
 

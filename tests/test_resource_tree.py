@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import pytest
+
 from mrta.core.loader import apply_overrides
 from mrta.core.resource_tree import Repair, ResourcePlanningTree, assume_restored, next_stage, partition
 

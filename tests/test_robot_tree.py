@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 
 import pytest
+
 from mrta.core import ltl, registry
 from mrta.core.allocation import AllocationProblem, AllocationResult
 from mrta.core.robot_tree import RoboticPlanningTree

@@ -7,6 +7,7 @@ import subprocess
 from pathlib import Path
 
 import pytest
+
 from mrta.core.inference import Inference
 from mrta.core.loader import apply_overrides
 from mrta.core.solve import report_json, solve

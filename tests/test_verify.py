@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import pytest
 import spot
+
 from mrta.core import ltl
 from mrta.core.issue import describe
 from mrta.core.loader import apply_overrides, load_world

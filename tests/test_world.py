@@ -5,6 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import pytest
+
 from mrta.core.errors import OverrideError, WorldError
 from mrta.core.fleet import fleet_of
 from mrta.core.loader import apply_overrides, load_world, world_from_toml

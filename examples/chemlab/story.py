@@ -77,9 +77,17 @@ def plan_repair(world: World, sim: PyBulletSimulator, region: str, label: str) -
     record = repair.detail
     issue = describe(world, sim.readings(), region)
     assert issue is not None
-    task = Task(region=region, issue=issue, visits=tuple(record.plan.visits), robots=tuple(record.plan.robot_ids),
-                formula=record.formula, id=f"{region}-{len(sim.tasks()) + 1}")
-    print(f"  t={sim.time:6.1f}s {label}: {record.formula}  robots {', '.join(task.robots)}  visits {' -> '.join(task.visits)}")
+    task = Task(
+        region=region,
+        issue=issue,
+        visits=tuple(record.plan.visits),
+        robots=tuple(record.plan.robot_ids),
+        formula=record.formula,
+        id=f"{region}-{len(sim.tasks()) + 1}",
+    )
+    print(
+        f"  t={sim.time:6.1f}s {label}: {record.formula}  robots {', '.join(task.robots)}  visits {' -> '.join(task.visits)}"
+    )
     return task
 
 
@@ -112,8 +120,10 @@ def run_story(out: Path, gui: bool = False, quiet: bool = False) -> runlog.RunLo
                 raise SystemExit(f"task {task.id} still running after 600 s of simulated time")
             while outcome.status is TaskStatus.INCOMPLETE and outcome.remainder and outcome.remainder.still_broken:
                 rem = outcome.remainder
-                print(f"  t={sim.time:6.1f}s task {task.id} incomplete: {', '.join(rem.failed_robots)} failed, "
-                      f"visits left {rem.visits_left}; {region} still {rem.still_broken}")
+                print(
+                    f"  t={sim.time:6.1f}s task {task.id} incomplete: {', '.join(rem.failed_robots)} failed, "
+                    f"visits left {rem.visits_left}; {region} still {rem.still_broken}"
+                )
                 task = plan_repair(world, sim, region, "(d) reallocated remainder")
                 if task is None:
                     break
@@ -127,7 +137,9 @@ def run_story(out: Path, gui: bool = False, quiet: bool = False) -> runlog.RunLo
     if not quiet:
         final = log.samples[-1].readings
         ok = all(world.region(r).check_resource(final.get(r, {})) for r in ORDER)
-        print(f"done at t={log.samples[-1].t:.1f}s: {len(tasks)} tasks, every room {'restored' if ok else 'NOT restored'}")
+        print(
+            f"done at t={log.samples[-1].t:.1f}s: {len(tasks)} tasks, every room {'restored' if ok else 'NOT restored'}"
+        )
     return log
 
 

@@ -10,6 +10,7 @@ from collections.abc import Callable
 from typing import Any
 
 import numpy as np
+
 from mrta.core.allocation import AllocationProblem, AllocationResult, infeasible, reduce, result_for, shortfalls
 from mrta.core.hookspecs import hookimpl
 from mrta.core.world import EPSILON

@@ -17,6 +17,8 @@ from collections.abc import Callable
 from typing import Any
 
 import numpy as np
+from ortools.linear_solver import pywraplp
+
 from mrta.core.allocation import (
     AllocationProblem,
     AllocationResult,
@@ -29,7 +31,6 @@ from mrta.core.allocation import (
 from mrta.core.errors import AllocationError
 from mrta.core.hookspecs import hookimpl
 from mrta.core.world import EPSILON
-from ortools.linear_solver import pywraplp
 
 
 class OrToolsAllocator:

@@ -26,6 +26,8 @@ COMMANDS = [
     "mrta.runtime.cli.launch",
     "mrta.runtime.cli.publish",
     "mrta.runtime.cli.plugins",
+    "mrta.runtime.cli.report",
+    "mrta.runtime.cli.replay",
 ]
 
 EXAMPLES = """\

@@ -14,6 +14,7 @@ from pathlib import Path
 from typing import Any
 
 import msgspec
+
 from mrta.core.errors import InputError
 from mrta.core.inference import Inference, InferenceResult
 from mrta.core.issue import Issue, describe

@@ -22,6 +22,7 @@ from collections import deque
 from dataclasses import dataclass, field
 
 import numpy as np
+
 from mrta.core import registry
 from mrta.core.fleet import Fleet, fleet_of
 from mrta.core.robot_tree import RoboticPlanningTree, RobotPlan

@@ -1,13 +1,13 @@
 """PyBullet simulator: a site's floor plan, its robots, and the tasks they execute.
 
-    from mrta.runtime.pybullet_sim import PyBulletSimulator, Task, load_scenario
+from mrta.runtime.pybullet_sim import PyBulletSimulator, Task, load_scenario
 
-    with PyBulletSimulator(world) as sim:          # DIRECT mode; gui=True for a window
-        task = sim.execute(Task.from_issue(world, sim.readings(), issue, ["r1", "r7"]))
-        sim.schedule(load_scenario("scenario.toml", world))
-        sim.run()
-        sim.readings(), sim.robots(), sim.task(task.id).remainder, sim.drain_events()
-        sim.snapshot("scene.png")
+with PyBulletSimulator(world) as sim:          # DIRECT mode; gui=True for a window
+    task = sim.execute(Task.from_issue(world, sim.readings(), issue, ["r1", "r7"]))
+    sim.schedule(load_scenario("scenario.toml", world))
+    sim.run()
+    sim.readings(), sim.robots(), sim.task(task.id).remainder, sim.drain_events()
+    sim.snapshot("scene.png")
 """
 
 from mrta.runtime.pybullet_sim.engine import PyBulletSimulator

@@ -39,7 +39,14 @@ from mrta.runtime.pybullet_sim.records import (
     TaskStatus,
 )
 from mrta.runtime.pybullet_sim.robot import CONTACT_MARGIN, Leg, SimRobot
-from mrta.runtime.pybullet_sim.scenario import ANY_ROBOT, Disturbance, RobotFailure, Scenario, ScenarioEvent, SupplierDry
+from mrta.runtime.pybullet_sim.scenario import (
+    ANY_ROBOT,
+    Disturbance,
+    RobotFailure,
+    Scenario,
+    ScenarioEvent,
+    SupplierDry,
+)
 from mrta.runtime.pybullet_sim.task import Action, SimInputError, Task, TaskError, fleet_actions, robot_shares
 
 TRACE_INTERVAL = 0.25  # seconds of simulated time between recorded path points
@@ -121,7 +128,9 @@ class PyBulletSimulator:
 
         fleet = fleet_of(world)
         kinds = [robot_type(c) for c in fleet.classes]
-        self.bounds = scene.floor_bounds(world.regions, self.obstacles, [tuple(x) for x in fleet.positions], zone_size, 1.0)
+        self.bounds = scene.floor_bounds(
+            world.regions, self.obstacles, [tuple(x) for x in fleet.positions], zone_size, 1.0
+        )
         biggest = max((k.radius * (math.sqrt(2) if k.shape == "box" else 1.0) for k in kinds), default=0.25)
         self.grid = OccupancyGrid(self.bounds.as_tuple(), self.obstacles, resolution, inflate=biggest + 0.1)
         scene.add_floor(self.client, self.bounds)
@@ -422,9 +431,8 @@ class PyBulletSimulator:
                     self._emit(EventKind.ROBOT_DONE, robot=robot.id, task=leg.task, region=leg.region)
                 self._set_status(robot, RobotStatus.IDLE)
             return
-        if robot.status is RobotStatus.IDLE:
-            if not self._start_leg(robot, leg):
-                return
+        if robot.status is RobotStatus.IDLE and not self._start_leg(robot, leg):
+            return
         target = robot.proposed_step(dt)
         if target is None:
             self._emit(EventKind.ARRIVED, robot=robot.id, task=leg.task, region=leg.region)
@@ -452,7 +460,9 @@ class PyBulletSimulator:
                 self._set_status(robot, RobotStatus.MOVING, leg)
             return
         if robot.status is not RobotStatus.WAITING:
-            self._emit(EventKind.WAITING, robot=robot.id, task=leg.task, region=leg.region, detail=f"yielding to {blocker.id}")
+            self._emit(
+                EventKind.WAITING, robot=robot.id, task=leg.task, region=leg.region, detail=f"yielding to {blocker.id}"
+            )
             self._set_status(robot, RobotStatus.WAITING, leg)
         robot.waited += dt
         # A parked or broken robot will not make way: go around it at once. A moving one
@@ -467,7 +477,9 @@ class PyBulletSimulator:
         if path is None:
             path = self.grid.plan(robot.position, leg.goal)
         if path is None:
-            self._emit(EventKind.NO_PATH, robot=robot.id, task=leg.task, region=leg.region, detail="no path on the floor plan")
+            self._emit(
+                EventKind.NO_PATH, robot=robot.id, task=leg.task, region=leg.region, detail="no path on the floor plan"
+            )
             self.fail_robot(robot.id, reason=f"no path to {leg.region}")
             return False
         robot.path = path[1:]
@@ -528,7 +540,15 @@ class PyBulletSimulator:
                 kind = EventKind.UNLOADED
             changed = changed or amount > EPSILON
             short = "" if amount >= action.amount - 1e-6 else f"planned {action.amount:g}, only {amount:g} available"
-            self._emit(kind, robot=robot.id, task=leg.task, region=leg.region, resource=action.resource, amount=amount, detail=short)
+            self._emit(
+                kind,
+                robot=robot.id,
+                task=leg.task,
+                region=leg.region,
+                resource=action.resource,
+                amount=amount,
+                detail=short,
+            )
         if changed:
             self._sample()
 
@@ -543,7 +563,10 @@ class PyBulletSimulator:
             if run.status is not TaskStatus.RUNNING:
                 continue
             busy = any(
-                leg.task == run.task.id for rid in run.task.robots for leg in self._robots[rid].legs if self._robots[rid].alive
+                leg.task == run.task.id
+                for rid in run.task.robots
+                for leg in self._robots[rid].legs
+                if self._robots[rid].alive
             )
             if busy:
                 continue
@@ -593,7 +616,9 @@ class PyBulletSimulator:
                 # Keep bodies upright and facing their heading; physics only handles contacts.
                 z = robot.kind.radius if robot.kind.shape == "sphere" else robot.kind.height / 2
                 orn = p.getQuaternionFromEuler((0, 0, robot.heading))
-                p.resetBasePositionAndOrientation(robot.body, (pos[0], pos[1], z + 0.002), orn, physicsClientId=self.client)
+                p.resetBasePositionAndOrientation(
+                    robot.body, (pos[0], pos[1], z + 0.002), orn, physicsClientId=self.client
+                )
             last = robot.trace[-1]
             if robot.status is RobotStatus.MOVING and self.time - last[0] >= TRACE_INTERVAL - 1e-9:
                 robot.trace.append((self.time, *robot.position))
@@ -644,12 +669,16 @@ class PyBulletSimulator:
             return
         status, start, task, region = opened
         if self.time > start or status == "failed":
-            self._segments.append(runlog.Segment(robot=robot_id, status=status, start=start, end=self.time, task=task, region=region))
+            self._segments.append(
+                runlog.Segment(robot=robot_id, status=status, start=start, end=self.time, task=task, region=region)
+            )
 
     def _close_segments(self) -> None:
         for rid in list(self._open_segment):
             status, start, task, region = self._open_segment[rid]
-            self._segments.append(runlog.Segment(robot=rid, status=status, start=start, end=self.time, task=task, region=region))
+            self._segments.append(
+                runlog.Segment(robot=rid, status=status, start=start, end=self.time, task=task, region=region)
+            )
             self._open_segment[rid] = (status, self.time, task, region)
 
     def _goal(self, robot: SimRobot, region: str) -> Point:
@@ -695,9 +724,20 @@ def _obstacles(world: World, extra: Iterable[Obstacle | Mapping[str, Any]]) -> t
         if isinstance(ob, Obstacle):
             out.append(ob)
         elif isinstance(ob, Mapping):
-            out.append(Obstacle(min=tuple(ob["min"]), max=tuple(ob["max"]), height=ob.get("height", 1.0), name=ob.get("name", "")))
+            out.append(
+                Obstacle(
+                    min=tuple(ob["min"]), max=tuple(ob["max"]), height=ob.get("height", 1.0), name=ob.get("name", "")
+                )
+            )
         else:  # a msgspec Struct from the world schema
-            out.append(Obstacle(min=tuple(ob.min), max=tuple(ob.max), height=getattr(ob, "height", 1.0), name=getattr(ob, "name", "")))
+            out.append(
+                Obstacle(
+                    min=tuple(ob.min),
+                    max=tuple(ob.max),
+                    height=getattr(ob, "height", 1.0),
+                    name=getattr(ob, "name", ""),
+                )
+            )
     return tuple(out)
 
 

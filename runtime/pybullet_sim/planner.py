@@ -10,6 +10,7 @@ per query, so the grid itself never changes after construction.
 from __future__ import annotations
 
 import heapq
+import itertools
 import math
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
@@ -44,7 +45,9 @@ class Obstacle:
 
     def __post_init__(self) -> None:
         if not (self.max[0] > self.min[0] and self.max[1] > self.min[1]):
-            raise ValueError(f"obstacle {self.name or self.min}: max {self.max} must exceed min {self.min} on both axes")
+            raise ValueError(
+                f"obstacle {self.name or self.min}: max {self.max} must exceed min {self.min} on both axes"
+            )
 
     @property
     def centre(self) -> Point:
@@ -116,7 +119,9 @@ class OccupancyGrid:
         return out
 
     # --- search -------------------------------------------------------------------------
-    def plan(self, start: Point, goal: Point, avoid: Iterable[Cell] = (), discs: Sequence[Disc] = ()) -> list[Point] | None:
+    def plan(
+        self, start: Point, goal: Point, avoid: Iterable[Cell] = (), discs: Sequence[Disc] = ()
+    ) -> list[Point] | None:
         """Waypoints from ``start`` to ``goal`` (both included), or ``None`` when no path exists.
 
         ``avoid`` marks extra cells as blocked for this query only; ``discs`` keep paths
@@ -168,7 +173,9 @@ class OccupancyGrid:
                 return best[1]
         return None
 
-    def _closer(self, best: tuple[float, Cell] | None, c: Cell, other: Cell, extra: set[Cell]) -> tuple[float, Cell] | None:
+    def _closer(
+        self, best: tuple[float, Cell] | None, c: Cell, other: Cell, extra: set[Cell]
+    ) -> tuple[float, Cell] | None:
         if not self._free(other, extra):
             return best
         d = math.hypot(other[0] - c[0], other[1] - c[1])
@@ -234,4 +241,4 @@ class OccupancyGrid:
 
 
 def path_length(points: Sequence[Point]) -> float:
-    return sum(math.hypot(b[0] - a[0], b[1] - a[1]) for a, b in zip(points, points[1:], strict=False))
+    return sum(math.hypot(b[0] - a[0], b[1] - a[1]) for a, b in itertools.pairwise(points))

@@ -95,7 +95,9 @@ class SimRobot:
             return (self.position[0] + dx / dist * step, self.position[1] + dy / dist * step)
         return None
 
-    def sidestep(self, target: Point, others: list[SimRobot], margin: float, is_free: Callable[[Point], bool]) -> Point | None:
+    def sidestep(
+        self, target: Point, others: list[SimRobot], margin: float, is_free: Callable[[Point], bool]
+    ) -> Point | None:
         """A step of the same length turned up to 90° off course that crowds nobody, if any.
 
         Every robot tries turning left first, so two robots meeting head-on pass each

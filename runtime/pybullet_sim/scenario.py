@@ -43,7 +43,6 @@ from mrta.core.errors import InputError
 from mrta.core.world import World
 from mrta.runtime.pybullet_sim.planner import Obstacle
 
-
 ANY_ROBOT = "any"
 
 
@@ -187,7 +186,9 @@ def _explain(message: str) -> tuple[str, str]:
         where = path.rstrip("`").lstrip(".")
     if message.startswith("Object contains unknown field"):
         field = message.split("`")[1]
-        return (f"{where}.{field}" if where else field), f"unknown key {field!r}; see the scenario format in docs/report.md"
+        return (
+            f"{where}.{field}" if where else field
+        ), f"unknown key {field!r}; see the scenario format in docs/report.md"
     if message.startswith("Object missing required field"):
         field = message.split("`")[1]
         return (f"{where}.{field}" if where else field), f"required key {field!r} is missing"

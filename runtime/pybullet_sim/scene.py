@@ -61,14 +61,22 @@ class Bounds:
 
 
 def floor_bounds(
-    regions: Sequence[Region], obstacles: Sequence[Obstacle], robots: Sequence[tuple[float, float]], zone: float, margin: float
+    regions: Sequence[Region],
+    obstacles: Sequence[Obstacle],
+    robots: Sequence[tuple[float, float]],
+    zone: float,
+    margin: float,
 ) -> Bounds:
     xs = [r.center[0] for r in regions] + [x for x, _ in robots]
     ys = [r.center[1] for r in regions] + [y for _, y in robots]
-    xs += [v for ob in obstacles for v in (ob.min[0], ob.max[0])]
-    ys += [v for ob in obstacles for v in (ob.min[1], ob.max[1])]
     pad = zone + margin
-    return Bounds(min(xs) - pad, min(ys) - pad, max(xs) + pad, max(ys) + pad)
+    # Obstacles widen the floor but get no margin: a wall drawn to the edge of the site
+    # closes it off, rather than leaving a way round its end.
+    ox = [v for ob in obstacles for v in (ob.min[0], ob.max[0])]
+    oy = [v for ob in obstacles for v in (ob.min[1], ob.max[1])]
+    return Bounds(
+        min([min(xs) - pad, *ox]), min([min(ys) - pad, *oy]), max([max(xs) + pad, *ox]), max([max(ys) + pad, *oy])
+    )
 
 
 def add_floor(client: int, bounds: Bounds) -> int:
@@ -88,7 +96,9 @@ def add_zone(client: int, centre: tuple[float, float], half_size: float, colour:
         rgbaColor=(*colour, 1.0),
         physicsClientId=client,
     )
-    body = p.createMultiBody(0, -1, visual, basePosition=(centre[0], centre[1], ZONE_THICKNESS / 2), physicsClientId=client)
+    body = p.createMultiBody(
+        0, -1, visual, basePosition=(centre[0], centre[1], ZONE_THICKNESS / 2), physicsClientId=client
+    )
     return int(body)
 
 
@@ -118,7 +128,9 @@ def add_robot(client: int, kind: RobotType, position: tuple[float, float]) -> in
         )
         z = kind.height / 2
     body = int(
-        p.createMultiBody(kind.mass, shape, visual, basePosition=(position[0], position[1], z + 0.002), physicsClientId=client)
+        p.createMultiBody(
+            kind.mass, shape, visual, basePosition=(position[0], position[1], z + 0.002), physicsClientId=client
+        )
     )
     # Frictionless on the floor: the planner sets velocities directly, and friction torque
     # would otherwise tip tall bodies over when they start or stop.
@@ -185,8 +197,16 @@ def save_png(image: npt.NDArray[np.uint8], path: Path, cam: Camera, labels: Sequ
     for text, x, y in labels:
         at = cam.to_pixels(x, y, 0.05)
         if at is not None:
-            ax.text(at[0], at[1], text, ha="center", va="center", fontsize=8, color="black",
-                    bbox={"boxstyle": "round,pad=0.15", "fc": "white", "ec": "none", "alpha": 0.75})
+            ax.text(
+                at[0],
+                at[1],
+                text,
+                ha="center",
+                va="center",
+                fontsize=8,
+                color="black",
+                bbox={"boxstyle": "round,pad=0.15", "fc": "white", "ec": "none", "alpha": 0.75},
+            )
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=dpi)
     return path

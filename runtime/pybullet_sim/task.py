@@ -44,7 +44,13 @@ class Task:
 
     @classmethod
     def from_issue(
-        cls, world: World, state: State, issue: Issue, robots: Sequence[str], visits: Sequence[str] | None = None, **kw: Any
+        cls,
+        world: World,
+        state: State,
+        issue: Issue,
+        robots: Sequence[str],
+        visits: Sequence[str] | None = None,
+        **kw: Any,
     ) -> Task:
         """A task for ``issue``; ``visits`` default to the natural order of ``logistics.plan``."""
         order = tuple(visits) if visits is not None else tuple(logistics.plan(world, state, issue).visits())
@@ -62,7 +68,13 @@ class Task:
         issue = describe(world, state, region)
         if issue is None:
             raise TaskError(f"repair for {region}: the region meets its thresholds in the current readings")
-        return cls(region=region, issue=issue, visits=tuple(visits), robots=tuple(robots), formula=str(repair.get("formula", "")))
+        return cls(
+            region=region,
+            issue=issue,
+            visits=tuple(visits),
+            robots=tuple(robots),
+            formula=str(repair.get("formula", "")),
+        )
 
 
 @dataclass(frozen=True)
@@ -77,7 +89,9 @@ class Action:
     costs: dict[str, float] = field(default_factory=dict)
 
     def scaled(self, factor: float) -> Action:
-        return Action(self.kind, self.region, self.resource, self.amount * factor, {k: v * factor for k, v in self.costs.items()})
+        return Action(
+            self.kind, self.region, self.resource, self.amount * factor, {k: v * factor for k, v in self.costs.items()}
+        )
 
 
 def fleet_actions(world: World, state: State, issue: Issue, visits: Sequence[str]) -> list[list[Action]]:
@@ -118,7 +132,9 @@ def _costs_of(world: World, region: str, resource: str, lost: dict[str, float]) 
     return {}
 
 
-def robot_shares(world: World, robots: Mapping[str, Mapping[str, float]], actions: list[list[Action]]) -> dict[str, list[list[Action]]]:
+def robot_shares(
+    world: World, robots: Mapping[str, Mapping[str, float]], actions: list[list[Action]]
+) -> dict[str, list[list[Action]]]:
     """Split the team's actions: each robot moves a share proportional to its capability.
 
     ``robots`` maps robot id -> capabilities. A robot never loads more of a resource than

@@ -1,0 +1,363 @@
+"""Recordings of the bus: every message of a site in one MCAP file, and back.
+
+One MCAP channel per key expression (``mrta/chemlab/resource/p1``), message encoding
+``msgpack`` (the payload is exactly the bytes that were on the bus), log time in
+nanoseconds of wall-clock time. A metadata record ``mrta`` names the site and the world
+file, so ``mrta report run.mcap`` can find thresholds and region centres.
+
+* ``Recorder(bus, site, path)`` subscribes to ``mrta/<site>/**`` and writes what it hears;
+  ``mrta run --record run.mcap`` is meant to start one next to the launcher;
+* ``read_recording(path)`` yields ``Recorded(key, payload, log_time)``;
+* ``replay(path, bus)`` publishes them again, paced like the original (or faster), with
+  a progress bar on stderr;
+* ``run_log_from_recording(path)`` turns the messages into a ``RunLog`` for ``mrta report``.
+"""
+
+from __future__ import annotations
+
+import sys
+import threading
+import time
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import IO, Any
+
+from mcap.reader import make_reader
+from mcap.writer import CompressionType, Writer
+
+from mrta.core.errors import InputError
+from mrta.runtime.bus.base import Bus, Handle, Sample
+from mrta.runtime.runlog import EventRecord, ObstacleInfo, RegionInfo, RobotInfo, RunLog, Segment, TaskRecord
+from mrta.runtime.runlog import Sample as Sample_
+
+ENCODING = "msgpack"
+METADATA = "mrta"
+
+
+class RecordingError(InputError):
+    """A recording cannot be read (missing, not MCAP, truncated)."""
+
+
+@dataclass(frozen=True)
+class Recorded:
+    key: str
+    payload: bytes
+    log_time: int  # nanoseconds since the Unix epoch
+
+
+class RecordingWriter:
+    """Append bus messages to an MCAP file; safe to call from several threads."""
+
+    def __init__(self, path: str | Path, site: str = "", world: str = "") -> None:
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._stream: IO[bytes] = self.path.open("wb")
+        self._writer = Writer(self._stream, compression=CompressionType.ZSTD)
+        self._writer.start(profile="", library="mrta")
+        self._writer.add_metadata(METADATA, {"site": site, "world": world, "format": "mrta-recording/1"})
+        self._channels: dict[str, int] = {}
+        self._sequence = 0
+        self._lock = threading.Lock()
+        self.count = 0
+        self._closed = False
+
+    def write(self, key: str, payload: bytes, log_time: int | None = None) -> None:
+        stamp = time.time_ns() if log_time is None else log_time
+        with self._lock:
+            if self._closed:
+                return
+            channel = self._channels.get(key)
+            if channel is None:
+                channel = self._writer.register_channel(topic=key, message_encoding=ENCODING, schema_id=0)
+                self._channels[key] = channel
+            self._sequence += 1
+            self._writer.add_message(channel, log_time=stamp, data=payload, publish_time=stamp, sequence=self._sequence)
+            self.count += 1
+
+    def close(self) -> None:
+        with self._lock:
+            if self._closed:
+                return
+            self._closed = True
+            self._writer.finish()
+            self._stream.close()
+
+    def __enter__(self) -> RecordingWriter:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+class Recorder:
+    """Record everything published under ``mrta/<site>/`` on ``bus`` into ``path``.
+
+    The bus callback only appends to the file under a lock (no decoding, no bus calls),
+    as the bus's threading rules require.
+    """
+
+    def __init__(self, bus: Bus, site: str, path: str | Path, world: str = "") -> None:
+        self.writer = RecordingWriter(path, site=site, world=world)
+        self._handle: Handle | None = bus.subscribe(f"mrta/{site}/**", self._on_sample)
+
+    def _on_sample(self, sample: Sample) -> None:
+        self.writer.write(sample.key, sample.payload)
+
+    @property
+    def count(self) -> int:
+        return self.writer.count
+
+    def close(self) -> None:
+        if self._handle is not None:
+            self._handle.undeclare()
+            self._handle = None
+        self.writer.close()
+
+    def __enter__(self) -> Recorder:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+def _open(path: str | Path) -> IO[bytes]:
+    try:
+        return Path(path).open("rb")
+    except OSError as exc:
+        raise RecordingError(f"{path}: cannot read: {exc.strerror}") from None
+
+
+def metadata(path: str | Path) -> dict[str, str]:
+    """The ``mrta`` metadata record (site, world) of a recording, empty if it has none."""
+    with _open(path) as stream:
+        try:
+            for record in make_reader(stream).iter_metadata():
+                if record.name == METADATA:
+                    return dict(record.metadata)
+        except Exception as exc:  # the mcap reader raises several unrelated types on bad files
+            raise RecordingError(f"{path}: not a readable MCAP recording ({exc})") from None
+    return {}
+
+
+def read_recording(path: str | Path) -> Iterator[Recorded]:
+    """Every message in log-time order."""
+    with _open(path) as stream:
+        try:
+            for _schema, channel, message in make_reader(stream).iter_messages(log_time_order=True):
+                yield Recorded(channel.topic, bytes(message.data), int(message.log_time))
+        except RecordingError:
+            raise
+        except Exception as exc:
+            raise RecordingError(f"{path}: not a readable MCAP recording ({exc})") from None
+
+
+def count_messages(path: str | Path) -> int:
+    with _open(path) as stream:
+        try:
+            summary = make_reader(stream).get_summary()
+        except Exception as exc:
+            raise RecordingError(f"{path}: not a readable MCAP recording ({exc})") from None
+    if summary is not None and summary.statistics is not None:
+        return int(summary.statistics.message_count)
+    return sum(1 for _ in read_recording(path))
+
+
+class ProgressBar:
+    """A plain text bar on stderr, redrawn at most ten times a second."""
+
+    def __init__(self, total: int, stream: IO[str] | None = None, width: int = 30, label: str = "replay") -> None:
+        self.total = max(1, total)
+        self.stream = stream if stream is not None else sys.stderr
+        self.width = width
+        self.label = label
+        self._last = 0.0
+
+    def update(self, done: int, force: bool = False) -> None:
+        now = time.monotonic()
+        if not force and now - self._last < 0.1:
+            return
+        self._last = now
+        filled = int(self.width * done / self.total)
+        bar = "#" * filled + "-" * (self.width - filled)
+        self.stream.write(f"\r{self.label} [{bar}] {done}/{self.total} ({100 * done // self.total}%)")
+        self.stream.flush()
+
+    def finish(self, done: int) -> None:
+        self.update(done, force=True)
+        self.stream.write("\n")
+        self.stream.flush()
+
+
+def replay(
+    path: str | Path,
+    publish: Bus | Callable[[str, bytes], None],
+    speed: float = 1.0,
+    progress: bool = True,
+    stream: IO[str] | None = None,
+) -> int:
+    """Publish every recorded message again, in order; returns how many.
+
+    ``speed`` 1.0 keeps the recorded pacing, 10 plays ten times faster, 0 as fast as
+    possible. ``publish`` is a bus or any ``(key, payload)`` callable.
+    """
+    send: Callable[[str, bytes], None] = publish.publish if isinstance(publish, Bus) else publish
+    total = count_messages(path) if progress else 0
+    bar = ProgressBar(total, stream) if progress else None
+    first: int | None = None
+    started = time.monotonic()
+    done = 0
+    for rec in read_recording(path):
+        if first is None:
+            first = rec.log_time
+        if speed > 0:
+            due = (rec.log_time - first) / 1e9 / speed
+            wait = due - (time.monotonic() - started)
+            if wait > 0:
+                time.sleep(wait)
+        send(rec.key, rec.payload)
+        done += 1
+        if bar:
+            bar.update(done)
+    if bar:
+        bar.finish(done)
+    return done
+
+
+def run_log_from_recording(path: str | Path, world: Any = None) -> RunLog:
+    """A ``RunLog`` rebuilt from the messages (readings, robot states, progress, failures).
+
+    ``world`` (a ``World``) supplies thresholds, centres and walls; without it the world
+    file named in the recording's metadata is loaded when it still exists.
+    """
+    meta = metadata(path)
+    if world is None and meta.get("world") and Path(meta["world"]).exists():
+        from mrta.core.loader import load_world
+
+        world = load_world(meta["world"])
+    return build_run_log(read_recording(path), world=world, site=meta.get("site", ""))
+
+
+def build_run_log(records: Iterator[Recorded] | list[Recorded], world: Any = None, site: str = "") -> RunLog:
+    from mrta.runtime import messages as m
+
+    decoder = m.Decoder()
+    state: dict[str, dict[str, float]] = {}
+    samples: list[Sample_] = []
+    tracks: dict[str, list[tuple[float, float, float]]] = {}
+    open_seg: dict[str, tuple[str, float, str]] = {}
+    segments: list[Segment] = []
+    tasks: dict[str, TaskRecord] = {}
+    events: list[EventRecord] = []
+    t0: int | None = None
+    t = 0.0
+    for rec in records:
+        msg = decoder.decode(rec.payload, rec.key)
+        if msg is None:
+            continue
+        t0 = rec.log_time if t0 is None else t0
+        t = (rec.log_time - t0) / 1e9
+        if isinstance(msg, m.ResourceReading):
+            if state.get(msg.region, {}).get(msg.resource) == msg.amount:
+                continue
+            state.setdefault(msg.region, {})[msg.resource] = msg.amount
+            snapshot = {r: dict(v) for r, v in state.items()}
+            if samples and abs(samples[-1].t - t) < 1e-3:
+                samples[-1] = Sample_(t=samples[-1].t, readings=snapshot)
+            else:
+                samples.append(Sample_(t=t, readings=snapshot))
+        elif isinstance(msg, m.RobotState):
+            track = tracks.setdefault(msg.robot, [])
+            if not track or (track[-1][1], track[-1][2]) != tuple(msg.position):
+                track.append((t, float(msg.position[0]), float(msg.position[1])))
+            status = {"working": "servicing", "moving": "moving", "standby": "moving", "failed": "failed"}.get(
+                msg.status
+            )
+            current = open_seg.get(msg.robot)
+            if current is None or current[0] != status:
+                if current is not None:
+                    segments.append(
+                        Segment(robot=msg.robot, status=current[0], start=current[1], end=t, task=current[2])
+                    )
+                    del open_seg[msg.robot]
+                if status is not None:
+                    open_seg[msg.robot] = (status, t, msg.task_id)
+        elif isinstance(msg, m.AllocationPlan):
+            old = tasks.get(msg.task_id)
+            tasks[msg.task_id] = TaskRecord(
+                id=msg.task_id,
+                region=msg.region,
+                robots=list(msg.robots),
+                visits=list(msg.task_visits or msg.visits),
+                formula=msg.formula,
+                status="running",
+                started=old.started if old else t,
+            )
+        elif isinstance(msg, m.ExecutionProgress):
+            task = tasks.get(msg.task_id) or TaskRecord(
+                id=msg.task_id, region=msg.region, robots=list(msg.robots), visits=list(msg.remaining), started=t
+            )
+            if msg.status in ("completed", "aborted"):
+                task = TaskRecord(
+                    id=task.id,
+                    region=task.region,
+                    robots=task.robots,
+                    visits=task.visits,
+                    formula=task.formula,
+                    status="finished" if msg.status == "completed" else "incomplete",
+                    started=task.started,
+                    ended=t,
+                    delivered=dict(msg.delivered),
+                    removed=dict(msg.removed),
+                )
+            tasks[msg.task_id] = task
+        elif isinstance(msg, m.RobotFailure):
+            events.append(EventRecord(t=t, kind="robot_failed", robot=msg.robot, task=msg.task_id, detail=msg.reason))
+        elif isinstance(msg, m.Disturbance):
+            events.append(
+                EventRecord(
+                    t=t,
+                    kind="disturbance",
+                    region=msg.region,
+                    resource=msg.resource,
+                    amount=msg.amount,
+                    detail=msg.mode,
+                )
+            )
+    for robot, (status, start, task_id) in open_seg.items():
+        segments.append(Segment(robot=robot, status=status, start=start, end=t, task=task_id))
+    for seg in segments:
+        if seg.status == "failed" and not any(e.kind == "robot_failed" and e.robot == seg.robot for e in events):
+            events.append(EventRecord(t=seg.start, kind="robot_failed", robot=seg.robot, task=seg.task))
+    log = RunLog(
+        site=site,
+        samples=samples,
+        tracks=tracks,
+        segments=segments,
+        tasks=list(tasks.values()),
+        events=sorted(events, key=lambda e: e.t),
+    )
+    return _with_world(log, world, state, tracks)
+
+
+def _with_world(log: RunLog, world: Any, state: dict[str, dict[str, float]], tracks: dict[str, Any]) -> RunLog:
+    import msgspec
+
+    if world is None:
+        regions = [RegionInfo(id=r, center=(0.0, float(i))) for i, r in enumerate(sorted(state))]
+        robots = [RobotInfo(id=r) for r in sorted(tracks)]
+        return msgspec.structs.replace(log, regions=regions, robots=robots)
+    from mrta.core.fleet import fleet_of
+
+    fleet = fleet_of(world)
+    return msgspec.structs.replace(
+        log,
+        site=log.site or world.site.name,
+        title=world.site.title,
+        units={r.name: r.unit for r in world.resources},
+        regions=[
+            RegionInfo(id=r.id, name=r.name, center=r.center, thresholds=dict(r.thresholds)) for r in world.regions
+        ],
+        robots=[RobotInfo(id=rid, robot_class=c) for rid, c in zip(fleet.ids, fleet.classes, strict=True)],
+        obstacles=[ObstacleInfo(min=o.min, max=o.max, name=o.name) for o in getattr(world, "obstacles", [])],
+    )

@@ -1,0 +1,126 @@
+"""MCAP recordings: a Recorder on the bus writes what the simulator publishes; replay gives it back."""
+
+from __future__ import annotations
+
+import io
+
+import pytest
+
+from mrta.core.issue import describe
+from mrta.runtime import messages as m
+from mrta.runtime.bus import MemoryBus, MemoryHub
+from mrta.runtime.pybullet_sim import PyBulletSimulator
+from mrta.runtime.pybullet_sim.bridge import BusBridge
+from mrta.runtime.recording import (
+    ProgressBar,
+    Recorder,
+    RecordingError,
+    count_messages,
+    metadata,
+    read_recording,
+    replay,
+    run_log_from_recording,
+)
+
+
+def _simulate_on_bus(world, path):
+    """The simulator publishes through the bridge while a Recorder on another session writes MCAP."""
+    hub = MemoryHub()
+    sim_bus, rec_bus = MemoryBus(hub), MemoryBus(hub)
+    recorder = Recorder(rec_bus, world.site.name, path, world=world.source)
+    with PyBulletSimulator(world) as sim:
+        bridge = BusBridge(world, sim)
+        for key, msg in bridge.readings(everything=True):
+            sim_bus.publish(key, m.encode(msg))
+        plan = m.AllocationPlan(
+            task_id="t-1",
+            region="p5",
+            visits=["p1", "p5"],
+            robots=["r5"],
+            issue=m.IssueData.of(describe(world, sim.readings(), "p5")),
+        )
+        sim_bus.publish(f"mrta/{world.site.name}/plan/t-1", m.encode(plan))
+        task = bridge.on_plan(plan)
+        assert task is not None
+        while not sim.idle:
+            for key, msg in bridge.pump(0.5):
+                sim_bus.publish(key, m.encode(msg))
+        final = sim.readings()
+    hub.flush()
+    recorder.close()
+    sim_bus.close()
+    rec_bus.close()
+    return final, recorder.count
+
+
+def test_a_recording_replays_to_the_same_final_readings(chemlab, tmp_path):
+    path = tmp_path / "run.mcap"
+    final, count = _simulate_on_bus(chemlab, path)
+    assert count > 20
+    assert count_messages(path) == count
+    assert metadata(path)["site"] == "chemlab"
+    keys = {r.key for r in read_recording(path)}
+    assert "mrta/chemlab/resource/p5" in keys and "mrta/chemlab/progress/t-1" in keys
+
+    # Replay onto a fresh bus and rebuild the readings from what a subscriber hears.
+    hub = MemoryHub()
+    pub, sub = MemoryBus(hub), MemoryBus(hub)
+    heard: dict[str, dict[str, float]] = {}
+    decoder = m.Decoder()
+
+    def on_sample(sample):
+        msg = decoder.decode(sample.payload, sample.key)
+        if isinstance(msg, m.ResourceReading):
+            heard.setdefault(msg.region, {})[msg.resource] = msg.amount
+
+    sub.subscribe("mrta/chemlab/resource/*", on_sample)
+    err = io.StringIO()
+    assert replay(path, pub, speed=0, progress=True, stream=err) == count
+    hub.flush()
+    pub.close()
+    sub.close()
+    assert heard == {region: held for region, held in final.items() if held}  # p0 holds nothing to report
+    assert heard["p5"]["instruments"] == pytest.approx(4)
+    assert f"{count}/{count} (100%)" in err.getvalue()
+
+
+def test_a_recording_becomes_a_run_log(chemlab, tmp_path):
+    path = tmp_path / "run.mcap"
+    final, _ = _simulate_on_bus(chemlab, path)
+    log = run_log_from_recording(path)
+    assert log.site == "chemlab" and {r.id for r in log.regions} >= {"p1", "p5"}
+    assert log.samples[-1].readings["p5"]["instruments"] == pytest.approx(final["p5"]["instruments"])
+    assert [t.status for t in log.tasks] == ["finished"]
+    assert log.tasks[0].visits == ["p1", "p5"]
+    assert len(log.tracks["r5"]) > 3
+    assert any(s.robot == "r5" and s.status == "moving" for s in log.segments)
+
+
+def test_replay_to_a_callable_keeps_order(tmp_path):
+    from mrta.runtime.recording import RecordingWriter
+
+    path = tmp_path / "x.mcap"
+    with RecordingWriter(path, site="s") as w:
+        for i in range(5):
+            w.write(f"mrta/s/k/{i % 2}", bytes([i]), log_time=1_000 + i)
+    got: list[tuple[str, bytes]] = []
+    assert replay(path, lambda k, p: got.append((k, p)), speed=0, progress=False) == 5
+    assert [p[0] for _, p in got] == [0, 1, 2, 3, 4]
+
+
+def test_broken_recordings_are_input_errors(tmp_path):
+    bad = tmp_path / "bad.mcap"
+    bad.write_bytes(b"not an mcap file at all")
+    with pytest.raises(RecordingError, match="bad.mcap"):
+        list(read_recording(bad))
+    with pytest.raises(RecordingError, match="cannot read"):
+        list(read_recording(tmp_path / "missing.mcap"))
+
+
+def test_progress_bar_draws_on_the_given_stream():
+    out = io.StringIO()
+    bar = ProgressBar(4, out, width=8)
+    bar.update(2, force=True)
+    bar.finish(4)
+    assert "[####----] 2/4 (50%)" in out.getvalue()
+    assert out.getvalue().endswith("[########] 4/4 (100%)\n")
