@@ -40,6 +40,10 @@ PAPER: dict[str, dict[int, float]] = {
     "resources": {2: 0.362, 20: 0.558, 50: 1.169, 100: 1.569, 500: 7.091, 1000: 13.798, 10000: 141.833},
     "regions": {1: 0.330, 2: 0.843, 3: 1.135, 4: 1.372, 5: 1.414},
 }
+# The robots sweep again with real-valued capabilities: no two robots are alike, so the
+# exact class enumeration cannot apply and every allocation goes to the SCIP ILP. This is
+# the honest worst case of the robots sweep, set against the same paper figures.
+PAPER["robots-real"] = PAPER["robots"]
 SWEEPS = tuple(PAPER)
 
 _LAB = [  # the chemical laboratory's rooms (Fig. 4), id -> (name, centre)
@@ -75,8 +79,13 @@ def _env(k: int, watched: Sequence[str]) -> dict[str, Any]:
     }
 
 
-def robots_world(count: int, seed: int = 0) -> World:
-    """Sweep 2): ``count`` robots, GF pi1 & GF pi2 & GF pi3, the reservoir out of water."""
+def robots_world(count: int, seed: int = 0, integer: bool = True) -> World:
+    """Sweep 2): ``count`` robots, GF pi1 & GF pi2 & GF pi3, the reservoir out of water.
+
+    With ``integer=False`` capabilities are drawn as reals, so robots form no classes; the
+    ranges move up by 0.5 so that the 6-robot fleet still covers the shortage, as the
+    whole-number draw of the same ranges does.
+    """
     thirds = [count - 2 * (count // 3), count // 3, count // 3]
     spawn = {"min": [0.0, 0.0], "max": [16.0, 10.0]}
     fleets: list[dict[str, Any]] = [
@@ -118,9 +127,14 @@ def robots_world(count: int, seed: int = 0) -> World:
         ),
         "suppliers": [{"region": "p8", "resource": "water"}],
         "acceptors": [{"region": "p6", "resource": "water"}],
-        "fleets": [f for f in fleets if int(f["count"]) > 0],
+        "fleets": [_real_valued(f) if not integer else f for f in fleets if int(f["count"]) > 0],
     }
     return world_from_dict(raw, source=f"<bench robots {count}>")
+
+
+def _real_valued(fleet: dict[str, Any]) -> dict[str, Any]:
+    caps = {name: [lo + 0.5, hi + 0.5] for name, (lo, hi) in fleet["capabilities"].items()}
+    return {**fleet, "capabilities": caps, "integer": False}
 
 
 def resources_world(types: int) -> World:
@@ -190,6 +204,7 @@ def regions_world(k: int) -> World:
 
 BUILDERS: dict[str, Callable[[int], World]] = {
     "robots": robots_world,
+    "robots-real": lambda n: robots_world(n, integer=False),
     "resources": resources_world,
     "regions": regions_world,
 }
@@ -377,13 +392,13 @@ def run(
 
 def table(points: Sequence[Point]) -> str:
     lines = [
-        f"{'sweep':<10}{'size':>7}{'median s':>12}{'paper s':>11}{'speedup':>10}{'peak MiB':>10}{'rss MiB':>9}  ok"
+        f"{'sweep':<12}{'size':>7}{'median s':>12}{'paper s':>11}{'speedup':>10}{'peak MiB':>10}{'rss MiB':>9}  ok"
     ]
     for p in points:
         ratio = f"{p.ratio:,.0f}x" if p.ratio else "-"
         paper = f"{p.paper:.3f}" if p.paper else "-"
         line = (
-            f"{p.sweep:<10}{p.size:>7}{p.median:>12.5f}{paper:>11}{ratio:>10}"
+            f"{p.sweep:<12}{p.size:>7}{p.median:>12.5f}{paper:>11}{ratio:>10}"
             f"{p.peak_bytes / 2**20:>10.1f}{p.maxrss_bytes / 2**20:>9.0f}  {'yes' if p.satisfied else 'NO'}"
         )
         if p.baseline:

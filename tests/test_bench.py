@@ -27,3 +27,17 @@ def test_generated_worlds_break_what_the_paper_says() -> None:
     w = bench.resources_world(20)
     assert len(w.region("p7").violations()) == 20 and w.robot_count == 30
     assert [r for r in ("p1", "p2", "p3") if bench.regions_world(3).region(r).violations()] == ["p1", "p2", "p3"]
+
+
+def test_real_valued_robots_sweep_goes_through_the_ilp():
+    import numpy as np
+
+    from mrta.core import bench
+    from mrta.core.fleet import fleet_of
+
+    world = bench.robots_world(60, integer=False)
+    caps = fleet_of(world).capabilities
+    assert not np.allclose(caps, np.round(caps))  # no whole numbers, hence no classes of alike robots
+    point = bench.run_point("robots-real", 60, repeat=1, memory=False)
+    assert point.satisfied
+    assert point.paper == bench.PAPER["robots"][60]

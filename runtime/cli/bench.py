@@ -8,7 +8,7 @@ from typing import Any
 from mrta.core.loader import load_world, resolve_world_path
 from mrta.runtime.cli.common import print_json
 
-SWEEPS = ("robots", "resources", "regions")
+SWEEPS = ("robots", "robots-real", "resources", "regions")
 
 
 def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]

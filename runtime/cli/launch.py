@@ -7,6 +7,7 @@ import signal
 import threading
 
 from mrta.core.loader import load_world, resolve_world_path
+from mrta.runtime.engine import ENGINES
 from mrta.runtime.launchfile import default_launch_path, load_launch_file, override_args
 
 
@@ -40,6 +41,11 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     run.add_argument("--prompt-set", help="prompt set plugin")
     run.add_argument("--allocator", help="allocator plugin (default: the launch file's, ortools)")
     run.add_argument("--speedup", type=float, help="simulated seconds per wall second")
+    run.add_argument(
+        "--engine",
+        choices=ENGINES,
+        help="simulator engine: kinematic (default: the launch file's) or pybullet (walls, A* paths, physics)",
+    )
     run.set_defaults(handler=run_run)
 
 
@@ -64,6 +70,7 @@ def run_run(args: argparse.Namespace) -> int:
         (args.prompt_set, "infer", "--prompt-set"),
         (args.allocator, "allocate", "--allocator"),
         (args.speedup, "sim", "--speedup"),
+        (args.engine, "sim", "--engine"),
     ):
         if value is not None:
             launch = override_args(launch, kind, flag, str(value))

@@ -1,30 +1,40 @@
 """Between the simulator and the bus: messages in, engine calls; engine records, messages out.
 
-The runtime's ``sim`` process (``mrta sim --engine pybullet``) is meant to hold one
-``BusBridge`` and call, from its own thread (never from a bus callback):
+The runtime's ``sim`` process (``mrta sim --engine pybullet``) holds one ``BusBridge`` and
+calls it from its own thread (never from a bus callback); it is an engine in the sense of
+``mrta.runtime.engine``:
 
     bridge.on_plan(plan)            for each AllocationPlan (a higher revision replaces a task's team)
-    bridge.on_failure(failure)      for each RobotFailure (and a ``fail_robot`` command)
-    bridge.on_disturbance(d)        for each Disturbance
+    bridge.on_failure(failure)      for each RobotFailure (``fail_robot`` for a command)
+    bridge.on_disturbance(d)        for each Disturbance (``set_amount`` for a sensor's reading)
     bridge.pump(dt)                 every tick: steps the engine, returns (key, message) pairs to publish
 
-``pump`` returns readings that changed, robot states, and ExecutionProgress
-(``started``, ``visited`` per region, ``completed`` or ``aborted`` with the remainder
-in ``detail``) — readings before progress, so the monitor always sees an effect first.
+``pump`` returns readings that changed, robot states, and ExecutionProgress — readings
+before progress, so the monitor always sees an effect first.
+
+One bus task may take several engine tasks. When robots of a task fail, the engine task
+ends ``incomplete`` once its survivors have delivered their shares; the allocator's next
+revision then starts a new engine task for what the region still lacks (with the full
+visit sequence: the new team carries nothing yet). A revision that arrives while the old
+engine task still runs waits for it. The bus sees one ``started`` per revision and one
+``completed`` at the end — or ``aborted`` (the remainder in ``detail``) when the task
+cannot go on: a supplier ran dry, or no revision came within ``revision_wait`` seconds.
 """
 
 from __future__ import annotations
 
 import json
+from dataclasses import dataclass, field
 from typing import Any
 
-from mrta.core.issue import describe
-from mrta.core.world import EPSILON, World
+from mrta.core.issue import Issue, describe
+from mrta.core.world import World
 from mrta.runtime import messages as m
+from mrta.runtime.engine.base import Outgoing, ReadingTracker
 from mrta.runtime.keys import Keys
 from mrta.runtime.pybullet_sim.engine import PyBulletSimulator
-from mrta.runtime.pybullet_sim.records import EventKind, RobotStatus, SimEvent, TaskStatus
-from mrta.runtime.pybullet_sim.task import Task
+from mrta.runtime.pybullet_sim.records import EventKind, RobotStatus, SimEvent, TaskOutcome, TaskStatus
+from mrta.runtime.pybullet_sim.task import SimInputError, Task
 
 _STATUS = {
     RobotStatus.IDLE: "idle",
@@ -35,126 +45,223 @@ _STATUS = {
 }
 
 
+@dataclass
+class _BusTask:
+    plan: m.AllocationPlan  # the latest revision received
+    engine_task: str = ""  # the engine task running for it ("" between engine tasks)
+    pending: m.AllocationPlan | None = None  # a revision waiting for the running engine task to end
+    held_since: float | None = None  # robots failed: waiting (sim time) for the next revision
+    delivered: dict[str, float] = field(default_factory=dict)
+    removed: dict[str, float] = field(default_factory=dict)
+    visited: list[str] = field(default_factory=list)
+
+
 class BusBridge:
-    def __init__(self, world: World, sim: PyBulletSimulator) -> None:
+    name = "pybullet"
+
+    def __init__(self, world: World, sim: PyBulletSimulator, *, revision_wait: float = 60.0) -> None:
         self.world = world
         self.sim = sim
         self.keys = Keys(world.site.name)
-        self._published: dict[tuple[str, str], float] = {}
-        # Bus task id -> (revision, engine task id).
-        self._tasks: dict[str, tuple[int, str]] = {}
-        self._bus_id: dict[str, str] = {}
-        self._visited: dict[str, list[str]] = {}
+        self.revision_wait = revision_wait
+        self._tracker = ReadingTracker(world, self.keys)
+        self._tasks: dict[str, _BusTask] = {}
+        self._bus_id: dict[str, str] = {}  # engine task id -> bus task id
+        self._visited: dict[str, list[str]] = {}  # engine task id -> regions reached, in order
+        self._standby: set[str] = set()  # engine tasks that only park robots
+        self._done: set[str] = set()  # bus tasks that had their completed/aborted
+        self._progress: Outgoing = []
+
+    @property
+    def sim_time(self) -> float:
+        return self.sim.time
 
     # --- messages in ----------------------------------------------------------------------
     def on_plan(self, plan: m.AllocationPlan) -> Task | None:
+        """Follow a plan; the engine task it started now, if any."""
         known = self._tasks.get(plan.task_id)
-        if known is not None and known[0] >= plan.revision:
-            return None  # a repeat or a late older revision
-        state = self.sim.readings()
-        issue = describe(self.world, state, plan.region)
-        if issue is None:
-            return None  # already restored (another task, or a sensor correction)
-        robots = [r for r in plan.robots if self.sim.robot(r).status is not RobotStatus.FAILED]
-        if not robots:
+        if plan.task_id in self._done or (known is not None and known.plan.revision >= plan.revision):
+            return None  # over already, a repeat, or a late older revision
+        for rid in plan.robots:
+            self.sim.robot(rid)  # SimInputError for a robot the site does not have
+        if known is None:
+            known = self._tasks[plan.task_id] = _BusTask(plan=plan)
+        known.plan, known.held_since = plan, None
+        if known.engine_task and self.sim.task(known.engine_task).status is TaskStatus.RUNNING:
+            # The survivors are still delivering their shares: the new team starts after them.
+            known.pending = plan
             return None
-        # A new revision starts over from the region's current need with the full visit
-        # sequence: the new team carries nothing yet, so it must visit the sources again.
-        visits = plan.task_visits or plan.visits
-        task = Task.from_issue(self.world, state, issue, robots, visits, formula=plan.formula)
-        self.sim.execute(task)
-        self._tasks[plan.task_id] = (plan.revision, task.id)
-        self._bus_id[task.id] = plan.task_id
-        return task
+        return self._start(known, plan)
 
     def on_failure(self, failure: m.RobotFailure) -> None:
-        self.sim.fail_robot(failure.robot, reason=failure.reason or "reported on the bus")
+        self.fail_robot(failure.robot, failure.reason or "reported on the bus")
 
     def on_disturbance(self, d: m.Disturbance) -> None:
         held = self.sim.readings().get(d.region, {}).get(d.resource, 0.0)
-        delta = d.amount - held if d.mode == "set" else d.amount
-        self.sim.disturb(d.region, d.resource, delta, reason=f"bus ({d.mode})")
+        self.set_amount(d.region, d.resource, d.amount if d.mode == "set" else held + d.amount, f"bus ({d.mode})")
+
+    def fail_robot(self, robot_id: str, reason: str = "") -> bool:
+        if self.sim.robot(robot_id).status is RobotStatus.FAILED:
+            return False
+        self.sim.fail_robot(robot_id, reason=reason)
+        return True
+
+    def repair_robot(self, robot_id: str) -> bool:
+        return False  # a broken PyBullet robot stays broken for the rest of the run
+
+    def standby(self, region: str) -> None:
+        free = [r.id for r in self.sim.robots() if r.status is RobotStatus.IDLE and not r.task]
+        if not free:
+            return
+        task = Task(region=region, issue=Issue(region=region), visits=(region,), robots=tuple(free))
+        self.sim.execute(task)
+        self._standby.add(task.id)
+
+    def set_amount(self, region: str, resource: str, amount: float, reason: str = "") -> None:
+        held = self.sim.readings().get(region, {}).get(resource, 0.0)
+        self.sim.disturb(region, resource, amount - held, reason=reason)
 
     # --- messages out ---------------------------------------------------------------------
-    def pump(self, dt: float) -> list[tuple[str, m.Message]]:
+    def pump(self, dt: float) -> Outgoing:
         events = self.sim.step(dt)
-        out: list[tuple[str, m.Message]] = self.readings()
-        out += [(self.keys.robot_state(r.id), self._robot_state(r.id)) for r in self.sim.robots()]
-        out += self.progress(events)
-        return out
+        self._progress += self.progress(events)
+        self._give_up_waiting()
+        progress, self._progress = self._progress, []
+        out: Outgoing = self.readings()
+        out += [(self.keys.robot_state(s.robot), s) for s in self.robot_states()]
+        return out + progress
 
-    def readings(self, everything: bool = False) -> list[tuple[str, m.Message]]:
-        out: list[tuple[str, m.Message]] = []
-        for region, held in self.sim.readings().items():
-            for resource, amount in held.items():
-                last = self._published.get((region, resource))
-                if everything or last is None or abs(last - amount) > EPSILON:
-                    self._published[(region, resource)] = amount
-                    unit = self.world.resource_by_name[resource].unit if resource in self.world.resource_by_name else ""
-                    out.append(
-                        (
-                            self.keys.resource(region),
-                            m.ResourceReading(region=region, resource=resource, amount=amount, unit=unit),
-                        )
-                    )
-        return out
+    def readings(self, everything: bool = False) -> Outgoing:
+        """Readings that changed since they were last returned (all of them with ``everything``)."""
+        return self._tracker.changed(self.sim.readings(), everything)
+
+    def amounts(self) -> dict[str, dict[str, float]]:
+        return self.sim.readings()
+
+    def robot_states(self) -> list[m.RobotState]:
+        return [self._robot_state(r.id) for r in self.sim.robots()]
 
     def _robot_state(self, robot_id: str) -> m.RobotState:
         r = self.sim.robot(robot_id)
+        parking = r.task in self._standby
         return m.RobotState(
             robot=r.id,
-            status=_STATUS[r.status],  # type: ignore[arg-type]
+            status="standby" if parking and r.status is not RobotStatus.FAILED else _STATUS[r.status],  # type: ignore[arg-type]
             position=r.position,
-            task_id=self._bus_id.get(r.task, r.task),
+            task_id="" if parking else self._bus_id.get(r.task, r.task),
             sim_time=self.sim.time,
         )
 
-    def progress(self, events: list[SimEvent]) -> list[tuple[str, m.Message]]:
-        out: list[tuple[str, m.Message]] = []
+    def plans(self) -> list[m.AllocationPlan]:
+        """Plans not over yet, with the regions reached so far in ``done`` (for a restarted allocator)."""
+        import msgspec
+
+        return [
+            msgspec.structs.replace(t.plan, done=list(t.visited))
+            for tid, t in self._tasks.items()
+            if tid not in self._done
+        ]
+
+    def progress(self, events: list[SimEvent]) -> Outgoing:
+        out: Outgoing = []
         for e in events:
             bus_id = self._bus_id.get(e.task)
             if bus_id is None:
                 continue
+            bus_task = self._tasks[bus_id]
             outcome = self.sim.task(e.task)
-            common: dict[str, Any] = {
-                "task_id": bus_id,
-                "revision": self._tasks[bus_id][0],
-                "region": outcome.region,
-                "robots": list(outcome.robots),
-                "sim_time": e.t,
-            }
+            common = self._common(bus_task, outcome.robots, e.t)
             if e.kind is EventKind.TASK_STARTED:
-                out.append(
-                    (
-                        self.keys.progress(bus_id),
-                        m.ExecutionProgress(status="started", remaining=list(outcome.visits), **common),
-                    )
-                )
-            elif e.kind is EventKind.ROBOT_DONE or (e.kind is EventKind.ARRIVED and e.region):
+                out.append(self._message(bus_id, status="started", remaining=list(outcome.visits), **common))
+            elif e.kind is EventKind.ARRIVED and e.region:
                 visited = self._visited.setdefault(e.task, [])
-                if e.kind is EventKind.ARRIVED and e.region not in visited:
+                if e.region not in visited:
                     visited.append(e.region)
+                    bus_task.visited = list(visited)
                     remaining = [v for v in outcome.visits if v not in visited]
                     out.append(
-                        (
-                            self.keys.progress(bus_id),
-                            m.ExecutionProgress(status="visited", visited=list(visited), remaining=remaining, **common),
-                        )
+                        self._message(bus_id, status="visited", visited=list(visited), remaining=remaining, **common)
                     )
             elif e.kind in (EventKind.TASK_FINISHED, EventKind.TASK_INCOMPLETE):
-                done = outcome.status is TaskStatus.FINISHED
-                detail = "" if done or outcome.remainder is None else json.dumps(outcome.remainder.to_dict())
-                out.append(
-                    (
-                        self.keys.progress(bus_id),
-                        m.ExecutionProgress(
-                            status="completed" if done else "aborted",
-                            visited=list(self._visited.get(e.task, [])),
-                            delivered=outcome.delivered,
-                            removed=outcome.removed,
-                            detail=detail,
-                            **common,
-                        ),
-                    )
-                )
+                out += self._engine_task_ended(bus_task, outcome, e.t)
         return out
+
+    # --- one bus task over several engine tasks -------------------------------------------
+    def _start(self, bus_task: _BusTask, plan: m.AllocationPlan) -> Task | None:
+        bus_task.pending, bus_task.engine_task = None, ""
+        state = self.sim.readings()
+        issue = describe(self.world, state, plan.region)
+        if issue is None:
+            # Already restored (by the survivors, another task, or a sensor correction).
+            self._progress.append(self._finish(bus_task, "completed", self.sim.time))
+            return None
+        robots = [r for r in plan.robots if self.sim.robot(r).status is not RobotStatus.FAILED]
+        if not robots:
+            bus_task.held_since = self.sim.time  # the whole team is down: wait for a revision
+            return None
+        visits = plan.task_visits or plan.visits
+        task = Task.from_issue(self.world, state, issue, robots, visits, formula=plan.formula)
+        self.sim.execute(task)
+        bus_task.engine_task = task.id
+        self._bus_id[task.id] = plan.task_id
+        return task
+
+    def _engine_task_ended(self, bus_task: _BusTask, outcome: TaskOutcome, t: float) -> Outgoing:
+        for bucket, amounts in ((bus_task.delivered, outcome.delivered), (bus_task.removed, outcome.removed)):
+            for resource, amount in amounts.items():
+                bucket[resource] = bucket.get(resource, 0.0) + amount
+        if bus_task.pending is not None:
+            self._start(bus_task, bus_task.pending)
+            return []
+        restored = describe(self.world, self.sim.readings(), outcome.region) is None
+        if outcome.status is TaskStatus.FINISHED or restored:
+            return [self._finish(bus_task, "completed", t)]
+        if outcome.remainder is not None and outcome.remainder.failed_robots:
+            bus_task.held_since = t  # the allocator is sending the next revision
+            return []
+        return [self._finish(bus_task, "aborted", t, outcome)]
+
+    def _give_up_waiting(self) -> None:
+        for bus_task in self._tasks.values():
+            held = bus_task.held_since
+            if (
+                held is not None
+                and bus_task.plan.task_id not in self._done
+                and self.sim.time - held > self.revision_wait
+            ):
+                outcome = self.sim.task(bus_task.engine_task) if bus_task.engine_task else None
+                self._progress.append(self._finish(bus_task, "aborted", self.sim.time, outcome))
+
+    def _finish(
+        self, bus_task: _BusTask, status: str, t: float, outcome: TaskOutcome | None = None
+    ) -> tuple[str, m.Message]:
+        bus_task.held_since = None
+        self._done.add(bus_task.plan.task_id)
+        detail = ""
+        if outcome is not None and outcome.remainder is not None:
+            detail = json.dumps(outcome.remainder.to_dict())
+        robots = (
+            list(self.sim.task(bus_task.engine_task).robots) if bus_task.engine_task else list(bus_task.plan.robots)
+        )
+        return self._message(
+            bus_task.plan.task_id,
+            status=status,
+            visited=list(bus_task.visited),
+            delivered=dict(bus_task.delivered),
+            removed=dict(bus_task.removed),
+            detail=detail,
+            **self._common(bus_task, robots, t),
+        )
+
+    def _common(self, bus_task: _BusTask, robots: Any, t: float) -> dict[str, Any]:
+        plan = bus_task.plan
+        return {"revision": plan.revision, "region": plan.region, "robots": list(robots), "sim_time": t}
+
+    def _message(self, bus_id: str, **fields: Any) -> tuple[str, m.Message]:
+        return (self.keys.progress(bus_id), m.ExecutionProgress(task_id=bus_id, **fields))
+
+    def close(self) -> None:
+        self.sim.close()
+
+
+__all__ = ["BusBridge", "SimInputError"]

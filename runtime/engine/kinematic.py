@@ -1,0 +1,237 @@
+"""The kinematic engine: robots move straight at their speed along a plan's visits.
+
+It holds the resource state (from the world file, then sensors' readings and
+disturbances), moves each robot of a plan straight towards the next region at its own
+speed in simulated time, and counts a visit when the whole team is there. When the last
+visit is made, the repair's resource effects are applied with ``mrta.core.logistics.apply``
+over the task's full visit sequence — resources are accounted at completion, not in
+transit — so the changed readings go out together with the ``completed`` progress.
+
+Failures: a failed robot stops where it is; its team carries on with the old plan until
+the allocator sends the next revision. ``standby`` sends the free robots to a region.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import msgspec
+
+from mrta.core import logistics
+from mrta.core.fleet import fleet_of
+from mrta.core.world import World
+from mrta.runtime import messages as m
+from mrta.runtime.engine.base import Outgoing, ReadingTracker
+from mrta.runtime.keys import Keys
+
+
+@dataclass
+class KinematicRobot:
+    id: str
+    position: tuple[float, float]
+    speed: float
+    status: str = "idle"
+    task_id: str = ""
+    target: str | None = None
+
+
+@dataclass
+class Execution:
+    plan: m.AllocationPlan
+    index: int = 0
+    done: list[str] = field(default_factory=list)
+
+
+class KinematicEngine:
+    name = "kinematic"
+
+    def __init__(self, world: World) -> None:
+        self.world = world
+        self.keys = Keys(world.site.name)
+        fleet = fleet_of(world)
+        self.robots = {
+            rid: KinematicRobot(rid, (float(p[0]), float(p[1])), float(s))
+            for rid, p, s in zip(fleet.ids, fleet.positions, fleet.speeds, strict=True)
+        }
+        self.state: dict[str, dict[str, float]] = world.initial_state()
+        self.executions: dict[str, Execution] = {}
+        self.completed: set[str] = set()
+        self._time = 0.0
+        self._tracker = ReadingTracker(world, self.keys)
+        self._tracker.changed(self.state)  # the initial state is what the process announces first
+        self._progress: Outgoing = []
+
+    @property
+    def sim_time(self) -> float:
+        return self._time
+
+    # --- inputs -------------------------------------------------------------------------
+    def on_plan(self, plan: m.AllocationPlan) -> Execution | None:
+        if plan.task_id in self.completed:
+            return None
+        old = self.executions.get(plan.task_id)
+        if old is not None and old.plan.revision >= plan.revision:
+            return None  # a repeat, or an older revision arriving late
+        if old is not None:
+            for rid in old.plan.robots:
+                if rid not in plan.robots and self.robots[rid].task_id == plan.task_id:
+                    self._release(self.robots[rid])
+        for rid in plan.robots:
+            robot = self.robots[rid]
+            if robot.status != "failed":
+                robot.task_id, robot.status = plan.task_id, "moving"
+        execution = Execution(plan=plan, done=list(plan.done))
+        self.executions[plan.task_id] = execution
+        self._progress.append(
+            (
+                self.keys.progress(plan.task_id),
+                m.ExecutionProgress(
+                    task_id=plan.task_id,
+                    revision=plan.revision,
+                    region=plan.region,
+                    status="started",
+                    visited=list(plan.done),
+                    remaining=list(plan.visits),
+                    robots=list(plan.robots),
+                    sim_time=self._time,
+                ),
+            )
+        )
+        return execution
+
+    def fail_robot(self, robot_id: str, reason: str = "") -> bool:
+        robot = self.robots.get(robot_id)
+        if robot is None or robot.status == "failed":
+            return False
+        robot.status, robot.target = "failed", None
+        return True
+
+    def repair_robot(self, robot_id: str) -> bool:
+        robot = self.robots.get(robot_id)
+        if robot is None:
+            return False
+        robot.status, robot.task_id, robot.target = "idle", "", None
+        return True
+
+    def standby(self, region: str) -> None:
+        for robot in self.robots.values():
+            if not robot.task_id and robot.status != "failed":
+                robot.status, robot.target = "standby", region
+
+    def set_amount(self, region: str, resource: str, amount: float, reason: str = "") -> None:
+        self.state.setdefault(region, {})[resource] = amount
+
+    # --- time ---------------------------------------------------------------------------
+    def pump(self, dt: float) -> Outgoing:
+        self._time += dt
+        for robot in self.robots.values():
+            if robot.status == "standby" and robot.target:
+                self._move(robot, robot.target, dt)
+        for task_id, execution in list(self.executions.items()):
+            self._advance(task_id, execution, dt)
+        progress, self._progress = self._progress, []
+        # Readings first: whoever sees "completed" has already seen what it changed.
+        states: Outgoing = [(self.keys.robot_state(s.robot), s) for s in self.robot_states()]
+        return self._tracker.changed(self.state) + states + progress
+
+    def _move(self, robot: KinematicRobot, region: str, dt: float) -> bool:
+        """Move towards ``region``'s centre; True once there."""
+        tx, ty = self.world.region(region).center
+        x, y = robot.position
+        dist = math.hypot(tx - x, ty - y)
+        step = robot.speed * dt
+        if dist <= step or dist < 1e-9:
+            robot.position = (tx, ty)
+            return True
+        robot.position = (x + (tx - x) * step / dist, y + (ty - y) * step / dist)
+        return False
+
+    def _advance(self, task_id: str, e: Execution, dt: float) -> None:
+        team = [
+            self.robots[r]
+            for r in e.plan.robots
+            if self.robots[r].status != "failed" and self.robots[r].task_id == task_id
+        ]
+        if not team:
+            return  # everyone failed: wait for the allocator's next revision
+        target = e.plan.visits[e.index]
+        arrived = [self._move(r, target, dt) for r in team]
+        for r in team:
+            r.target = target
+        if not all(arrived):
+            return
+        e.done.append(target)
+        e.index += 1
+        remaining = list(e.plan.visits[e.index :])
+        self._progress.append(
+            (
+                self.keys.progress(task_id),
+                m.ExecutionProgress(
+                    task_id=task_id,
+                    revision=e.plan.revision,
+                    region=e.plan.region,
+                    status="visited",
+                    visited=list(e.done),
+                    remaining=remaining,
+                    robots=[r.id for r in team],
+                    sim_time=self._time,
+                ),
+            )
+        )
+        if not remaining:
+            self._complete(task_id, e, team)
+
+    def _complete(self, task_id: str, e: Execution, team: list[KinematicRobot]) -> None:
+        visits = list(e.plan.task_visits or e.done)
+        outcome = logistics.apply(self.world, self.state, e.plan.issue.to_issue(), visits)
+        self.state = {r: dict(v) for r, v in outcome.state.items()}
+        for robot in team:
+            self._release(robot)
+        del self.executions[task_id]
+        self.completed.add(task_id)
+        self._progress.append(
+            (
+                self.keys.progress(task_id),
+                m.ExecutionProgress(
+                    task_id=task_id,
+                    revision=e.plan.revision,
+                    region=e.plan.region,
+                    status="completed",
+                    visited=list(e.done),
+                    remaining=[],
+                    robots=[r.id for r in team],
+                    delivered=dict(outcome.delivered),
+                    removed=dict(outcome.removed),
+                    sim_time=self._time,
+                ),
+            )
+        )
+
+    def _release(self, robot: KinematicRobot) -> None:
+        robot.task_id, robot.target = "", None
+        if robot.status != "failed":
+            robot.status = "idle"
+
+    # --- queries ------------------------------------------------------------------------
+    def amounts(self) -> dict[str, dict[str, float]]:
+        return {r: dict(v) for r, v in self.state.items()}
+
+    def robot_states(self) -> list[m.RobotState]:
+        return [
+            m.RobotState(
+                robot=r.id,
+                status=r.status,  # type: ignore[arg-type]
+                position=r.position,
+                task_id=r.task_id,
+                sim_time=self._time,
+            )
+            for r in self.robots.values()
+        ]
+
+    def plans(self) -> list[m.AllocationPlan]:
+        """Running plans as the allocator should see them after a restart: visits made so far in ``done``."""
+        return [msgspec.structs.replace(e.plan, done=list(e.done)) for e in self.executions.values()]
+
+    def close(self) -> None:
+        pass
