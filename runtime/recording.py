@@ -6,7 +6,9 @@ nanoseconds of wall-clock time. A metadata record ``mrta`` names the site and th
 file, so ``mrta report run.mcap`` can find thresholds and region centres.
 
 * ``Recorder(bus, site, path)`` subscribes to ``mrta/<site>/**`` and writes what it hears;
-  ``mrta run --record run.mcap`` is meant to start one next to the launcher;
+  ``seed()`` adds what the site's queryables hold now (a recorder that starts after the
+  processes still begins with their readings); ``mrta run --record run.mcap`` starts one
+  on the run's router;
 * ``read_recording(path)`` yields ``Recorded(key, payload, log_time)``;
 * ``replay(path, bus)`` publishes them again, paced like the original (or faster), with
   a progress bar on stderr;
@@ -23,10 +25,12 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import IO, Any
 
+import msgspec
 from mcap.reader import make_reader
 from mcap.writer import CompressionType, Writer
 
 from mrta.core.errors import InputError
+from mrta.runtime import messages as m
 from mrta.runtime.bus.base import Bus, Handle, Sample
 from mrta.runtime.runlog import EventRecord, ObstacleInfo, RegionInfo, RobotInfo, RunLog, Segment, TaskRecord
 from mrta.runtime.runlog import Sample as Sample_
@@ -99,10 +103,28 @@ class Recorder:
 
     def __init__(self, bus: Bus, site: str, path: str | Path, world: str = "") -> None:
         self.writer = RecordingWriter(path, site=site, world=world)
+        self._bus = bus
+        self._site = site
         self._handle: Handle | None = bus.subscribe(f"mrta/{site}/**", self._on_sample)
 
     def _on_sample(self, sample: Sample) -> None:
         self.writer.write(sample.key, sample.payload)
+
+    def seed(self, timeout: float = 1.0) -> int:
+        """Record the readings, plans and robot states the site's queryables answer now; how many.
+
+        Call it after subscribing: anything published since is heard live, anything before
+        is in the answers (a reading heard twice draws the same picture).
+        """
+        from mrta.runtime.keys import Keys
+
+        keys = Keys(self._site)
+        count = 0
+        for selector in (keys.resource(), keys.plan(), keys.robot_state()):
+            for sample in self._bus.query(selector, timeout=timeout):
+                self.writer.write(sample.key, sample.payload)
+                count += 1
+        return count
 
     @property
     def count(self) -> int:
@@ -239,7 +261,6 @@ def run_log_from_recording(path: str | Path, world: Any = None) -> RunLog:
 
 
 def build_run_log(records: Iterator[Recorded] | list[Recorded], world: Any = None, site: str = "") -> RunLog:
-    from mrta.runtime import messages as m
 
     decoder = m.Decoder()
     state: dict[str, dict[str, float]] = {}
@@ -249,6 +270,7 @@ def build_run_log(records: Iterator[Recorded] | list[Recorded], world: Any = Non
     segments: list[Segment] = []
     tasks: dict[str, TaskRecord] = {}
     events: list[EventRecord] = []
+    verification: m.VerificationState | None = None
     t0: int | None = None
     t = 0.0
     for rec in records:
@@ -311,6 +333,8 @@ def build_run_log(records: Iterator[Recorded] | list[Recorded], world: Any = Non
                     removed=dict(msg.removed),
                 )
             tasks[msg.task_id] = task
+        elif isinstance(msg, m.VerificationState):
+            verification = msg
         elif isinstance(msg, m.RobotFailure):
             events.append(EventRecord(t=t, kind="robot_failed", robot=msg.robot, task=msg.task_id, detail=msg.reason))
         elif isinstance(msg, m.Disturbance):
@@ -337,12 +361,40 @@ def build_run_log(records: Iterator[Recorded] | list[Recorded], world: Any = Non
         tasks=list(tasks.values()),
         events=sorted(events, key=lambda e: e.t),
     )
-    return _with_world(log, world, state, tracks)
+    log = _with_world(log, world, state, tracks)
+    if verification is not None:
+        log = msgspec.structs.replace(log, verification=verification_doc(verification, world, log.tasks))
+    return log
+
+
+def verification_doc(state: Any, world: Any, tasks: list[TaskRecord]) -> dict[str, object]:
+    """The monitor's last ``VerificationState`` as the solver-report subset the report draws.
+
+    The message names the path's regions only; with the world, the resource planning tree
+    is run again over the same readings — it is deterministic, so this is the monitor's
+    own path, now with automaton states and stages. Regions repaired during the run get
+    the thick border.
+    """
+    nodes: list[dict[str, object]] = [{"state": "", "region": r, "stage": ""} for r in state.path]
+    formula = ""
+    if world is not None:
+        from mrta.core.resource_tree import ResourcePlanningTree, assume_restored
+
+        formula = world.environment.ltl
+        plan = ResourcePlanningTree(world, repair=assume_restored(world)).search(state.readings)
+        if [n.region for n in plan.path if n.region is not None] == list(state.path):
+            nodes = [{"state": n.state, "region": n.region, "stage": n.stage} for n in plan.path]
+    return {
+        "formula": formula,
+        "satisfied": bool(state.verified),
+        "suffix_cycles": state.suffix_cycles,
+        "path": nodes,
+        "repairs": [{"region": r} for r in dict.fromkeys(t.region for t in tasks)],
+        "source": "monitor (VerificationState)",
+    }
 
 
 def _with_world(log: RunLog, world: Any, state: dict[str, dict[str, float]], tracks: dict[str, Any]) -> RunLog:
-    import msgspec
-
     if world is None:
         regions = [RegionInfo(id=r, center=(0.0, float(i))) for i, r in enumerate(sorted(state))]
         robots = [RobotInfo(id=r) for r in sorted(tracks)]

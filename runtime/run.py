@@ -2,7 +2,9 @@
 
 The watcher is a client session of its own that follows the verification state, tasks,
 plans and progress, so that ``--until-verified`` can stop everything once the
-environment LTL holds for ``n_s`` suffix cycles and print what it took.
+environment LTL holds for ``n_s`` suffix cycles and print what it took. With
+``--record run.mcap`` a ``Recorder`` on the same session writes every message of the
+site from the moment the router is up until shutdown, for ``mrta report``.
 """
 
 from __future__ import annotations
@@ -145,10 +147,17 @@ class RunWatcher:
 
 
 def run(
-    world: World, launch: LaunchFile, *, until_verified: bool, timeout: float | None, out: IO[str] | None = None
+    world: World,
+    launch: LaunchFile,
+    *,
+    until_verified: bool,
+    timeout: float | None,
+    out: IO[str] | None = None,
+    record: str | Path | None = None,
 ) -> int:
     """Start the launch file's site and (optionally) stop once verified; the exit code."""
     from mrta.runtime.bus.zenoh_bus import ZenohBus
+    from mrta.runtime.recording import Recorder
 
     out = out if out is not None else sys.stdout
     stop = threading.Event()
@@ -157,11 +166,15 @@ def run(
         path = write_json(launch, Path(tmp) / "launch.json")
         launcher = Launcher(launch, path, out=out)
         bus = None
+        recorder: Recorder | None = None
         code = 0
         deadline = time.monotonic() + timeout if timeout else None
         try:
             launcher.start()
             bus = ZenohBus.open([launcher.connect], timeout=15.0)
+            if record is not None:
+                recorder = Recorder(bus, world.site.name, record, world=world.source)
+                recorder.seed()
             watcher = RunWatcher(world, bus)
             while not stop.is_set():
                 watcher.pump(0.1)
@@ -182,6 +195,9 @@ def run(
                     break
             launcher.group.say("[run] summary\n" + watcher.summary())
         finally:
+            if recorder is not None:
+                recorder.close()
+                launcher.group.say(f"[run] recorded {recorder.count} messages in {record}")
             if bus is not None:
                 bus.close()
             launcher.stop()

@@ -227,8 +227,9 @@ def test_sim_executes_a_plan_applies_its_effects_and_reports_progress(chemlab):
 def test_every_process_counts_garbage_and_keeps_working(chemlab):
     hub = MemoryHub()
     tap = Tap(hub, "chemlab")
-    procs = [build(k, chemlab, hub) for k in ("monitor", "infer", "allocate", "supervise")]
-    procs.append(build("sim", chemlab, hub, speedup=400.0))
+    # The sim first, as in the launch file: a plan published before it subscribes would be lost.
+    procs = [build("sim", chemlab, hub, speedup=400.0)]
+    procs += [build(k, chemlab, hub) for k in ("monitor", "infer", "allocate", "supervise")]
     with running(*procs):
         for key in tap.keys.every_key():
             for junk in (b"\xc1\xc1", b"\x93\x01\x02\x03", b'{"kind": "Violation"}', b"\x00" * (m.MAX_SIZE + 1)):

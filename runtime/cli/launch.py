@@ -5,7 +5,9 @@ from __future__ import annotations
 import argparse
 import signal
 import threading
+from pathlib import Path
 
+from mrta.core.errors import InputError
 from mrta.core.loader import load_world, resolve_world_path
 from mrta.runtime.engine import ENGINES
 from mrta.runtime.launchfile import default_launch_path, load_launch_file, override_args
@@ -46,6 +48,9 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
         choices=ENGINES,
         help="simulator engine: kinematic (default: the launch file's) or pybullet (walls, A* paths, physics)",
     )
+    run.add_argument(
+        "--record", metavar="RUN.mcap", help="record every message of the run into an MCAP file (for mrta report)"
+    )
     run.set_defaults(handler=run_run)
 
 
@@ -74,4 +79,7 @@ def run_run(args: argparse.Namespace) -> int:
     ):
         if value is not None:
             launch = override_args(launch, kind, flag, str(value))
-    return run(world, launch, until_verified=args.until_verified, timeout=args.timeout)
+    record = Path(args.record) if args.record else None
+    if record is not None and not record.parent.is_dir():
+        raise InputError(f"--record {record}: no such folder {record.parent}")
+    return run(world, launch, until_verified=args.until_verified, timeout=args.timeout, record=record)

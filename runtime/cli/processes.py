@@ -23,7 +23,10 @@ PROCESSES = {
     "monitor": ("mrta.runtime.processes.monitor", "environment monitor: readings → violations, verification state"),
     "infer": ("mrta.runtime.processes.infer", "inference: violations → verified robot tasks"),
     "allocate": ("mrta.runtime.processes.allocate", "allocation: verified tasks → robot plans, reallocation"),
-    "sim": ("mrta.runtime.processes.sim", "simulator (kinematic or PyBullet engine): executes plans, publishes readings"),
+    "sim": (
+        "mrta.runtime.processes.sim",
+        "simulator (kinematic or PyBullet engine): executes plans, publishes readings",
+    ),
     "supervise": ("mrta.runtime.processes.supervise", "supervisor: health, restarts, fail-safe"),
 }
 

@@ -20,6 +20,6 @@ while robots of a task have failed the engine waits for the allocator's next rev
 
 from __future__ import annotations
 
-from mrta.runtime.engine.base import ENGINES, Engine, ReadingTracker, make_engine
+from mrta.runtime.engine.base import DEFAULT_ENGINE, ENGINES, Engine, ReadingTracker, make_engine
 
-__all__ = ["ENGINES", "Engine", "ReadingTracker", "make_engine"]
+__all__ = ["DEFAULT_ENGINE", "ENGINES", "Engine", "ReadingTracker", "make_engine"]

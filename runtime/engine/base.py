@@ -9,6 +9,11 @@ from mrta.runtime import messages as m
 from mrta.runtime.keys import Keys
 
 ENGINES = ("kinematic", "pybullet")
+# PyBullet runs `mrta run examples/chemlab --until-verified` about 0.5 s slower than the
+# kinematic engine (docs/report.md has the numbers), and its physical accounting (cargo
+# stranded on a broken robot is lost) drains a long-running site's supplies faster: the
+# kinematic engine stays the default.
+DEFAULT_ENGINE = "kinematic"
 
 # Wall seconds an engine waits for the allocator's next revision of a task whose robots
 # failed before it gives the task up as ``aborted`` (the allocator answers in milliseconds;

@@ -26,7 +26,7 @@ import msgspec
 from mrta.core.world import EPSILON, World
 from mrta.runtime import messages as m
 from mrta.runtime.bus.base import Bus
-from mrta.runtime.engine import ENGINES, Engine, make_engine
+from mrta.runtime.engine import DEFAULT_ENGINE, ENGINES, Engine, make_engine
 from mrta.runtime.process import Process
 
 STATE_PERIOD = 0.1  # wall seconds between robot-state publications of a moving robot
@@ -45,7 +45,7 @@ class SimProcess(Process):
         process_id: str | None = None,
         *,
         speedup: float = 10.0,
-        engine: str | Engine = "kinematic",
+        engine: str | Engine = DEFAULT_ENGINE,
     ) -> None:
         super().__init__(world, bus, process_id)
         self.speedup = speedup
@@ -262,8 +262,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--engine",
         choices=ENGINES,
-        default="kinematic",
-        help="kinematic: straight moves, effects at completion (default); pybullet: physics, walls, A* paths",
+        default=DEFAULT_ENGINE,
+        help=f"pybullet: physics, walls, A* paths, effects per robot; kinematic: straight moves, "
+        f"effects at completion (default {DEFAULT_ENGINE})",
     )
 
 

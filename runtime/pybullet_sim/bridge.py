@@ -123,8 +123,9 @@ class BusBridge:
 
     # --- messages out ---------------------------------------------------------------------
     def pump(self, dt: float) -> Outgoing:
-        events = self.sim.step(dt)
-        self._progress += self.progress(events)
+        self.sim.step(dt)
+        # Drained, not step's own list: execute() and fail_robot() emit between steps too.
+        self._progress += self.progress(self.sim.drain_events())
         self._give_up_waiting()
         progress, self._progress = self._progress, []
         out: Outgoing = self.readings()

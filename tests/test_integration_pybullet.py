@@ -1,0 +1,231 @@
+"""The PyBullet engine and the recorder in a real site: loopback Zenoh router, one OS process each.
+
+``mrta run --engine pybullet --record`` runs once for the module (it costs seconds); the
+failure test runs its own site through the launcher. Every fixture stops what it started
+in ``finally``: children, router, and the test's own sessions.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import queue
+import re
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import pytest
+
+from mrta.runtime import messages as m
+from mrta.runtime.bus.config import loopback_endpoint
+from mrta.runtime.keys import Keys
+from mrta.runtime.launchfile import default_launch_path, load_launch_file, override_args
+from tests.conftest import CHEMLAB, ROOT
+
+pytestmark = [pytest.mark.integration, pytest.mark.slow]
+
+MRTA = [sys.executable, "-m", "mrta.runtime"]
+
+
+def _final_readings(summary: str) -> dict[tuple[str, str], float]:
+    """(region, resource) -> amount from the ``final readings:`` lines of a run summary."""
+    tail = summary.split("final readings:", 1)[1]
+    out = {}
+    for line in tail.splitlines()[1:]:
+        found = re.match(r"\s+(p\d+)\s+.*?((?:\w+=[-\d.]+(?:, )?)+)$", line)
+        if not found:
+            break
+        for cell in found.group(2).split(", "):
+            resource, amount = cell.split("=")
+            out[(found.group(1), resource)] = float(amount)
+    return out
+
+
+@pytest.fixture(scope="module")
+def recorded(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("run")
+    path = folder / "run.mcap"
+    proc = subprocess.run(
+        [*MRTA, "run", str(ROOT / "examples" / "chemlab"), "--until-verified", "--timeout", "60"]
+        + ["--engine", "pybullet", "--record", str(path)],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    return proc, path
+
+
+def test_chemlab_with_the_pybullet_engine_ends_verified(recorded):
+    proc, _ = recorded
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-2000:]
+    summary = proc.stdout.split("[run] summary", 1)[1]
+    assert "environment LTL verified for 2 suffix cycles" in summary
+    assert "engine pybullet" in proc.stdout
+    final = _final_readings(summary)
+    assert final[("p1", "water")] >= 8 and final[("p2", "water")] <= 10 and final[("p5", "instruments")] >= 4
+
+
+def test_the_recording_of_a_live_run_is_drawn_by_mrta_report(recorded, tmp_path):
+    proc, path = recorded
+    assert proc.returncode == 0 and path.stat().st_size > 0
+    assert re.search(r"\[run\] recorded \d+ messages", proc.stdout)
+    report = subprocess.run(
+        [*MRTA, "report", str(path), "--out", str(tmp_path / "report")], capture_output=True, text=True, timeout=120
+    )
+    assert report.returncode == 0, report.stderr[-2000:]
+    names = {Path(line).name for line in report.stdout.split()}
+    assert {"levels.png", "gantt.png", "floorplan.png", "verification.png", "index.html"} <= names
+    page = (tmp_path / "report" / "index.html").read_text()
+    for region in ("p1", "p2", "p3", "p4", "p5"):
+        assert f"<td>{region}-" in page  # every repair is in the task table (ids start with the region)
+
+    from mrta.runtime.recording import run_log_from_recording
+
+    log = run_log_from_recording(path)
+    assert log.verification is not None and log.verification["satisfied"] is True
+    assert {n["stage"] for n in log.verification["path"]} >= {"pre", "suf1", "suf2"}
+    assert {t.status for t in log.tasks} == {"finished"} and len(log.robots) == 7
+    assert any(len(track) > 3 for track in log.tracks.values())  # robots were followed as they moved
+
+
+def test_replaying_the_recording_reproduces_the_final_readings(recorded, tmp_path):
+    from mrta.runtime.bus.zenoh_bus import ZenohBus
+
+    proc, path = recorded
+    assert proc.returncode == 0
+    final = _final_readings(proc.stdout.split("[run] summary", 1)[1])
+    # Into a report ...
+    out = subprocess.run(
+        [*MRTA, "replay", str(path), "--report", str(tmp_path / "r")], capture_output=True, text=True, timeout=120
+    )
+    assert out.returncode == 0 and (tmp_path / "r" / "index.html").exists(), out.stderr[-2000:]
+    from mrta.runtime.recording import run_log_from_recording
+
+    last = run_log_from_recording(path).samples[-1].readings
+    assert {cell: last[cell[0]][cell[1]] for cell in final} == pytest.approx(final)
+    # ... and onto a bus: what a subscriber hears last is what the run ended with.
+    endpoint = loopback_endpoint()
+    router = subprocess.Popen([*MRTA, "router", "--listen", endpoint], stdout=subprocess.DEVNULL)
+    bus = None
+    try:
+        bus = ZenohBus.open([endpoint], timeout=15)
+        heard: dict[tuple[str, str], float] = {}
+        decoder = m.Decoder()
+
+        def on(sample):
+            msg = decoder.decode(sample.payload, sample.key)
+            if isinstance(msg, m.ResourceReading):
+                heard[(msg.region, msg.resource)] = msg.amount
+
+        bus.subscribe(Keys("chemlab").resource(), on)
+        played = subprocess.run(
+            [*MRTA, "replay", str(path), "--speed", "0", "--no-progress", "--connect", endpoint],
+            capture_output=True,
+            text=True,
+            timeout=120,
+        )
+        assert played.returncode == 0, played.stderr[-2000:]
+        deadline = time.monotonic() + 10
+        while {c: heard.get(c) for c in final} != final and time.monotonic() < deadline:
+            time.sleep(0.1)
+        assert {c: heard.get(c) for c in final} == pytest.approx(final)
+    finally:
+        if bus is not None:
+            bus.close()
+        router.terminate()
+        try:
+            router.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            router.kill()
+
+
+class PyBulletSite:
+    """The built-in launch file with the PyBullet engine, and a session that hears everything."""
+
+    def __init__(self) -> None:
+        from mrta.runtime.bus.zenoh_bus import ZenohBus
+        from mrta.runtime.launcher import Launcher
+
+        launch = load_launch_file(default_launch_path(), world=str(CHEMLAB))
+        launch = override_args(override_args(launch, "sim", "--engine", "pybullet"), "sim", "--speedup", "10")
+        self.out = io.StringIO()
+        self.launcher = Launcher(launch, default_launch_path(), out=self.out)
+        self.keys = Keys("chemlab")
+        self.q: queue.Queue = queue.Queue()
+        self.seen: list[m.Message] = []
+        self.stop_event = threading.Event()
+        self.bus = None
+        self.thread: threading.Thread | None = None
+        self.launcher.start()
+        self.bus = ZenohBus.open([self.launcher.connect], timeout=15)
+        decoder = m.Decoder()
+        self.bus.subscribe("mrta/chemlab/**", lambda s: self.q.put(decoder.decode(s.payload)))
+        self.thread = threading.Thread(target=self._poll, daemon=True)
+        self.thread.start()
+
+    def _poll(self) -> None:
+        while not self.stop_event.is_set():
+            self.launcher.step()
+            time.sleep(0.05)
+
+    def wait(self, pred, timeout: float = 40.0):
+        deadline = time.monotonic() + timeout
+        checked = 0
+        while True:
+            for msg in self.seen[checked:]:
+                if msg is not None and pred(msg):
+                    return msg
+            checked = len(self.seen)
+            if time.monotonic() > deadline:
+                raise AssertionError(f"timed out; launcher output:\n{self.out.getvalue()[-3000:]}")
+            with contextlib.suppress(queue.Empty):
+                self.seen.append(self.q.get(timeout=0.1))
+
+    def close(self) -> None:
+        self.stop_event.set()
+        if self.thread is not None:
+            self.thread.join(timeout=5)
+        if self.bus is not None:
+            self.bus.close()
+        self.launcher.stop()
+
+
+@pytest.fixture
+def pybullet_site():
+    site = None
+    try:
+        site = PyBulletSite()
+        yield site
+    finally:
+        if site is not None:
+            site.close()
+
+
+def test_a_robot_failure_mid_task_is_reallocated_and_the_region_still_restored(pybullet_site):
+    site = pybullet_site
+    plan = site.wait(lambda x: isinstance(x, m.AllocationPlan) and x.region == "p3" and x.revision == 0)
+    site.wait(lambda x: isinstance(x, m.ExecutionProgress) and x.task_id == plan.task_id and x.status == "visited")
+    lost = plan.robots[0]
+    injected = subprocess.run(
+        [*MRTA, "publish", "robot-failure", "--world", str(CHEMLAB), "--connect", site.launcher.connect]
+        + ["--robot", lost, "--reason", "test: battery"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert injected.returncode == 0, injected.stderr[-2000:]
+    again = site.wait(lambda x: isinstance(x, m.AllocationPlan) and x.task_id == plan.task_id and x.revision == 1)
+    assert lost not in again.robots and again.reason.startswith("reallocation")
+    done = site.wait(
+        lambda x: (
+            isinstance(x, m.ExecutionProgress) and x.task_id == plan.task_id and x.status in {"completed", "aborted"}
+        )
+    )
+    assert done.status == "completed" and done.revision == 1
+    state = site.wait(lambda x: isinstance(x, m.VerificationState) and x.verified, timeout=60)
+    assert state.readings["p3"]["water"] >= 16 and state.readings["p3"]["reagent"] >= 16
+    failed = [x for x in site.seen if isinstance(x, m.RobotState) and x.robot == lost and x.status == "failed"]
+    assert failed, f"{lost} never reported failed"

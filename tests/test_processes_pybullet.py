@@ -1,0 +1,176 @@
+"""The sim process with the PyBullet engine, on the in-memory bus (no router, no subprocess)."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from mrta.core.issue import describe
+from mrta.runtime import messages as m
+from mrta.runtime.bus import MemoryBus, MemoryHub
+from mrta.runtime.processes.sim import SimProcess
+from mrta.runtime.pybullet_sim import PyBulletSimulator
+from mrta.runtime.pybullet_sim.bridge import BusBridge
+from tests.test_processes import Tap, _task, build, running
+
+
+def _plan(world, region: str, visits: list[str], robots: list[str], task_id: str = "t1", revision: int = 0):
+    issue = describe(world, world.initial_state(), region)
+    return m.AllocationPlan(
+        task_id=task_id,
+        revision=revision,
+        region=region,
+        visits=visits,
+        robots=robots,
+        issue=m.IssueData.of(issue),
+        task_visits=visits,
+    )
+
+
+def _sim(
+    world, hub: MemoryHub, speedup: float = 200.0, revision_wait: float = 60.0, engine: str = "pybullet"
+) -> SimProcess:
+    if engine != "pybullet":
+        return SimProcess(world, MemoryBus(hub), speedup=speedup, engine=engine)
+    bridge = BusBridge(world, PyBulletSimulator(world, time_factor=speedup), revision_wait=revision_wait)
+    return SimProcess(world, MemoryBus(hub), speedup=speedup, engine=bridge)
+
+
+def _ended(x: m.Message, task_id: str = "t1") -> bool:
+    return isinstance(x, m.ExecutionProgress) and x.task_id == task_id and x.status in {"completed", "aborted"}
+
+
+@pytest.mark.parametrize("engine", ["pybullet", "kinematic"])
+def test_both_engines_execute_a_plan_with_one_message_contract(chemlab, engine):
+    hub = MemoryHub()
+    tap = Tap(hub, "chemlab")
+    sim = _sim(chemlab, hub, engine=engine)
+    with running(sim):
+        tap.publish(tap.keys.plan("t1"), _plan(chemlab, "p1", ["p6", "p7", "p1"], ["r1", "r7"]))
+        tap.publish(tap.keys.plan("t1"), _plan(chemlab, "p1", ["p6", "p7", "p1"], ["r1", "r7"]))  # a repeat
+        done = tap.wait(_ended)
+        tap.drain(0.3)
+        assert done.status == "completed" and done.delivered == pytest.approx({"water": 5.0})
+        # The completion carries the readings it changed, with the sequence numbers already sent.
+        carried = {(r.region, r.resource): r for r in done.readings}
+        assert carried[("p1", "water")].amount == pytest.approx(8.0) and carried[("p1", "water")].seq > 0
+        progress = [p for p in tap.of(m.ExecutionProgress) if p.task_id == "t1"]
+        assert [p.status for p in progress if p.status != "visited"] == ["started", "completed"]
+        assert [p.visited[-1] for p in progress if p.status == "visited"] == ["p6", "p7", "p1"]
+        ours = [r for r in tap.of(m.ResourceReading) if r.source == sim.id]
+        assert [r.seq for r in ours] == sorted(r.seq for r in ours)
+        states = [s for s in tap.of(m.RobotState) if s.robot == "r7"]
+        assert "moving" in {s.status for s in states} and states[-1].task_id == ""
+        # The queryables answer the way the kinematic engine does (what restarted processes ask).
+        decoder = m.Decoder()
+        readings = [decoder.decode(s.payload) for s in tap.bus.query(tap.keys.resource())]
+        p1 = next(r for r in readings if r.region == "p1" and r.resource == "water")
+        assert p1.amount == pytest.approx(8.0)
+        robots = {decoder.decode(s.payload).robot for s in tap.bus.query(tap.keys.robot_state())}
+        assert robots == {r.id for r in chemlab.robots}
+        assert tap.bus.query(tap.keys.plan()) == []  # nothing running any more
+
+
+def test_a_robot_failure_mid_task_is_reallocated_by_the_allocator_and_the_region_restored(chemlab):
+    hub = MemoryHub()
+    tap = Tap(hub, "chemlab")
+    with running(_sim(chemlab, hub, speedup=20.0), build("allocate", chemlab, hub)):
+        tap.publish(tap.keys.task("t1"), _task(chemlab, "p1", "F(p6 & F(p7 & F p1))"))
+        plan = tap.wait(lambda x: isinstance(x, m.AllocationPlan) and x.revision == 0)
+        tap.wait(lambda x: isinstance(x, m.ExecutionProgress) and x.status == "visited")
+        lost = plan.robots[0]
+        tap.publish(tap.keys.robot_failure(lost), m.RobotFailure(robot=lost, reason="test: battery"))
+        tap.wait(lambda x: isinstance(x, m.RobotState) and x.robot == lost and x.status == "failed")
+        again = tap.wait(lambda x: isinstance(x, m.AllocationPlan) and x.revision == 1)
+        assert lost not in again.robots and again.reason.startswith("reallocation")
+        done = tap.wait(_ended, timeout=30)
+        tap.drain(0.3)
+    assert done.status == "completed" and done.revision == 1
+    assert {(r.region, r.resource): r.amount for r in done.readings}[("p1", "water")] >= 8.0 - 1e-6
+    statuses = [p.status for p in tap.of(m.ExecutionProgress)]
+    assert "aborted" not in statuses and statuses.count("completed") == 1
+    assert [p.revision for p in tap.of(m.ExecutionProgress) if p.status == "started"] == [0, 1]
+
+
+def test_a_revision_waits_for_the_survivors_then_serves_what_is_still_missing(chemlab):
+    with PyBulletSimulator(chemlab) as engine:
+        bridge = BusBridge(chemlab, engine)
+        out = []
+        assert bridge.on_plan(_plan(chemlab, "p1", ["p6", "p7", "p1"], ["r1", "r2"])) is not None
+        while not any(isinstance(x, m.ExecutionProgress) and x.status == "visited" for _, x in out):
+            out += bridge.pump(0.5)
+        assert bridge.fail_robot("r2", "test") and not bridge.fail_robot("r2", "again")
+        # The survivor r1 still carries its share: the new team starts once it is done.
+        assert bridge.on_plan(_plan(chemlab, "p1", ["p7", "p1"], ["r1", "r6"], revision=1)) is None
+        while not any(_ended(x) for _, x in out) and engine.time < 600:
+            out += bridge.pump(0.5)
+        progress = [x for _, x in out if isinstance(x, m.ExecutionProgress)]
+        assert [(p.status, p.revision) for p in progress if p.status != "visited"] == [
+            ("started", 0),
+            ("started", 1),
+            ("completed", 1),
+        ]
+        assert engine.readings()["p1"]["water"] >= 8.0 - 1e-6
+        # What both engine tasks delivered, summed: the survivor's share and the new team's.
+        assert progress[-1].delivered["water"] == pytest.approx(engine.readings()["p1"]["water"] - 3.0)
+        assert bridge.plans() == []
+
+
+def test_a_task_whose_robots_all_failed_is_aborted_when_no_revision_comes(chemlab):
+    hub = MemoryHub()
+    tap = Tap(hub, "chemlab")
+    with running(_sim(chemlab, hub, speedup=100.0, revision_wait=10.0)):
+        tap.publish(tap.keys.plan("t1"), _plan(chemlab, "p1", ["p6", "p7", "p1"], ["r7"]))
+        tap.wait(lambda x: isinstance(x, m.ExecutionProgress) and x.status == "started")
+        tap.publish(tap.keys.command("fleet"), m.SupervisorCommand(action="fail_robot", robot="r7", reason="test"))
+        aborted = tap.wait(_ended)
+    assert aborted.status == "aborted"
+    remainder = json.loads(aborted.detail)
+    assert remainder["failed_robots"] == ["r7"] and remainder["region"] == "p1"
+
+
+def test_a_plan_for_a_region_already_restored_completes_without_moving_anything(chemlab):
+    hub = MemoryHub()
+    tap = Tap(hub, "chemlab")
+    sim = _sim(chemlab, hub)
+    with running(sim):
+        # A sensor says p1 has enough water: the engine follows it.
+        tap.publish(tap.keys.resource("p1"), m.ResourceReading(region="p1", resource="water", amount=9.0))
+        tap.wait(lambda x: isinstance(x, m.ResourceReading) and x.source == sim.id and x.amount == 9.0)
+        tap.publish(tap.keys.plan("t1"), _plan(chemlab, "p1", ["p6", "p7", "p1"], ["r7"]))
+        done = tap.wait(_ended)
+    assert done.status == "completed" and done.delivered == {} and done.removed == {}
+    assert not [p for p in tap.of(m.ExecutionProgress) if p.status == "visited"]
+
+
+def test_disturbances_standby_and_unknown_plans(chemlab):
+    hub = MemoryHub()
+    tap = Tap(hub, "chemlab")
+    sim = _sim(chemlab, hub, speedup=5.0)  # slow enough to see the short trip to the standby area
+    with running(sim):
+        tap.publish(tap.keys.disturbance("p1"), m.Disturbance(region="p1", resource="water", amount=-2.0, mode="add"))
+        tap.wait(lambda x: isinstance(x, m.ResourceReading) and x.region == "p1" and x.amount == pytest.approx(1.0))
+        tap.publish(tap.keys.plan("t9"), _plan(chemlab, "p1", ["p6", "p1"], ["r99"], task_id="t9"))
+        tap.publish(tap.keys.command("fleet"), m.SupervisorCommand(action="standby", region="p0"))
+        tap.wait(lambda x: isinstance(x, m.RobotState) and x.robot == "r3" and x.status == "standby")
+        tap.drain(1.5)  # there, and parked (every robot's state goes out each second)
+    # Parked at the standby area, and the plan naming an unknown robot was never started.
+    r3 = [s for s in tap.of(m.RobotState) if s.robot == "r3"][-1]
+    assert abs(r3.position[0]) < 2.0 and abs(r3.position[1]) < 2.0 and r3.task_id == ""
+    assert not [p for p in tap.of(m.ExecutionProgress) if p.task_id == "t9"]
+
+
+def test_the_engine_is_chosen_by_name(chemlab, cli):
+    from mrta.core.errors import InputError
+    from mrta.runtime.engine import make_engine
+
+    engine = make_engine("pybullet", chemlab, speedup=10.0)
+    try:
+        assert engine.name == "pybullet" and engine.amounts()["p1"]["water"] == 3.0
+    finally:
+        engine.close()
+    with pytest.raises(InputError, match="unknown sim engine 'ode'"):
+        make_engine("ode", chemlab, speedup=10.0)
+    result = cli("process", "sim", "--world", "examples/chemlab", "--engine", "ode")
+    assert result.code == 2 and "invalid choice" in result.err
