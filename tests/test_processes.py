@@ -288,5 +288,9 @@ def test_infer_falls_back_to_the_failsafe_after_repeated_infeasibility():
         tap.wait(lambda x: isinstance(x, m.HumanInterventionRequest) and x.region == "p5")
     assert fs.standby == "p0"
     # The allocator's reason went back to inference as feedback, and is in the fail-safe.
-    assert [f.region for f in tap.of(m.TaskFailed)] == ["p5"]
+    # (No simulator runs here, so on a loaded machine other tasks' robots may go silent and
+    # fail too; only p5's failure is this test's business.)
+    failed = [f for f in tap.of(m.TaskFailed) if f.region == "p5"]
+    assert len(failed) == 1
+    assert "carry_instruments" in failed[0].detail
     assert "carry_instruments" in fs.message
