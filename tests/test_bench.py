@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import json
 
+import pytest
+
 from mrta.core import bench
 
 
@@ -41,3 +43,14 @@ def test_real_valued_robots_sweep_goes_through_the_ilp():
     point = bench.run_point("robots-real", 60, repeat=1, memory=False)
     assert point.satisfied
     assert point.paper == bench.PAPER["robots"][60]
+
+
+@pytest.mark.integration
+@pytest.mark.slow
+@pytest.mark.timeout(120)
+def test_latency_benchmark_runs_end_to_end_over_a_real_router():
+    from mrta.runtime import latency_bench
+
+    result = latency_bench.run(20)
+    assert result["n"] == 20
+    assert 0 < result["median_ms"] <= result["p99_ms"] <= result["max_ms"]

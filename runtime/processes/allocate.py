@@ -201,6 +201,12 @@ class AllocateProcess(Process):
             detected=task.detected,
         )
         job.plan, job.done = out, list(done)
+        # Silence is counted from the assignment: a robot is lost when it says nothing for
+        # the timeout *while it has this task*, not because it was quiet while idle.
+        now = time.monotonic()
+        for rid in out.robots:
+            view = self.robots[rid]
+            view.last_seen = max(view.last_seen, now)
         self.publish(self.keys.plan(task.id), out)
         self.log.info(
             "plan %s r%d: %s with %s (makespan %.1f)",
