@@ -72,6 +72,11 @@ class Process:
     def on_shutdown(self) -> None:
         """Release what ``on_setup`` acquired beyond bus declarations."""
 
+    @property
+    def name(self) -> str:
+        """``allocate``, or ``allocate (allocate-2)`` when the id differs from the kind."""
+        return self.kind if self.id == self.kind else f"{self.kind} ({self.id})"
+
     def status(self) -> str:
         return "running"
 
@@ -98,7 +103,7 @@ class Process:
     def setup(self) -> None:
         self.on_setup()
         self.declare(self.bus.declare_token(self.keys.alive(self.id)))
-        self.log.info("%s %s up (pid %d, site %s)", self.kind, self.id, os.getpid(), self.keys.site)
+        self.log.info("%s up (pid %d, site %s)", self.name, os.getpid(), self.keys.site)
 
     def _enqueue(self, sample: Sample) -> None:
         # On the bus thread: enqueue and return, nothing else.
@@ -188,7 +193,7 @@ class Process:
         for handle in reversed(self._declared):
             handle.undeclare()
         self._declared.clear()
-        self.log.info("%s %s down", self.kind, self.id)
+        self.log.info("%s down", self.name)
 
 
 def install_signal_handlers(process: Process) -> None:

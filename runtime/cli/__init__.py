@@ -31,9 +31,27 @@ COMMANDS = [
 ]
 
 EXAMPLES = """\
-examples:
-  mrta world check examples/chemlab        validate a site and summarise it
-  mrta ltl show "GF pi1 & GF pi2"           print the Büchi automaton of a formula
+getting started:
+  mrta run examples/chemlab --until-verified     the whole site on a local bus, until verified
+  mrta world check examples/chemlab              validate a site and summarise it
+  mrta solve examples/chemlab                    verify, infer, allocate and repair offline
+
+one step at a time:
+  mrta infer examples/chemlab --region p1        a verified robot task for a broken region
+  mrta verify examples/chemlab --region p1 --ltl "F(p7 & F p1)"
+  mrta ltl show "GF pi1 & GF pi2"                the Büchi automaton of a formula (Spot)
+
+on a bus, across machines:
+  mrta router                                    the site's Zenoh router on tcp/127.0.0.1:7447
+  mrta monitor --world examples/chemlab          one process (also: infer --connect, allocate, sim, supervise)
+  mrta launch deploy/site.toml --world examples/chemlab   processes of a launch file
+  mrta publish resource --world examples/chemlab --region p1 --resource water --amount 2.5
+
+measuring and looking:
+  mrta bench robots --repeat 3                   the paper's sweeps beside its figures
+  mrta run examples/chemlab --until-verified --record run.mcap && mrta report run.mcap --out report/
+
+Exit codes: 0 success, 1 the task was rejected or the run did not verify, 2 bad input.
 """
 
 
