@@ -27,6 +27,9 @@ from mrta.runtime.launcher import Launcher
 from mrta.runtime.launchfile import LaunchFile, write_json
 
 
+PROGRESS_PERIOD = 5.0  # wall seconds between progress lines
+
+
 @dataclass
 class Repair:
     task_id: str
@@ -113,6 +116,24 @@ class RunWatcher:
             for r in sorted(set(self.state.violated) | set(self.state.pending))
         ]
 
+    def progress(self) -> str:
+        """One line on how far the run is: repairs done and running, what is still broken."""
+        counts: dict[str, int] = {}
+        for r in self.repairs.values():
+            counts[r.status] = counts.get(r.status, 0) + 1
+        running = counts.get("inferred", 0) + counts.get("allocated", 0)
+        if self.verified:
+            state = "verified"
+        elif self.state is None:
+            state = "waiting for the monitor"
+        else:
+            broken = sorted(set(self.state.violated) | set(self.state.pending))
+            state = f"broken: {', '.join(broken)}" if broken else "checking"
+        return (
+            f"[run] {time.monotonic() - self.started:5.1f} s  repairs done {counts.get('completed', 0)}, "
+            f"running {running}, failed {counts.get('aborted', 0) + len(self.failsafes)}  |  {state}"
+        )
+
     def summary(self) -> str:
         elapsed = time.monotonic() - self.started
         done = [r for r in self.repairs.values() if r.status == "completed"]
@@ -176,8 +197,13 @@ def run(
                 recorder = Recorder(bus, world.site.name, record, world=world.source)
                 recorder.seed()
             watcher = RunWatcher(world, bus)
+            next_progress = time.monotonic() + PROGRESS_PERIOD
             while not stop.is_set():
                 watcher.pump(0.1)
+                if time.monotonic() >= next_progress:
+                    # Progress on long runs, between the processes' own log lines.
+                    launcher.group.say(watcher.progress())
+                    next_progress += PROGRESS_PERIOD
                 step = launcher.step()
                 if step is not None:
                     code = step or 1  # the site ending on its own before verification is a failure
