@@ -26,7 +26,6 @@ from mrta.runtime.keys import Keys
 from mrta.runtime.launcher import Launcher
 from mrta.runtime.launchfile import LaunchFile, write_json
 
-
 PROGRESS_PERIOD = 5.0  # wall seconds between progress lines
 
 

@@ -7,7 +7,6 @@ from mrta.runtime.bus.memory import MemoryBus, MemoryHub
 from mrta.runtime.keys import Keys
 from mrta.runtime.run import RunWatcher
 
-
 ISSUE = m.IssueData(region="p1", deficits={"water": 5.0})
 
 
