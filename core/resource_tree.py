@@ -17,10 +17,21 @@ Pruning (the paper's three rules):
   (iii) repeated state: a child whose automaton state is in Γ(v).s with an unchanged
         stage is dropped.
 
-A violated region calls ``repair(state, region)``, memoised by the region and the
-resource values the repair can read (its own readings, and those of the suppliers,
-converters and acceptors of the broken resources). The repair's changes apply to that
-branch only. A repair may be *pending* (live monitor): it carries an estimated cost and
+A violated region calls ``repair(state, region, positions)`` (Alg. 1 line 9: the Robot
+Module returns the updated resources *and* the updated robot system). The branch state is
+therefore the resources and the robot positions: ``Positions`` lists (robot index,
+region) for every robot that has moved off its home position — robots only ever stand at
+home or at a region centre, so that tuple is exact and compact. After a repair its
+allocated robots stand at the last region of their visit sequence (``Repair.moved``),
+the others stay where they were, and the next repair on that branch allocates from
+there. Each child gets its own resources and positions; a parent's are never mutated, so
+sibling branches never see each other's moves.
+
+Repairs are memoised by the region, the resource values the repair can read (its own
+readings, and those of the suppliers, converters and acceptors of the broken
+resources) and the positions of the robots that moved. A two-argument callback
+``repair(state, region)`` cannot read positions: it is called without them and memoised
+without them. A repair may be *pending* (live monitor): it carries an estimated cost and
 the state is treated as restored, so the search finds the path and reports the
 violations on it without dispatching anything.
 """
@@ -29,8 +40,9 @@ from __future__ import annotations
 
 import enum
 import heapq
+import inspect
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -40,6 +52,20 @@ from mrta.core.logistics import site_index
 from mrta.core.world import World
 
 StateDict = dict[str, dict[str, float]]
+# Robots that stand off their home position: (fleet index, region id), ascending by index.
+# The empty tuple is the whole fleet at home.
+Positions = tuple[tuple[int, str], ...]
+HOME: Positions = ()
+
+
+def move(positions: Positions, moved: Iterable[tuple[int, str]]) -> Positions:
+    """``positions`` with the ``moved`` robots now standing at their regions (a new tuple)."""
+    moved = tuple(moved)
+    if not moved:
+        return positions
+    where = dict(positions)
+    where.update(moved)
+    return tuple(sorted(where.items()))
 
 
 class Stage(enum.Enum):
@@ -88,9 +114,27 @@ class Repair:
     issue: Issue | None = None
     pending: bool = False  # estimated, not executed (live monitor mode)
     detail: Any = None  # what produced it (``mrta.core.solve.RepairRecord`` offline)
+    # Where the allocated robots stand afterwards: (fleet index, last region visited).
+    moved: tuple[tuple[int, str], ...] = ()
 
 
-RepairFn = Callable[[State, str], "Repair | None"]
+# ``repair(state, region)`` or ``repair(state, region, positions)``.
+RepairFn = Callable[..., "Repair | None"]
+
+
+def reads_positions(fn: Callable[..., Any]) -> bool:
+    """Whether ``fn`` takes the branch's robot positions: a third positional or a ``positions`` parameter."""
+    try:
+        params = inspect.signature(fn).parameters.values()
+    except (TypeError, ValueError):
+        return False
+    positional = 0
+    for p in params:
+        if p.name == "positions" or p.kind is inspect.Parameter.VAR_POSITIONAL:
+            return True
+        if p.kind in (inspect.Parameter.POSITIONAL_ONLY, inspect.Parameter.POSITIONAL_OR_KEYWORD):
+            positional += 1
+    return positional >= 3
 
 
 def assume_restored(world: World, estimate: float = 0.0) -> RepairFn:
@@ -159,6 +203,7 @@ class ResourcePlan:
     suffix_cycles: int
     stats: SearchStats = field(default_factory=SearchStats)
     failures: tuple[str, ...] = ()
+    positions: Positions = ()  # where the robots stand at the end of the chosen branch
 
     repaired_at: tuple[int, ...] = ()  # path index of each repair, same order as ``repairs``
 
@@ -176,6 +221,7 @@ class _Node:
     cost: float
     parent: int
     resources: StateDict
+    positions: Positions
     repair: Repair | None
     gamma: frozenset[int]
 
@@ -194,6 +240,7 @@ class ResourcePlanningTree:
         env = world.environment
         self.world = world
         self.repair_fn = repair
+        self.repair_reads_positions = repair is not None and reads_positions(repair)
         self.suffix_cycles = env.suffix_cycles if suffix_cycles is None else suffix_cycles
         self.verification_cost = env.verification_cost if verification_cost is None else verification_cost
         self.automaton = ltl.translate(formula or env.ltl, sorted(env.propositions))
@@ -205,21 +252,31 @@ class ResourcePlanningTree:
         prop = self.automaton.proposition_of(letter)
         return None if prop is None else self.world.region_of_proposition[prop]
 
-    def _inspect(self, resources: StateDict, region: str) -> tuple[float, StateDict, Repair | None] | None:
-        """CheckResource: (extra cost J^A, branch state after, repair) or None when unrepairable."""
+    def memo_key(self, resources: State, positions: Positions, region: str) -> tuple[Any, ...]:
+        """The memo key of a repair: ``involved_key`` and, if the repair reads them, the positions."""
+        key = involved_key(self.world, resources, region)
+        return (key, positions) if self.repair_reads_positions else key
+
+    def _inspect(
+        self, resources: StateDict, positions: Positions, region: str
+    ) -> tuple[float, StateDict, Positions, Repair | None] | None:
+        """CheckResource: (extra cost J^A, branch state and positions after, repair) or None when unrepairable."""
         reg = self.world.region(region)
         if not reg.violations(resources.get(region, {})):
-            return 0.0, resources, None
+            return 0.0, resources, positions, None
         if self.repair_fn is None:
             self.failures.append(f"{region} breaks its thresholds and no repair is available")
             return None
-        key = involved_key(self.world, resources, region)
+        key = self.memo_key(resources, positions, region)
         if key in self._memo:
             self.stats.repair_memo_hits += 1
             repair = self._memo[key]
         else:
             self.stats.repair_calls += 1
-            repair = self.repair_fn(resources, region)
+            if self.repair_reads_positions:
+                repair = self.repair_fn(resources, region, positions)
+            else:
+                repair = self.repair_fn(resources, region)
             self._memo[key] = repair
         if repair is None:
             return None
@@ -230,14 +287,16 @@ class ResourcePlanningTree:
             # Same memo key, same outcome: the repair does not restore the region.
             self.failures.append(f"the repair at {region} leaves {reg.violations(after.get(region, {}))}")
             return None
-        return repair.cost, after, repair
+        return repair.cost, after, move(positions, repair.moved), repair
 
-    def search(self, state: State | None = None) -> ResourcePlan:
+    def search(self, state: State | None = None, positions: Positions = HOME) -> ResourcePlan:
+        """Best-first search from ``state`` (default: the world's) with the robots at ``positions``."""
         aut = self.automaton
         n_s = self.suffix_cycles
         end = n_s + 1
         start: StateDict = self.world.initial_state() if state is None else {r: dict(v) for r, v in state.items()}
-        nodes = [_Node(aut.initial, ltl.VOID, 0, 0.0, -1, start, None, frozenset({aut.initial}))]
+        root = _Node(aut.initial, ltl.VOID, 0, 0.0, -1, start, tuple(positions), None, frozenset({aut.initial}))
+        nodes = [root]
         heap: list[tuple[float, int]] = [(0.0, 0)]
         closed: set[tuple[int, int]] = set()
         while heap:
@@ -261,16 +320,16 @@ class ResourcePlanningTree:
                         continue
                     region = self._region_of(letter)
                     cost = node.cost + self.verification_cost
-                    resources, repair = node.resources, None
+                    resources, positions, repair = node.resources, node.positions, None
                     if region is not None:
-                        inspected = self._inspect(node.resources, region)
+                        inspected = self._inspect(node.resources, node.positions, region)
                         if inspected is None:
                             self.stats.pruned_unrepaired += 1
                             continue
-                        extra, resources, repair = inspected
+                        extra, resources, positions, repair = inspected
                         cost += extra
                     gamma = node.gamma | {succ} if stage == node.stage else frozenset({succ})
-                    nodes.append(_Node(succ, letter, stage, cost, index, resources, repair, gamma))
+                    nodes.append(_Node(succ, letter, stage, cost, index, resources, positions, repair, gamma))
                     self.stats.generated += 1
                     heapq.heappush(heap, (cost, len(nodes) - 1))
         return self._result(nodes, 0, satisfied=False)
@@ -307,12 +366,15 @@ class ResourcePlanningTree:
             suffix_cycles=n_s,
             stats=self.stats,
             failures=tuple(dict.fromkeys(self.failures)),
+            positions=nodes[index].positions,
             repaired_at=repaired_at,
         )
 
 
 __all__ = [
+    "HOME",
     "PathNode",
+    "Positions",
     "Repair",
     "RepairFn",
     "ResourcePlan",
@@ -321,7 +383,9 @@ __all__ = [
     "Stage",
     "assume_restored",
     "involved_key",
+    "move",
     "next_stage",
     "partition",
+    "reads_positions",
     "stage_label",
 ]

@@ -14,9 +14,14 @@ The plan's visit list, followed by the fleet resting forever (no proposition), m
 accepted by the formula — that is how ``mrta solve`` output is checked — so a leaf is
 taken only once Spot accepts that word.
 
-Between repairs the fleet starts from its home positions (the world's robot positions):
-in live operation the allocator reads positions afresh, offline we do not move robots
-across repairs, which keeps repairs independent and memoisable.
+Each plan starts the fleet from ``positions`` (``mrta.core.resource_tree.Positions``:
+the robots that stand at a region centre instead of their home position, as earlier
+repairs on the same branch of Tree^M left them — Alg. 1 line 9 returns the updated robot
+system). The ILP (8) and the first hop of (10) use each robot's travel time from where it
+stands; after the plan the allocated robots stand at the last region visited
+(``RobotPlan.moved``). The ILP memo is keyed on the region, the amounts and the positions,
+so a plan is never reused for a fleet standing elsewhere. In live operation the allocator
+reads positions afresh from the robots instead.
 """
 
 from __future__ import annotations
@@ -26,14 +31,16 @@ import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 
+import numpy as np
+
 from mrta.core import ltl
 from mrta.core.allocation import AllocationProblem, AllocationResult, Allocator, Shortfall
 from mrta.core.errors import LTLError
 from mrta.core.fleet import Fleet, FloatArray, fleet_of
-from mrta.core.resource_tree import Stage, partition, stage_label
+from mrta.core.resource_tree import HOME, Positions, Stage, partition, stage_label
 from mrta.core.world import World
 
-HOME = "home"  # positions key: every robot where the world file puts it
+AT_HOME = "home"  # ``RobotPlan.starts`` entry of a robot that starts from its home position
 
 
 @dataclass(frozen=True)
@@ -63,6 +70,15 @@ class RobotPlan:
     message: str = ""
     solver: str = ""
     ilp_calls: int = 0  # ILPs actually solved for this plan (memo hits excluded)
+    starts: tuple[str, ...] = ()  # per allocated robot: the region it starts from, or "home"
+    start_points: tuple[tuple[float, float], ...] = ()  # per allocated robot: its starting coordinates
+
+    @property
+    def moved(self) -> tuple[tuple[int, str], ...]:
+        """Where the allocated robots stand after the plan: (fleet index, last region visited)."""
+        if not self.visits:
+            return ()
+        return tuple((i, self.visits[-1]) for i in self.robots)
 
 
 @dataclass
@@ -73,7 +89,7 @@ class _Node:
     cost: float
     parent: int
     alloc: AllocationResult | None
-    at: str | None  # region where the allocated fleet stands, None = home
+    at: str | None  # region where the allocated fleet stands, None = where the plan started it
     gamma: frozenset[int]
 
 
@@ -95,8 +111,9 @@ class RoboticPlanningTree:
         self.allocator = allocator
         self.fleet = fleet if fleet is not None else fleet_of(world)
         self.stats = TreeStats()
-        self._ilp_memo: dict[tuple[str, tuple[tuple[str, float], ...], str], AllocationResult] = {}
+        self._ilp_memo: dict[tuple[str, tuple[tuple[str, float], ...], Positions], AllocationResult] = {}
         self._home_times: dict[str, FloatArray] = {}
+        self._start_times: dict[tuple[str, Positions], FloatArray] = {}
         self._accepts: dict[tuple[str, tuple[str, ...]], bool] = {}
 
     # --- allocation ---------------------------------------------------------------
@@ -107,25 +124,40 @@ class RoboticPlanningTree:
             self._home_times[region] = times
         return times
 
-    def allocate(self, region: str, required: Mapping[str, float], positions: str = HOME) -> AllocationResult:
-        """ILP (8) at ``region``, memoised on (region, required, positions key)."""
+    def start_times(self, region: str, positions: Positions = HOME) -> FloatArray:
+        """Each robot's travel time to ``region`` from where it stands: home, or the region in ``positions``."""
+        if not positions:
+            return self.home_times(region)
+        key = (region, positions)
+        times = self._start_times.get(key)
+        if times is None:
+            times = self.home_times(region).copy()
+            idx = np.fromiter((i for i, _ in positions), dtype=np.int64, count=len(positions))
+            starts = np.array([self.world.region(r).center for _, r in positions], dtype=float).reshape(-1, 2)
+            target = self.world.region(region).center
+            times[idx] = np.hypot(starts[:, 0] - target[0], starts[:, 1] - target[1]) / self.fleet.speeds[idx]
+            self._start_times[key] = times
+        return times
+
+    def allocate(self, region: str, required: Mapping[str, float], positions: Positions = HOME) -> AllocationResult:
+        """ILP (8) at ``region`` from ``positions``, memoised on (region, required, positions)."""
         key = (region, tuple(sorted((c, float(a)) for c, a in required.items())), positions)
         hit = self._ilp_memo.get(key)
         if hit is not None:
             self.stats.ilp_memo_hits += 1
             return hit
-        problem = AllocationProblem(self.fleet, region, self.home_times(region), dict(required))
+        problem = AllocationProblem(self.fleet, region, self.start_times(region, positions), dict(required))
         result = self.allocator.solve(problem)
         self.stats.ilp_solved += 1
         self._ilp_memo[key] = result
         return result
 
-    def _travel(self, alloc: AllocationResult, at: str | None, region: str) -> float:
+    def _travel(self, alloc: AllocationResult, at: str | None, region: str, positions: Positions) -> float:
         """Makespan increment: the slowest allocated robot's time from where it stands to ``region``."""
         if not alloc.chosen:
             return 0.0
         if at is None:
-            return float(self.home_times(region)[list(alloc.chosen)].max())
+            return float(self.start_times(region, positions)[list(alloc.chosen)].max())
         if at == region:
             return 0.0
         a, b = self.world.region(at).center, self.world.region(region).center
@@ -133,9 +165,10 @@ class RoboticPlanningTree:
         return float(math.hypot(a[0] - b[0], a[1] - b[1]) / speeds.min())
 
     # --- search -------------------------------------------------------------------
-    def plan(self, formula: str, required: Mapping[str, float]) -> RobotPlan:
-        """Search Tree^A for ``formula`` needing ``required`` capability amounts."""
+    def plan(self, formula: str, required: Mapping[str, float], positions: Positions = HOME) -> RobotPlan:
+        """Search Tree^A for ``formula`` needing ``required`` capability amounts, the fleet at ``positions``."""
         need = {c: float(a) for c, a in required.items()}
+        positions = tuple(positions)
         aut = ltl.translate(formula)
         unknown = [p for p in aut.alphabet if p not in self.world.region_by_id]
         if unknown:
@@ -153,7 +186,7 @@ class RoboticPlanningTree:
                 # Termination node: never expanded; take it if the visit word is accepted.
                 visits = self._visits(nodes, index, aut)
                 if self._accepted(aut, tuple(visits)):
-                    return self._result(formula, need, aut, nodes, index, visits, solved_before)
+                    return self._result(formula, need, aut, nodes, index, visits, solved_before, positions)
                 self.stats.rejected_leaves += 1
                 continue
             key = (node.state, node.stage, id(node.alloc) if node.alloc else 0, node.at, node.gamma)
@@ -169,7 +202,7 @@ class RoboticPlanningTree:
                     if stage == node.stage and succ in node.gamma:
                         self.stats.pruned_repeated += 1
                         continue
-                    child = self._child(node, index, letter, succ, stage, aut, need)
+                    child = self._child(node, index, letter, succ, stage, aut, need, positions)
                     if child is None:
                         continue
                     if isinstance(child, AllocationResult):
@@ -189,7 +222,15 @@ class RoboticPlanningTree:
         return self._failure(formula, need, last_failure, solved_before)
 
     def _child(
-        self, node: _Node, index: int, letter: int, succ: int, stage: int, aut: ltl.Automaton, need: dict[str, float]
+        self,
+        node: _Node,
+        index: int,
+        letter: int,
+        succ: int,
+        stage: int,
+        aut: ltl.Automaton,
+        need: dict[str, float],
+        positions: Positions,
     ) -> _Node | AllocationResult | None:
         gamma = node.gamma | {succ} if stage == node.stage else frozenset({succ})
         if letter == ltl.VOID:
@@ -199,10 +240,10 @@ class RoboticPlanningTree:
         alloc = node.alloc
         if alloc is None:
             # First task node of this branch: L_F gives the whole formula one fleet, solved here.
-            alloc = self.allocate(region, need)
+            alloc = self.allocate(region, need, positions)
             if not alloc.feasible:
                 return alloc
-        cost = node.cost + self._travel(alloc, node.at, region)
+        cost = node.cost + self._travel(alloc, node.at, region, positions)
         return _Node(succ, letter, stage, cost, index, alloc, region, gamma)
 
     def _branch(self, nodes: list[_Node], index: int) -> list[int]:
@@ -232,6 +273,7 @@ class RoboticPlanningTree:
         index: int,
         visits: list[str],
         solved_before: int,
+        positions: Positions,
     ) -> RobotPlan:
         branch = self._branch(nodes, index)
         steps = tuple(
@@ -243,6 +285,11 @@ class RoboticPlanningTree:
         stages = partition([nodes[i].stage for i in branch], 1)
         alloc = nodes[index].alloc
         chosen = alloc.chosen if alloc is not None else ()
+        where = dict(positions)
+        starts = tuple(where.get(i, AT_HOME) for i in chosen)
+        points = tuple(
+            self.world.region(where[i]).center if i in where else _point(self.fleet.positions[i]) for i in chosen
+        )
         return RobotPlan(
             formula=formula,
             required=need,
@@ -257,6 +304,8 @@ class RoboticPlanningTree:
             stages=stages,
             solver=alloc.solver if alloc is not None else "",
             ilp_calls=self.stats.ilp_solved - solved_before,
+            starts=starts,
+            start_points=points,
         )
 
     def _failure(
@@ -278,9 +327,13 @@ class RoboticPlanningTree:
         )
 
 
+def _point(xy: FloatArray) -> tuple[float, float]:
+    return float(xy[0]), float(xy[1])
+
+
 def _next_stage(stage: int, accepting: bool) -> int:
     """Rule (9): pre -> suf on reaching acceptance, suf -> end on reaching it again."""
     return stage + 1 if accepting else stage
 
 
-__all__ = ["HOME", "RobotPlan", "RobotStep", "RoboticPlanningTree", "Stage", "TreeStats"]
+__all__ = ["AT_HOME", "HOME", "Positions", "RobotPlan", "RobotStep", "RoboticPlanningTree", "Stage", "TreeStats"]

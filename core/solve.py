@@ -3,9 +3,12 @@
 The resource planning tree verifies the environment LTL; each region it finds broken on
 a branch is repaired there and then: inference proposes a verified robot formula, the
 robotic planning tree allocates a fleet and orders the visits, and the offline execution
-model (``logistics.apply``) moves the resources on that branch's state. When the fleet
-cannot cover the amount, that infeasibility goes back to inference as feedback with the
-rejected formula (section III-D), a bounded number of times.
+model (``logistics.apply``) moves the resources on that branch's state. The robots move
+too (Alg. 1 line 9 returns the updated robot system): each repair allocates from where
+earlier repairs on its branch left the robots, and its allocated robots then stand at the
+last region of its visit sequence. When the fleet cannot cover the amount, that
+infeasibility goes back to inference as feedback with the rejected formula (section
+III-D), a bounded number of times.
 """
 
 from __future__ import annotations
@@ -17,7 +20,7 @@ from typing import Any, Protocol, cast
 
 from mrta.core import logistics, registry
 from mrta.core.issue import Issue, State, describe
-from mrta.core.resource_tree import Repair, ResourcePlan, ResourcePlanningTree, involved_key
+from mrta.core.resource_tree import HOME, Positions, Repair, ResourcePlan, ResourcePlanningTree, involved_key
 from mrta.core.robot_tree import RoboticPlanningTree, RobotPlan
 from mrta.core.world import World
 
@@ -45,6 +48,9 @@ class InferenceLike(Protocol):
 
 class CachedInference:
     """Memoises inference on (region, the resource values involved, feedback, rejected).
+
+    Robot positions are not part of the key: inference reads only the resource state
+    (allocation feedback depends on capability totals, not on where robots stand).
 
     Benchmarks share one across repeats so the timed region is the tree search, as in
     the paper, which reports inference time separately.
@@ -82,6 +88,7 @@ class RepairRecord:
     regenerations: int
     from_library: bool
     feedback: tuple[str, ...] = ()
+    positions: Positions = ()  # where the fleet stood when the repair started (moved robots only)
 
     @property
     def cost(self) -> float:
@@ -127,7 +134,8 @@ class Solver:
         self.timings = dict.fromkeys(MODULES, 0.0)
         self.failures: list[str] = []
 
-    def repair(self, state: State, region: str) -> Repair | None:
+    def repair(self, state: State, region: str, positions: Positions = HOME) -> Repair | None:
+        """Repair ``region`` on ``state`` with the robots standing at ``positions`` (default: home)."""
         issue = describe(self.world, state, region)
         if issue is None:
             return None
@@ -147,7 +155,7 @@ class Solver:
             if not result.ok or result.formula is None:
                 self.failures.append(f"inference gave up on {region}: {_reason(result)}")
                 return None
-            plan = self.robot_tree.plan(result.formula, required)
+            plan = self.robot_tree.plan(result.formula, required, positions)
             self.timings["allocation"] += time.perf_counter() - t1
             if plan.feasible:
                 break
@@ -172,8 +180,9 @@ class Solver:
             regenerations=regenerations,
             from_library=from_library,
             feedback=feedback,
+            positions=tuple(positions),
         )
-        return Repair(region=region, cost=plan.cost, changes=changes, issue=issue, detail=record)
+        return Repair(region=region, cost=plan.cost, changes=changes, issue=issue, detail=record, moved=plan.moved)
 
 
 def _reason(result: InferenceOutcome) -> str:
@@ -253,8 +262,15 @@ def report_json(report: SolveReport) -> dict[str, Any]:
                 "required": {c: _num(a) for c, a in record.required.items()},
                 "formula": record.formula,
                 "allocation": [
-                    {"robot": rid, "capabilities": {c: _num(v) for c, v in caps.items()}}
-                    for rid, caps in zip(p.robot_ids, p.capabilities, strict=True)
+                    {
+                        "robot": rid,
+                        "capabilities": {c: _num(v) for c, v in caps.items()},
+                        "from": start,  # region it starts from (where an earlier repair left it), or "home"
+                        "start": [_num(x), _num(y)],
+                    }
+                    for rid, caps, start, (x, y) in zip(
+                        p.robot_ids, p.capabilities, p.starts, p.start_points, strict=True
+                    )
                 ],
                 "visits": list(p.visits),
                 "cost": round(p.cost, 6),

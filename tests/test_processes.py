@@ -185,6 +185,57 @@ def test_allocator_plans_a_task_and_reallocates_the_rest_when_a_robot_fails(chem
         assert sum(again.capabilities[r].get("carry_water", 0) for r in again.robots) >= 5.0
 
 
+def _until(pred: Callable[[], bool], timeout: float = 10.0) -> bool:
+    deadline = time.monotonic() + timeout
+    while not pred():
+        if time.monotonic() > deadline:
+            return False
+        time.sleep(0.05)
+    return True
+
+
+def test_a_restarted_allocator_takes_its_view_of_the_fleet_from_the_simulator(chemlab):
+    hub = MemoryHub()
+    tap = Tap(hub, "chemlab")
+    with running(build("sim", chemlab, hub, speedup=2.0)):  # slow: the task outlasts the restart
+        with running(build("allocate", chemlab, hub)):
+            tap.publish(tap.keys.task("t1"), _task(chemlab, "p1", "F(p6 & F(p7 & F p1))"))
+            plan = tap.wait(lambda x: isinstance(x, m.AllocationPlan))
+        # While the allocator is down, a robot of the running plan breaks.
+        lost = plan.robots[0]
+        tap.publish(tap.keys.robot_failure(lost), m.RobotFailure(robot=lost, reason="battery"))
+        tap.wait(lambda x: isinstance(x, m.RobotState) and x.robot == lost and x.status == "failed")
+        again = build("allocate", chemlab, hub)
+        with running(again):
+            # The simulator says the robot is failed: the recovered plan is reallocated.
+            revised = tap.wait(lambda x: isinstance(x, m.AllocationPlan) and x.revision == 1)
+            assert lost not in revised.robots and again.failed == {lost}
+            tap.publish(tap.keys.command("fleet"), m.SupervisorCommand(action="repair_robot", robot=lost))
+            tap.wait(lambda x: isinstance(x, m.RobotState) and x.robot == lost and x.status == "idle")
+            assert _until(lambda: not again.failed), again.status()
+
+
+def test_a_working_state_from_the_simulator_clears_an_earlier_failure(chemlab):
+    hub = MemoryHub()
+    tap = Tap(hub, "chemlab")
+    allocate = build("allocate", chemlab, hub, silence_timeout=60.0)  # no simulator here to report states
+    with running(allocate):
+        tap.publish(tap.keys.task("t1"), _task(chemlab, "p1", "F(p6 & F(p7 & F p1))"))
+        plan = tap.wait(lambda x: isinstance(x, m.AllocationPlan))
+        lost = plan.robots[0]
+        tap.publish(tap.keys.robot_failure(lost), m.RobotFailure(robot=lost, reason="battery"))
+        tap.wait(lambda x: isinstance(x, m.AllocationPlan) and x.revision == 1)
+        assert _until(lambda: allocate.failed == {lost})
+        # The simulator, the authority on robot status, still has it moving on its old task.
+        state = m.RobotState(robot=lost, status="moving", position=(1.0, 1.0), task_id="t1")
+        tap.publish(tap.keys.robot_state(lost), state)
+        assert _until(lambda: not allocate.failed), allocate.status()
+        # Not failed, but still busy until the simulator frees it: a new task goes to others.
+        tap.publish(tap.keys.task("t2"), _task(chemlab, "p2", "F(p2 & F p6)", "t2"))
+        other = tap.wait(lambda x: isinstance(x, m.AllocationPlan) and x.task_id == "t2")
+        assert lost not in other.robots
+
+
 def test_allocator_sends_an_uncoverable_task_back_to_inference():
     world = without_instrument_carriers()
     assert {r.id for r in world.robots} == {"r1", "r2", "r3", "r4", "r7"}

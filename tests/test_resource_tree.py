@@ -95,3 +95,57 @@ def test_unrepairable_region_prunes_the_branch(chemlab) -> None:
         return Repair(region=region, cost=1.0, changes={})  # claims a repair but restores nothing
 
     assert not ResourcePlanningTree(chemlab, repair=bad).search().satisfied
+
+
+def test_robot_positions_follow_the_branch_and_key_the_memo(chemlab) -> None:
+    """Alg. 1 line 9: a repair starts from where earlier repairs on *its* branch left the robots."""
+    import dataclasses
+
+    from mrta.core.resource_tree import involved_key
+
+    calls: list[tuple[object, tuple[tuple[int, str], ...]]] = []
+
+    def repair(state, region, positions):
+        calls.append((involved_key(chemlab, state, region), positions))
+        base = assume_restored(chemlab, 1.0)(state, region)
+        assert base is not None
+        robot = int(region[1:])  # the repair at p<k> sends robot k there
+        return dataclasses.replace(base, pending=False, detail=positions, moved=((robot, region),))
+
+    tree = ResourcePlanningTree(chemlab, repair=repair)
+    assert tree.repair_reads_positions
+    plan = tree.search()
+    assert plan.satisfied and len(plan.repairs) == 5
+    where: dict[int, str] = {}
+    for r in plan.repairs:  # along the chosen branch, each repair sees the earlier repairs' moves
+        assert r.detail == tuple(sorted(where.items()))
+        where.update(r.moved)
+    assert plan.positions == tuple(sorted(where.items())) and len(where) == 5
+    # Siblings are independent: every region broken at the root is repaired with the fleet
+    # at home, although sibling branches explored before it had already moved robots.
+    assert {key[0] for key, positions in calls if positions == ()} == {"p1", "p2", "p3", "p4", "p5"}
+    # The memo never answers for other positions: the same region and resource values are
+    # asked again when the robots stand elsewhere, and never twice for the same positions.
+    assert len(calls) == len(set(calls))
+    by_resources: dict[object, set[object]] = {}
+    for key, positions in calls:
+        by_resources.setdefault(key, set()).add(positions)
+    assert any(len(p) > 1 for p in by_resources.values())
+    assert tree.stats.repair_calls == len(calls)
+
+
+def test_searches_from_given_positions_never_share_memo_entries(chemlab) -> None:
+    seen: list[tuple[tuple[int, str], ...]] = []
+
+    def repair(state, region, positions):
+        seen.append(positions)
+        return assume_restored(chemlab, 1.0)(state, region)
+
+    tree = ResourcePlanningTree(chemlab, repair=repair)
+    tree.search()
+    first = len(seen)
+    tree.search(positions=((0, "p6"),))  # same resources, r1 standing at p6: asked afresh
+    assert len(seen) > first and all(p == ((0, "p6"),) for p in seen[first:])
+    again = len(seen)
+    tree.search()  # back home: everything from the memo
+    assert len(seen) == again

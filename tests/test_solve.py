@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import itertools
 import json
+import math
 import subprocess
 from pathlib import Path
 
@@ -95,3 +97,79 @@ def test_cli_solve_json_and_text(cli) -> None:
     assert json.loads(out.out)["satisfied"] is True
     text = cli("solve", "examples/chemlab", "--allocator", "greedy")
     assert text.code == 0 and "repair 1" in text.out and "timings" in text.out and "satisfied" in text.out
+
+
+def _hop(a, b) -> float:
+    return math.dist(a, b)
+
+
+def test_each_repair_allocates_from_where_earlier_repairs_left_the_robots(doc, chemlab) -> None:
+    """Alg. 1 line 9: the Robot Module returns the updated robot system; costs (10)–(11) follow."""
+    home = {r.id: tuple(r.position) for r in chemlab.robots}
+    speed = {r.id: r.speed for r in chemlab.robots}
+    where: dict[str, str] = {}  # robot id -> region it stands at after the earlier repairs
+    moved_before = False
+    for r in doc["repairs"]:
+        visits = r["visits"]
+        starts = {}
+        for a in r["allocation"]:
+            rid = a["robot"]
+            assert a["from"] == where.get(rid, "home"), (r["region"], rid)
+            expected = chemlab.region(where[rid]).center if rid in where else home[rid]
+            assert a["start"] == pytest.approx(list(expected))
+            starts[rid] = tuple(a["start"])
+            moved_before = moved_before or rid in where
+        # (10)–(11): the slowest robot's first leg from where it stands, then the team's hops.
+        first = max(_hop(starts[rid], chemlab.region(visits[0]).center) / speed[rid] for rid in starts)
+        slowest = min(speed[rid] for rid in starts)
+        hops = sum(
+            _hop(chemlab.region(a).center, chemlab.region(b).center) / slowest for a, b in itertools.pairwise(visits)
+        )
+        assert r["cost"] == pytest.approx(first + hops, abs=1e-5), r["region"]
+        for rid in starts:
+            where[rid] = visits[-1]  # the allocated robots stand at the last region visited
+    assert moved_before  # on chemlab some repair does reuse a robot an earlier one moved
+
+
+def test_a_robot_left_at_p6_is_the_nearest_for_p6_work(chemlab) -> None:
+    from mrta.core import registry
+    from mrta.core.robot_tree import RoboticPlanningTree
+
+    tree = RoboticPlanningTree(chemlab, registry.create("allocator", "ortools"))
+    r7 = tree.fleet.ids.index("r7")
+    home = tree.plan("F(p6 & F p1)", {"carry_water": 4.0})
+    assert home.robot_ids == ("r1",) and home.starts == ("home",)  # from home r1 is closer to p6
+    there = tree.plan("F(p6 & F p1)", {"carry_water": 4.0}, positions=((r7, "p6"),))
+    assert there.robot_ids == ("r7",) and there.starts == ("p6",) and there.start_points == ((2.0, 3.0),)
+    assert there.objective == pytest.approx(0.0)
+    assert there.cost == pytest.approx(6.0)  # no first leg, then p6 -> p1 at speed 1
+    assert there.cost < home.cost and there.moved == ((r7, "p1"),)
+    assert tree.stats.ilp_solved == 2  # the ILP memo did not answer for the other positions
+
+
+def test_the_repair_memo_never_answers_for_other_positions(chemlab) -> None:
+    from mrta.core import registry
+    from mrta.core.resource_tree import ResourcePlanningTree
+    from mrta.core.robot_tree import RoboticPlanningTree
+    from mrta.core.solve import Solver, make_inference
+
+    robot_tree = RoboticPlanningTree(chemlab, registry.create("allocator", "ortools"))
+    solver = Solver(chemlab, make_inference(chemlab), robot_tree)
+    tree = ResourcePlanningTree(chemlab, repair=solver.repair)
+    r5 = robot_tree.fleet.ids.index("r5")
+    at_home = tree.search()
+    calls = tree.stats.repair_calls
+    moved = tree.search(positions=((r5, "p1"),))  # the instrument handler already stands at p1
+    assert tree.stats.repair_calls > calls
+
+    def p5(plan):
+        (record,) = [r.detail for r in plan.repairs if r.region == "p5"]
+        return record
+
+    before, after = p5(at_home), p5(moved)
+    assert before.plan.robot_ids == after.plan.robot_ids == ("r5",)
+    assert before.positions == () and after.positions == ((r5, "p1"),) and after.plan.starts == ("p1",)
+    p1, p5c = chemlab.region("p1").center, chemlab.region("p5").center
+    assert after.cost == pytest.approx(_hop(p1, p5c) / 0.8) and after.cost < before.cost
+    calls = tree.stats.repair_calls
+    assert tree.search().cost == at_home.cost and tree.stats.repair_calls == calls  # home again: the memo

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 
+from mrta.core.robot_tree import AT_HOME
 from mrta.core.solve import SolveReport, report_json, solve
 from mrta.runtime.cli.common import add_override_arguments, add_world_argument, print_json, world_from_args
 
@@ -77,7 +78,10 @@ def render(report: SolveReport) -> str:
             "  robots    "
             + ", ".join(
                 f"{rid} ({', '.join(f'{c} {v:g}' for c, v in caps.items())})"
-                for rid, caps in zip(p.robot_ids, p.capabilities, strict=True)
+                + (f" from {start}" if start != AT_HOME else "")
+                for rid, caps, start in zip(
+                    p.robot_ids, p.capabilities, p.starts or (AT_HOME,) * len(p.robot_ids), strict=True
+                )
             ),
             f"  visits    {' -> '.join(p.visits)}",
             f"  cost      {p.cost:.3f} (makespan; summed travel {p.objective:.3f}, {p.solver})",

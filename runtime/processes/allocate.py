@@ -92,11 +92,12 @@ class AllocateProcess(Process):
         self._recover()
 
     def _recover(self) -> None:
-        """Pick up running plans and open tasks (after a restart; harmless on a fresh start)."""
-        for sample in self.bus.query(self.keys.robot_state(), timeout=1.0):
-            msg = self.decoder.decode(sample.payload, sample.key)
-            if isinstance(msg, m.RobotState):
-                self.on_robot_state(msg, sample.key)
+        """Pick up running plans and open tasks (after a restart; harmless on a fresh start).
+
+        Plans first, then the simulator's robot states: the states are the truth about the
+        fleet, and applied after the plans they reallocate a recovered plan whose robot the
+        simulator reports failed (applied before, there was no job yet to reallocate).
+        """
         for sample in self.bus.query(self.keys.plan(), timeout=1.0):
             plan = self.decoder.decode(sample.payload, sample.key)
             if isinstance(plan, m.AllocationPlan) and plan.task_id not in self.jobs:
@@ -109,6 +110,14 @@ class AllocateProcess(Process):
                     required=plan.issue.to_issue().required(self.world),
                 )
                 self.jobs[plan.task_id] = Job(task=task, plan=plan, done=list(plan.done))
+        states = [
+            (msg, sample.key)
+            for sample in self.bus.query(self.keys.robot_state(), timeout=1.0)
+            if isinstance(msg := self.decoder.decode(sample.payload, sample.key), m.RobotState)
+        ]
+        # Failed robots last, so a reallocation plans with every working robot where it stands.
+        for msg, key in sorted(states, key=lambda item: item[0].status == "failed"):
+            self.on_robot_state(msg, key)
         for sample in self.bus.query(self.keys.task(), timeout=1.0):
             task = self.decoder.decode(sample.payload, sample.key)
             if isinstance(task, m.VerifiedTask):
@@ -116,6 +125,13 @@ class AllocateProcess(Process):
                     self.jobs[task.id].task = task
                 else:
                     self.on_task(task, sample.key)
+        # Silence is counted from when this allocator took the plans over, as from an
+        # assignment: the recovery (queries, planning the open tasks) can outlast the
+        # timeout while the robots' states wait unread in the inbox.
+        now = time.monotonic()
+        for job in self.jobs.values():
+            for view in (self.robots[r] for r in (job.plan.robots if job.plan else []) if r in self.robots):
+                view.last_seen = max(view.last_seen, now)
         if self.jobs:
             self.log.info("recovered %d task(s): %s", len(self.jobs), ", ".join(sorted(self.jobs)))
 
@@ -235,8 +251,11 @@ class AllocateProcess(Process):
         view.position, view.status, view.task_id, view.last_seen = s.position, s.status, s.task_id, time.monotonic()
         if s.status == "failed" and s.robot not in self.failed:
             self._robot_lost(s.robot, "reported failed")
-        elif s.status != "failed" and s.robot in self.failed and not s.task_id:
-            self.failed.discard(s.robot)  # repaired and back
+        elif s.status != "failed" and s.robot in self.failed:
+            # The simulator is the authority on a robot's status: any later working state
+            # (repaired, or heard again after a silence) clears the failure. A robot still on
+            # a task stays out of new plans through ``_busy`` until the simulator frees it.
+            self.failed.discard(s.robot)
             self._dispatch()
         elif not s.task_id and s.status in {"idle", "standby"} and self.queue:
             self._dispatch()
