@@ -17,6 +17,7 @@ file, so ``mrta report run.mcap`` can find thresholds and region centres.
 
 from __future__ import annotations
 
+import bisect
 import sys
 import threading
 import time
@@ -260,9 +261,59 @@ def run_log_from_recording(path: str | Path, world: Any = None) -> RunLog:
     return build_run_log(read_recording(path), world=world, site=meta.get("site", ""))
 
 
-def build_run_log(records: Iterator[Recorded] | list[Recorded], world: Any = None, site: str = "") -> RunLog:
+class SimClock:
+    """Simulated time for a recording's wall-clock log times.
 
+    MCAP log times are wall time, but the pictures' axes are simulated time. The
+    simulator's messages carry ``sim_time`` (robot states, progress); each one pins a wall
+    time to a simulated time, and the others (readings, plans, failures) are placed by
+    linear interpolation between those pins, extrapolated at the run's average speed-up
+    before the first and after the last. Pins that would go back in time (a snapshot
+    answered late, a restarted simulator starting again at 0) are left out, so the axis
+    never runs backwards. A recording without any ``sim_time`` keeps wall time since its
+    first message.
+    """
+
+    def __init__(self, pins: list[tuple[int, float]]) -> None:
+        self._wall: list[float] = []
+        self._sim: list[float] = []
+        for wall_ns, sim in sorted(pins):
+            wall = wall_ns / 1e9
+            if self._sim and sim < self._sim[-1]:
+                continue
+            if self._wall and wall == self._wall[-1]:
+                self._sim[-1] = sim  # several messages of one instant: the latest says most
+                continue
+            self._wall.append(wall)
+            self._sim.append(sim)
+        self.simulated = bool(self._sim) and self._sim[-1] > 0.0
+        span = self._wall[-1] - self._wall[0] if self._wall else 0.0
+        self._rate = (self._sim[-1] - self._sim[0]) / span if span > 0 and self._sim[-1] > self._sim[0] else 1.0
+
+    @classmethod
+    def of(cls, messages: list[tuple[int, m.Message]]) -> SimClock:
+        pins = [(t, msg.sim_time) for t, msg in messages if isinstance(msg, m.RobotState | m.ExecutionProgress)]
+        return cls(pins)
+
+    def __call__(self, wall_ns: int, first_ns: int) -> float:
+        """Seconds of simulated time at ``wall_ns`` (wall seconds since ``first_ns`` without pins)."""
+        if not self.simulated:
+            return (wall_ns - first_ns) / 1e9
+        wall = wall_ns / 1e9
+        if wall <= self._wall[0]:
+            return max(0.0, self._sim[0] - (self._wall[0] - wall) * self._rate)
+        if wall >= self._wall[-1]:
+            return self._sim[-1] + (wall - self._wall[-1]) * self._rate
+        i = bisect.bisect_right(self._wall, wall)
+        w0, w1, s0, s1 = self._wall[i - 1], self._wall[i], self._sim[i - 1], self._sim[i]
+        return s0 + (s1 - s0) * (wall - w0) / (w1 - w0)
+
+
+def build_run_log(records: Iterator[Recorded] | list[Recorded], world: Any = None, site: str = "") -> RunLog:
+    """The run log of recorded messages, on the simulated time axis (see ``SimClock``)."""
     decoder = m.Decoder()
+    messages = [(rec.log_time, msg) for rec in records if (msg := decoder.decode(rec.payload, rec.key)) is not None]
+    clock = SimClock.of(messages)
     state: dict[str, dict[str, float]] = {}
     samples: list[Sample_] = []
     tracks: dict[str, list[tuple[float, float, float]]] = {}
@@ -271,14 +322,9 @@ def build_run_log(records: Iterator[Recorded] | list[Recorded], world: Any = Non
     tasks: dict[str, TaskRecord] = {}
     events: list[EventRecord] = []
     verification: m.VerificationState | None = None
-    t0: int | None = None
     t = 0.0
-    for rec in records:
-        msg = decoder.decode(rec.payload, rec.key)
-        if msg is None:
-            continue
-        t0 = rec.log_time if t0 is None else t0
-        t = (rec.log_time - t0) / 1e9
+    for log_time, msg in messages:
+        t = clock(log_time, messages[0][0])
         if isinstance(msg, m.ResourceReading):
             if state.get(msg.region, {}).get(msg.resource) == msg.amount:
                 continue

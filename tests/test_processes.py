@@ -230,10 +230,9 @@ def test_a_working_state_from_the_simulator_clears_an_earlier_failure(chemlab):
         state = m.RobotState(robot=lost, status="moving", position=(1.0, 1.0), task_id="t1")
         tap.publish(tap.keys.robot_state(lost), state)
         assert _until(lambda: not allocate.failed), allocate.status()
-        # Not failed, but still busy until the simulator frees it: a new task goes to others.
-        tap.publish(tap.keys.task("t2"), _task(chemlab, "p2", "F(p2 & F p6)", "t2"))
-        other = tap.wait(lambda x: isinstance(x, m.AllocationPlan) and x.task_id == "t2")
-        assert lost not in other.robots
+        assert "failed robots 0" in allocate.status()
+        # Not failed, but busy until the simulator frees it: no new plan may take it yet.
+        assert lost in allocate._busy()
 
 
 def test_allocator_sends_an_uncoverable_task_back_to_inference():

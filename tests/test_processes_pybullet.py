@@ -161,6 +161,39 @@ def test_disturbances_standby_and_unknown_plans(chemlab):
     assert not [p for p in tap.of(m.ExecutionProgress) if p.task_id == "t9"]
 
 
+@pytest.mark.parametrize("engine", ["pybullet", "kinematic"])
+def test_both_engines_keep_parked_robots_on_standby_until_a_plan_takes_them(chemlab, engine):
+    hub = MemoryHub()
+    tap = Tap(hub, "chemlab")
+    sim = _sim(chemlab, hub, engine=engine)
+    robots = {r.id for r in chemlab.robots}
+    p0 = chemlab.region("p0").center
+
+    def parked(s: m.RobotState) -> bool:
+        return abs(s.position[0] - p0[0]) < 2.0 and abs(s.position[1] - p0[1]) < 2.0
+
+    with running(sim):
+        tap.publish(tap.keys.command("fleet"), m.SupervisorCommand(action="standby", region="p0"))
+        latest: dict[str, m.RobotState] = {}
+
+        def all_there(x: m.Message) -> bool:
+            if isinstance(x, m.RobotState):
+                latest[x.robot] = x
+            return set(latest) == robots and all(parked(s) for s in latest.values())
+
+        tap.wait(all_there, timeout=60)
+        tap.drain(1.2)  # past the arrival: every robot's state goes out again each second
+        latest.update({s.robot: s for s in tap.of(m.RobotState)})
+        assert {r: (s.status, s.task_id) for r, s in latest.items()} == {r: ("standby", "") for r in robots}
+        # A plan takes one robot off standby; the others stay parked.
+        tap.publish(tap.keys.plan("t1"), _plan(chemlab, "p1", ["p6", "p7", "p1"], ["r7"]))
+        taken = tap.wait(lambda x: isinstance(x, m.RobotState) and x.robot == "r7" and x.task_id == "t1")
+        assert taken.status in {"moving", "working"}
+        tap.drain(1.2)
+    last = {s.robot: s for s in tap.of(m.RobotState)}
+    assert all(last[r].status == "standby" for r in robots - {"r7"})
+
+
 def test_the_engine_is_chosen_by_name(chemlab, cli):
     from mrta.core.errors import InputError
     from mrta.runtime.engine import make_engine

@@ -96,6 +96,33 @@ def test_a_recording_becomes_a_run_log(chemlab, tmp_path):
     assert any(s.robot == "r5" and s.status == "moving" for s in log.segments)
 
 
+def test_a_run_log_from_a_recording_is_on_simulated_time(chemlab, tmp_path):
+    from mrta.runtime.recording import RecordingWriter
+
+    # A simulator at ten times wall speed, whose recording starts 30 simulated seconds in.
+    wall0, s = 1_700_000_000 * 10**9, 10**9
+    issue = m.IssueData.of(describe(chemlab, chemlab.initial_state(), "p1"))
+    recorded: list[tuple[int, str, m.Message]] = [
+        (0, "robot/r1/state", m.RobotState(robot="r1", status="idle", position=(0.0, 0.0), sim_time=30.0)),
+        (s // 2, "plan/t1", m.AllocationPlan(task_id="t1", region="p1", visits=["p1"], robots=["r1"], issue=issue)),
+        (s, "progress/t1", m.ExecutionProgress(task_id="t1", region="p1", status="started", sim_time=40.0)),
+        (s, "robot/r1/state", m.RobotState(robot="r1", status="moving", position=(1.0, 0.0), sim_time=40.0)),
+        (3 * s // 2, "robot/r1/failure", m.RobotFailure(robot="r1", reason="battery")),
+        (2 * s, "resource/p1", m.ResourceReading(region="p1", resource="water", amount=8.0)),
+        (2 * s, "progress/t1", m.ExecutionProgress(task_id="t1", region="p1", status="completed", sim_time=50.0)),
+        (3 * s, "disturbance/p1", m.Disturbance(region="p1", resource="water", amount=2.0)),
+    ]
+    path = tmp_path / "sim-time.mcap"
+    with RecordingWriter(path, site="chemlab") as w:
+        for offset, key, msg in recorded:
+            w.write(f"mrta/chemlab/{key}", m.encode(msg), log_time=wall0 + offset)
+    log = run_log_from_recording(path, world=chemlab)
+    assert [(e.kind, e.t) for e in log.events] == [("robot_failed", 45.0), ("disturbance", 60.0)]
+    assert [(t.started, t.ended) for t in log.tasks] == [(35.0, 50.0)]
+    assert log.samples[-1].t == 50.0
+    assert log.tracks["r1"] == [(30.0, 0.0, 0.0), (40.0, 1.0, 0.0)]
+
+
 def test_replay_to_a_callable_keeps_order(tmp_path):
     from mrta.runtime.recording import RecordingWriter
 

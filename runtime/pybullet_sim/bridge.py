@@ -69,6 +69,9 @@ class BusBridge:
         self._bus_id: dict[str, str] = {}  # engine task id -> bus task id
         self._visited: dict[str, list[str]] = {}  # engine task id -> regions reached, in order
         self._standby: set[str] = set()  # engine tasks that only park robots
+        # Robots sent to standby stay ``standby`` until a plan takes them (as in the kinematic
+        # engine), not only while their parking task runs: once there, the engine calls them idle.
+        self._parked: set[str] = set()
         self._done: set[str] = set()  # bus tasks that had their completed/aborted
         self._progress: Outgoing = []
 
@@ -116,6 +119,7 @@ class BusBridge:
         task = Task(region=region, issue=Issue(region=region), visits=(region,), robots=tuple(free))
         self.sim.execute(task)
         self._standby.add(task.id)
+        self._parked.update(free)
 
     def set_amount(self, region: str, resource: str, amount: float, reason: str = "") -> None:
         held = self.sim.readings().get(region, {}).get(resource, 0.0)
@@ -144,7 +148,7 @@ class BusBridge:
 
     def _robot_state(self, robot_id: str) -> m.RobotState:
         r = self.sim.robot(robot_id)
-        parking = r.task in self._standby
+        parking = r.id in self._parked and (not r.task or r.task in self._standby)
         return m.RobotState(
             robot=r.id,
             status="standby" if parking and r.status is not RobotStatus.FAILED else _STATUS[r.status],  # type: ignore[arg-type]
@@ -203,6 +207,7 @@ class BusBridge:
         visits = plan.task_visits or plan.visits
         task = Task.from_issue(self.world, state, issue, robots, visits, formula=plan.formula)
         self.sim.execute(task)
+        self._parked.difference_update(robots)
         bus_task.engine_task = task.id
         self._bus_id[task.id] = plan.task_id
         return task
