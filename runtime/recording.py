@@ -106,10 +106,28 @@ class Recorder:
         self.writer = RecordingWriter(path, site=site, world=world)
         self._bus = bus
         self._site = site
+        self._seen: set[bytes] = set()
+        self._seen_lock = threading.Lock()
         self._handle: Handle | None = bus.subscribe(f"mrta/{site}/**", self._on_sample)
 
     def _on_sample(self, sample: Sample) -> None:
         self.writer.write(sample.key, sample.payload)
+        with self._seen_lock:
+            self._seen.add(sample.payload)
+
+    def make_sure(self, key: str, payload: bytes, timeout: float = 1.0) -> None:
+        """Wait until ``payload`` has been recorded, and record it if it never arrives.
+
+        Other subscribers of the same session (the run's watcher) may hear a message before
+        this one does: the message that ended a run must not be lost to that race.
+        """
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            with self._seen_lock:
+                if payload in self._seen:
+                    return
+            time.sleep(0.01)
+        self.writer.write(key, payload)
 
     def seed(self, timeout: float = 1.0) -> int:
         """Record the readings, plans and robot states the site's queryables answer now; how many.

@@ -56,6 +56,7 @@ class RunWatcher:
         self.repairs: dict[str, Repair] = {}
         self.completions: dict[str, int] = {}
         self.state: m.VerificationState | None = None
+        self.state_sample: Sample | None = None  # as heard, for the recorder
         self.verified_at: float | None = None
         self.failsafes: list[m.FailSafe] = []
         k = self.keys
@@ -78,7 +79,7 @@ class RunWatcher:
         msg = self.decoder.decode(sample.payload, sample.key)
         now = time.monotonic() - self.started
         if isinstance(msg, m.VerificationState):
-            self.state = msg
+            self.state, self.state_sample = msg, sample
             if msg.verified and self.verified_at is None:
                 self.verified_at = now
             elif not msg.verified:
@@ -187,6 +188,7 @@ def run(
         launcher = Launcher(launch, path, out=out)
         bus = None
         recorder: Recorder | None = None
+        watcher: RunWatcher | None = None
         code = 0
         deadline = time.monotonic() + timeout if timeout else None
         try:
@@ -221,6 +223,8 @@ def run(
             launcher.group.say("[run] summary\n" + watcher.summary())
         finally:
             if recorder is not None:
+                if watcher is not None and watcher.state_sample is not None:
+                    recorder.make_sure(watcher.state_sample.key, watcher.state_sample.payload)
                 recorder.close()
                 launcher.group.say(f"[run] recorded {recorder.count} messages in {record}")
             if bus is not None:

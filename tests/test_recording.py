@@ -151,3 +151,18 @@ def test_progress_bar_draws_on_the_given_stream():
     bar.finish(4)
     assert "[####----] 2/4 (50%)" in out.getvalue()
     assert out.getvalue().endswith("[########] 4/4 (100%)\n")
+
+
+def test_make_sure_records_a_message_the_subscription_has_not_delivered(tmp_path):
+    from mrta.runtime.bus.memory import MemoryBus, MemoryHub
+    from mrta.runtime.recording import Recorder, read_recording
+
+    hub = MemoryHub()
+    recorder = Recorder(MemoryBus(hub), "lab", tmp_path / "run.mcap")
+    MemoryBus(hub).publish("mrta/lab/verification", b"heard")
+    hub.flush()
+    recorder.make_sure("mrta/lab/verification", b"heard", timeout=0.5)  # already recorded: no copy
+    recorder.make_sure("mrta/lab/verification", b"final", timeout=0.05)  # never delivered: written
+    recorder.close()
+    payloads = [r.payload for r in read_recording(tmp_path / "run.mcap")]
+    assert payloads == [b"heard", b"final"]
