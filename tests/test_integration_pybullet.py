@@ -7,13 +7,9 @@ in ``finally``: children, router, and the test's own sessions.
 
 from __future__ import annotations
 
-import contextlib
-import io
-import queue
 import re
 import subprocess
 import sys
-import threading
 import time
 from pathlib import Path
 
@@ -22,8 +18,8 @@ import pytest
 from mrta.runtime import messages as m
 from mrta.runtime.bus.config import loopback_endpoint
 from mrta.runtime.keys import Keys
-from mrta.runtime.launchfile import default_launch_path, load_launch_file, override_args
 from tests.conftest import CHEMLAB, ROOT
+from tests.live_site import running_site
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
 
@@ -142,66 +138,9 @@ def test_replaying_the_recording_reproduces_the_final_readings(recorded, tmp_pat
             router.kill()
 
 
-class PyBulletSite:
-    """The built-in launch file with the PyBullet engine, and a session that hears everything."""
-
-    def __init__(self) -> None:
-        from mrta.runtime.bus.zenoh_bus import ZenohBus
-        from mrta.runtime.launcher import Launcher
-
-        launch = load_launch_file(default_launch_path(), world=str(CHEMLAB))
-        launch = override_args(override_args(launch, "sim", "--engine", "pybullet"), "sim", "--speedup", "10")
-        self.out = io.StringIO()
-        self.launcher = Launcher(launch, default_launch_path(), out=self.out)
-        self.keys = Keys("chemlab")
-        self.q: queue.Queue = queue.Queue()
-        self.seen: list[m.Message] = []
-        self.stop_event = threading.Event()
-        self.bus = None
-        self.thread: threading.Thread | None = None
-        self.launcher.start()
-        self.bus = ZenohBus.open([self.launcher.connect], timeout=15)
-        decoder = m.Decoder()
-        self.bus.subscribe("mrta/chemlab/**", lambda s: self.q.put(decoder.decode(s.payload)))
-        self.thread = threading.Thread(target=self._poll, daemon=True)
-        self.thread.start()
-
-    def _poll(self) -> None:
-        while not self.stop_event.is_set():
-            self.launcher.step()
-            time.sleep(0.05)
-
-    def wait(self, pred, timeout: float = 40.0):
-        deadline = time.monotonic() + timeout
-        checked = 0
-        while True:
-            for msg in self.seen[checked:]:
-                if msg is not None and pred(msg):
-                    return msg
-            checked = len(self.seen)
-            if time.monotonic() > deadline:
-                raise AssertionError(f"timed out; launcher output:\n{self.out.getvalue()[-3000:]}")
-            with contextlib.suppress(queue.Empty):
-                self.seen.append(self.q.get(timeout=0.1))
-
-    def close(self) -> None:
-        self.stop_event.set()
-        if self.thread is not None:
-            self.thread.join(timeout=5)
-        if self.bus is not None:
-            self.bus.close()
-        self.launcher.stop()
-
-
 @pytest.fixture
 def pybullet_site():
-    site = None
-    try:
-        site = PyBulletSite()
-        yield site
-    finally:
-        if site is not None:
-            site.close()
+    yield from running_site(("sim", "--engine", "pybullet"), ("sim", "--speedup", "10"))
 
 
 def test_a_robot_failure_mid_task_is_reallocated_and_the_region_still_restored(pybullet_site):

@@ -1,0 +1,121 @@
+"""A live chemlab site for integration tests: launcher, router, processes, and a listening session."""
+
+from __future__ import annotations
+
+import io
+import queue
+import threading
+import time
+from collections import Counter
+
+from mrta.runtime import messages as m
+from mrta.runtime.keys import Keys
+from mrta.runtime.launchfile import default_launch_path, load_launch_file, override_args
+from tests.conftest import CHEMLAB
+
+
+class Site:
+    """The built-in chemlab launch file, started by a launcher, and a session that hears everything.
+
+    ``overrides`` are (process, flag, value) changes to the launch file's arguments.
+    """
+
+    def __init__(self, *overrides: tuple[str, str, str]) -> None:
+        from mrta.runtime.bus.zenoh_bus import ZenohBus
+        from mrta.runtime.launcher import Launcher
+
+        launch = load_launch_file(default_launch_path(), world=str(CHEMLAB))
+        for process, flag, value in overrides:
+            launch = override_args(launch, process, flag, value)
+        self.out = io.StringIO()
+        self.launcher = Launcher(launch, default_launch_path(), out=self.out)
+        self.keys = Keys("chemlab")
+        self.q: queue.Queue = queue.Queue()
+        self.seen: list[m.Message] = []
+        self.stop_event = threading.Event()
+        self.bus = None
+        self.thread: threading.Thread | None = None
+        self.launcher.start()
+        self.bus = ZenohBus.open([self.launcher.connect], timeout=15)
+        decoder = m.Decoder()
+
+        def on(sample):
+            msg = decoder.decode(sample.payload)
+            if msg is not None:
+                self.q.put(msg)
+
+        self.bus.subscribe("mrta/chemlab/**", on)
+        self.thread = threading.Thread(target=self._poll, daemon=True)
+        self.thread.start()
+
+    def _poll(self) -> None:
+        while not self.stop_event.is_set():
+            self.launcher.step()
+            time.sleep(0.05)
+
+    def close(self) -> None:
+        self.stop_event.set()
+        if self.thread is not None:
+            self.thread.join(timeout=5)
+        if self.bus is not None:
+            self.bus.close()
+        self.launcher.stop()
+
+    # --- watching ------------------------------------------------------------------
+    def mark(self) -> int:
+        self._pump(0.0)
+        return len(self.seen)
+
+    def _pump(self, timeout: float) -> None:
+        try:
+            self.seen.append(self.q.get(timeout=timeout))
+            while True:
+                self.seen.append(self.q.get_nowait())
+        except queue.Empty:
+            pass
+
+    def wait(self, pred, since: int = 0, timeout: float = 40.0):
+        deadline = time.monotonic() + timeout
+        checked = since
+        while True:
+            for msg in self.seen[checked:]:
+                if pred(msg):
+                    return msg
+            checked = len(self.seen)
+            if time.monotonic() > deadline:
+                raise AssertionError(f"timed out; launcher output:\n{self.out.getvalue()[-3000:]}")
+            self._pump(0.1)
+
+    def after(self, since: int, kind: type) -> list:
+        self._pump(0.0)
+        return [x for x in self.seen[since:] if isinstance(x, kind)]
+
+    def verified(self, since: int = 0, timeout: float = 40.0) -> m.VerificationState:
+        return self.wait(lambda x: isinstance(x, m.VerificationState) and x.verified, since, timeout)
+
+    def heartbeat(self, process: str, since: int, pred=lambda hb: True) -> m.Heartbeat:
+        return self.wait(lambda x: isinstance(x, m.Heartbeat) and x.process == process and pred(x), since)
+
+    def publish(self, key: str, msg: m.Message) -> None:
+        assert self.bus is not None
+        self.bus.publish(key, m.encode(m.stamp(msg, "test")))
+
+    def check_no_task_lost_or_done_twice(self) -> None:
+        self._pump(0.0)
+        tasks = {x.id for x in self.seen if isinstance(x, m.VerifiedTask)}
+        done = Counter(x.task_id for x in self.seen if isinstance(x, m.ExecutionProgress) and x.status == "completed")
+        assert set(done) == tasks, (tasks, done)
+        assert all(n == 1 for n in done.values()), done
+        first_plans = Counter(x.task_id for x in self.seen if isinstance(x, m.AllocationPlan) and x.revision == 0)
+        assert all(n == 1 for n in first_plans.values()), first_plans
+
+
+def running_site(*overrides: tuple[str, str, str]):
+    """Fixture body: a ``Site`` that is always closed, whatever the test did."""
+    site = None
+    try:
+        site = Site(*overrides)
+        yield site
+    finally:
+        if site is not None:
+            site.close()
