@@ -45,3 +45,8 @@ def world_from_args(args: argparse.Namespace) -> World:
 def print_json(doc: Any) -> None:
     json.dump(doc, sys.stdout, indent=2, sort_keys=False)
     sys.stdout.write("\n")
+
+
+def show_help(parser: argparse.ArgumentParser) -> None:
+    """A command group called without an action prints its help and exits 2 (a usage error)."""
+    parser.set_defaults(handler=lambda _args: (parser.print_help(), 2)[1])

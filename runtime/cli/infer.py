@@ -21,6 +21,7 @@ from mrta.core.issue import Issue, describe
 from mrta.core.verify import verify
 from mrta.core.world import World
 from mrta.runtime.cli.common import add_override_arguments, add_world_argument, print_json, world_from_args
+from mrta.runtime.cli.processes import add_process_arguments
 
 
 def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
@@ -62,12 +63,7 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     infer.add_argument("--no-cache", action="store_true", help="bypass the task library (no lookup, no store)")
     infer.add_argument("--json", action="store_true", help="print the whole result as JSON")
     bus = infer.add_argument_group("as a bus process (given --connect; same as `mrta process infer`)")
-    bus.add_argument("--world", dest="world_option", metavar="WORLD", help="site file, as for the other processes")
-    bus.add_argument("--connect", action="append", default=[], metavar="ENDPOINT", help="router endpoint")
-    bus.add_argument("--id", default="infer", help="process id for liveliness and logs (default infer)")
-    bus.add_argument("--log-level", default="INFO", choices=["DEBUG", "INFO", "WARNING", "ERROR"])
-    bus.add_argument("--zenoh-config", metavar="FILE", help="a Zenoh JSON5 config to start from")
-    bus.add_argument("--connect-timeout", type=float, default=15.0, help="seconds to wait for the router")
+    add_process_arguments(bus, "infer", world_dest="world_option")
     infer.set_defaults(handler=run_infer)
 
     check = sub.add_parser(

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 
 from mrta.core import ltl
+from mrta.runtime.cli.common import show_help
 
 
 def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
@@ -26,7 +27,7 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
         "--format", choices=["table", "hoa", "dot"], default="table", help="output format (default: table)"
     )
     show.set_defaults(handler=run_show)
-    group.set_defaults(handler=lambda _args: (group.print_help(), 2)[1])
+    show_help(group)
 
 
 def run_show(args: argparse.Namespace) -> int:

@@ -18,6 +18,7 @@ import threading
 
 from mrta.core.loader import load_world
 from mrta.runtime.bus.config import DEFAULT_ENDPOINT
+from mrta.runtime.cli.common import show_help
 
 PROCESSES = {
     "monitor": ("mrta.runtime.processes.monitor", "environment monitor: readings → violations, verification state"),
@@ -38,7 +39,7 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
         description="Run one process of a site on the bus, connected to the site router.",
     )
     kinds = group.add_subparsers(dest="process_kind", metavar="KIND")
-    group.set_defaults(handler=lambda _args: (group.print_help(), 2)[1])
+    show_help(group)
     for name in PROCESSES:
         add_process_parser(kinds, name)
         if name not in sub.choices:
@@ -75,8 +76,13 @@ def add_process_parser(sub: argparse._SubParsersAction, name: str) -> argparse.A
     return parser
 
 
-def add_process_arguments(parser: argparse.ArgumentParser, name: str) -> None:
-    parser.add_argument("--world", required=True, metavar="WORLD", help="site file (TOML) or folder")
+def add_process_arguments(
+    parser: argparse.ArgumentParser | argparse._ArgumentGroup, name: str, world_dest: str = "world"
+) -> None:
+    """The options every bus process takes; ``world_dest`` lets a command keep a positional WORLD."""
+    parser.add_argument(
+        "--world", dest=world_dest, required=world_dest == "world", metavar="WORLD", help="site file (TOML) or folder"
+    )
     parser.add_argument(
         "--connect",
         action="append",

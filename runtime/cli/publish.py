@@ -7,6 +7,7 @@ import argparse
 from mrta.core.errors import InputError
 from mrta.core.loader import load_world
 from mrta.runtime.bus.config import DEFAULT_ENDPOINT
+from mrta.runtime.cli.common import show_help
 
 
 def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
@@ -16,7 +17,7 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
         description="Publish one message on a running site's bus (see mrta.runtime.sensor).",
     )
     kinds = group.add_subparsers(dest="publish_kind", metavar="KIND")
-    group.set_defaults(handler=lambda _a: (group.print_help(), 2)[1])
+    show_help(group)
 
     def common(p: argparse.ArgumentParser) -> None:
         p.add_argument("--world", required=True, metavar="WORLD", help="site file or folder (names the site)")

@@ -8,7 +8,7 @@ from collections import Counter
 from mrta.core import ltl
 from mrta.core.fleet import fleet_of
 from mrta.core.world import World
-from mrta.runtime.cli.common import add_override_arguments, add_world_argument, world_from_args
+from mrta.runtime.cli.common import add_override_arguments, add_world_argument, show_help, world_from_args
 
 
 def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
@@ -25,7 +25,7 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     add_world_argument(check)
     add_override_arguments(check)
     check.set_defaults(handler=run_check)
-    world.set_defaults(handler=lambda _args: (world.print_help(), 2)[1])
+    show_help(world)
 
 
 def run_check(args: argparse.Namespace) -> int:

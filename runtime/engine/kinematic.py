@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import Any, Literal
 
 import msgspec
 
@@ -24,6 +25,8 @@ from mrta.core.world import World
 from mrta.runtime import messages as m
 from mrta.runtime.engine.base import Outgoing, ReadingTracker
 from mrta.runtime.keys import Keys
+
+Status = Literal["started", "visited", "completed", "aborted"]
 
 
 @dataclass
@@ -83,21 +86,7 @@ class KinematicEngine:
                 robot.task_id, robot.status = plan.task_id, "moving"
         execution = Execution(plan=plan, done=list(plan.done))
         self.executions[plan.task_id] = execution
-        self._progress.append(
-            (
-                self.keys.progress(plan.task_id),
-                m.ExecutionProgress(
-                    task_id=plan.task_id,
-                    revision=plan.revision,
-                    region=plan.region,
-                    status="started",
-                    visited=list(plan.done),
-                    remaining=list(plan.visits),
-                    robots=list(plan.robots),
-                    sim_time=self._time,
-                ),
-            )
-        )
+        self._report(execution, "started", list(plan.robots), remaining=list(plan.visits))
         return execution
 
     def fail_robot(self, robot_id: str, reason: str = "") -> bool:
@@ -164,21 +153,7 @@ class KinematicEngine:
         e.done.append(target)
         e.index += 1
         remaining = list(e.plan.visits[e.index :])
-        self._progress.append(
-            (
-                self.keys.progress(task_id),
-                m.ExecutionProgress(
-                    task_id=task_id,
-                    revision=e.plan.revision,
-                    region=e.plan.region,
-                    status="visited",
-                    visited=list(e.done),
-                    remaining=remaining,
-                    robots=[r.id for r in team],
-                    sim_time=self._time,
-                ),
-            )
-        )
+        self._report(e, "visited", [r.id for r in team], remaining=remaining)
         if not remaining:
             self._complete(task_id, e, team)
 
@@ -190,20 +165,29 @@ class KinematicEngine:
             self._release(robot)
         del self.executions[task_id]
         self.completed.add(task_id)
+        self._report(
+            e,
+            "completed",
+            [r.id for r in team],
+            delivered=dict(outcome.delivered),
+            removed=dict(outcome.removed),
+        )
+
+    def _report(self, e: Execution, status: Status, robots: list[str], **fields: Any) -> None:
+        """Queue an ``ExecutionProgress`` of ``e`` (the sim process publishes the queue)."""
+        plan = e.plan
         self._progress.append(
             (
-                self.keys.progress(task_id),
+                self.keys.progress(plan.task_id),
                 m.ExecutionProgress(
-                    task_id=task_id,
-                    revision=e.plan.revision,
-                    region=e.plan.region,
-                    status="completed",
+                    task_id=plan.task_id,
+                    revision=plan.revision,
+                    region=plan.region,
+                    status=status,
                     visited=list(e.done),
-                    remaining=[],
-                    robots=[r.id for r in team],
-                    delivered=dict(outcome.delivered),
-                    removed=dict(outcome.removed),
+                    robots=robots,
                     sim_time=self._time,
+                    **fields,
                 ),
             )
         )
