@@ -4,13 +4,17 @@
     ├── InputError            the user gave us something we cannot use (CLI exit code 2)
     │   ├── WorldError        a site file is malformed: names the file, the table/field, the fix
     │   ├── LTLError          a formula does not parse or names unknown propositions
-    │   └── OverrideError     a ``--set``/``--threshold`` argument is malformed or names nothing
+    │   ├── OverrideError     a ``--set``/``--threshold`` argument is malformed or names nothing
+    │   └── BadValueError     a number is NaN, infinite, negative where it must not be, or absurdly
+    │                         large (also a ``ValueError``, for users of the Python API)
     ├── InferenceError        inference could not run at all (not "the formula was rejected")
     ├── AllocationError       an allocator plugin misbehaved (infeasibility is a result, not an error)
-    └── BusError              the message bus could not be opened or used
+    └── BusError              the message bus could not be opened or used (CLI exit code 1)
+        └── BusUnavailable    no router answered at the endpoints within the bounded wait
 
 User mistakes are always an ``InputError``: the CLI prints its message and exits 2
-without a traceback. Anything else escaping is a bug in mrta.
+without a traceback. A ``BusError`` is the environment's fault (no router, a port in use,
+missing TLS files): one line, exit code 1. Anything else escaping is a bug in mrta.
 """
 
 from __future__ import annotations
@@ -47,6 +51,11 @@ class OverrideError(InputError):
     """A ``REGION.RESOURCE=VALUE`` override is malformed or names an unknown region/resource."""
 
 
+class BadValueError(InputError, ValueError):
+    """A number that must never enter mrta: NaN, ±inf, negative where amounts must be >= 0,
+    or beyond ``mrta.core.world.MAX_MAGNITUDE``. The message names the value and its place."""
+
+
 class InferenceError(MrtaError):
     """The inference loop could not run (misconfigured backend, unreadable prompt set...)."""
 
@@ -57,3 +66,18 @@ class AllocationError(MrtaError):
 
 class BusError(MrtaError):
     """The message bus could not be opened or used."""
+
+
+class BusUnavailable(BusError):
+    """No router could be reached at ``endpoints`` within ``timeout`` seconds."""
+
+    def __init__(self, endpoints: list[str], timeout: float, detail: str = "") -> None:
+        self.endpoints = list(endpoints)
+        self.timeout = timeout
+        where = ", ".join(self.endpoints) or "(no endpoint)"
+        # Zenoh's "Unable to connect to any of [...]" only repeats the endpoints.
+        reason = f" ({detail})" if detail and not detail.startswith("Unable to connect") else ""
+        super().__init__(
+            f"no Zenoh router reachable at {where} within {timeout:g} s{reason}; "
+            "start one with `mrta router` (or `mrta launch`), or pass --connect / set MRTA_CONNECT"
+        )

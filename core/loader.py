@@ -21,7 +21,7 @@ import msgspec
 
 from mrta.core import ltl
 from mrta.core.errors import LTLError, OverrideError, WorldError
-from mrta.core.world import World
+from mrta.core.world import World, value_problem
 
 WORLD_FILE = "world.toml"
 
@@ -72,6 +72,10 @@ def _read_with_includes(file: Path, seen: tuple[Path, ...]) -> dict[str, Any]:
         raw = tomllib.loads(file.read_text(encoding="utf-8"))
     except OSError as exc:
         raise WorldError(str(file), "", f"cannot read: {exc.strerror}") from None
+    except UnicodeDecodeError as exc:
+        raise WorldError(
+            str(file), "", f"not a text file (byte {exc.start} is not UTF-8); a site file is TOML text"
+        ) from None
     except tomllib.TOMLDecodeError as exc:
         raise WorldError(str(file), "", f"not valid TOML: {exc}") from None
     includes = raw.get("include", [])
@@ -128,6 +132,7 @@ def _explain(message: str) -> tuple[str, str]:
 def validate(world: World) -> None:
     """Raise ``WorldError`` on the first problem a schema cannot see."""
     src = world.source
+    _check_numbers(world)
     resources = _unique(src, "resources", [r.name for r in world.resources], "name")
     regions = _unique(src, "regions", [r.id for r in world.regions], "id")
     _unique(src, "robots", [r.id for r in world.robots], "id")
@@ -248,6 +253,43 @@ def validate(world: World) -> None:
     _validate_environment(world, regions)
 
 
+# Numbers that are not quantities of the site: any integer is a valid seed.
+_UNBOUNDED = {"seed"}
+
+
+def _check_numbers(world: World) -> None:
+    """Every number of the site is finite and at most ``MAX_MAGNITUDE`` in size.
+
+    TOML has ``nan`` and ``inf`` literals, and a sensor-fed include may hold anything; a
+    NaN compares false with every threshold, so it would pass every check below and be
+    "verified". Signs are checked field by field afterwards.
+    """
+    for where, value in _numbers(world, ""):
+        problem = value_problem(value)
+        if problem is not None:
+            raise WorldError(world.source, where, problem)
+
+
+def _numbers(obj: object, where: str) -> Iterable[tuple[str, float]]:
+    if isinstance(obj, bool) or obj is None or isinstance(obj, str):
+        return
+    if isinstance(obj, int | float):
+        yield where, obj
+    elif isinstance(obj, msgspec.Struct):
+        # Paths use the TOML spelling of a field (``class``, not ``robot_class``).
+        for name, spelled in zip(obj.__struct_fields__, obj.__struct_encode_fields__, strict=True):
+            if name not in _UNBOUNDED:
+                yield from _numbers(getattr(obj, name), f"{where}.{spelled}" if where else spelled)
+    elif isinstance(obj, dict):
+        for key, value in obj.items():
+            yield from _numbers(value, f"{where}.{key}")
+    elif isinstance(obj, list | tuple):
+        for i, item in enumerate(obj):
+            label = f" ({item.id})" if isinstance(getattr(item, "id", None), str) else ""
+            # A pair such as centre = [x, y] reads better as centre[0] than as a table row.
+            yield from _numbers(item, f"{where}[{i}]{label}")
+
+
 def _check_capabilities(src: str, where: str, caps: Mapping[str, float], known: set[str]) -> None:
     if not caps:
         raise WorldError(
@@ -322,6 +364,9 @@ def apply_overrides(world: World, sets: Iterable[str] = (), thresholds: Iterable
     for flag, items in (("--set", sets), ("--threshold", thresholds)):
         for text in items:
             rid, res, value = parse_override(text, flag)
+            problem = value_problem(value, non_negative=flag == "--set")
+            if problem is not None:
+                raise OverrideError(f"{flag} {text!r}: {problem}")
             if rid not in regions:
                 raise OverrideError(f"{flag} {text!r}: unknown region {rid!r}; known: {_names(regions)}")
             if res not in world.resource_by_name:
@@ -330,8 +375,6 @@ def apply_overrides(world: World, sets: Iterable[str] = (), thresholds: Iterable
                 )
             region = regions[rid]
             if flag == "--set":
-                if value < 0:
-                    raise OverrideError(f"{flag} {text!r}: an amount cannot be negative")
                 regions[rid] = msgspec.structs.replace(region, resources={**region.resources, res: value})
             else:
                 if res not in region.resources:

@@ -18,9 +18,44 @@ from collections.abc import Mapping
 
 import msgspec
 
+from mrta.core.errors import BadValueError
+
 # Tolerance for comparing resource amounts: readings are floats and repairs add and
 # subtract them, so exact comparison would flag 7.999999999 as a shortage of 8.
 EPSILON = 1e-9
+
+# The largest magnitude a number of a site may have: amounts, thresholds, capabilities,
+# coordinates, speeds, whether read from a site file, the command line, a sensor or the
+# bus. Real sites stay many orders of magnitude below it; a value beyond it is a typo or a
+# broken sensor, and letting it in would make every sum and comparison meaningless.
+MAX_MAGNITUDE = 1e9
+
+
+def value_problem(value: float, *, non_negative: bool = False) -> str | None:
+    """Why ``value`` may not enter mrta, or ``None`` when it may.
+
+    Refused: NaN, ±inf, anything with ``|value| > MAX_MAGNITUDE``, and, with
+    ``non_negative`` (amounts held, capabilities), anything below 0.
+    """
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        return f"{value!r} is not a number"
+    if math.isnan(value):
+        return "nan is not a number; give a finite value"
+    if math.isinf(value):
+        return f"{value} is not finite; give a finite value"
+    if abs(value) > MAX_MAGNITUDE:
+        return f"{value:g} is beyond the bound of {MAX_MAGNITUDE:g} in magnitude (a typo or a broken sensor?)"
+    if non_negative and value < 0:
+        return f"{value:g} is negative; an amount is 0 or more"
+    return None
+
+
+def check_value(value: float, what: str, *, non_negative: bool = False) -> float:
+    """``value`` as a float, or ``BadValueError("<what>: <why>")``."""
+    problem = value_problem(value, non_negative=non_negative)
+    if problem is not None:
+        raise BadValueError(f"{what}: {problem}")
+    return float(value)
 
 
 class _Base(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):

@@ -6,6 +6,14 @@ it), prefixes every line a child prints with ``[id]``, applies the restart polic
 (never / on-failure / always, ``max_restarts``, exponential ``backoff``) and shuts down
 in order SIGINT → SIGTERM → SIGKILL, ``grace`` seconds apart.
 
+Usage errors fail fast: a child that exits with code 2 (mrta's exit code for bad input)
+is not restarted — a typo in a process's ``args`` would fail the same way every time —
+and the launch ends with one line naming the process and what it printed. A user's own
+``command`` counts as having a usage error only if it exits 2 within ``USAGE_WINDOW``
+seconds of starting.
+
+Children die with the launcher even when it is SIGKILLed (``mrta.runtime.lifeline``).
+
 ``Launcher`` runs a launch file: the site router first (a loopback router on a free
 port unless the file names an existing one), then either the supervisor, which manages
 the listed processes and watches their liveliness (``supervised = true``), or the
@@ -22,17 +30,24 @@ import subprocess
 import sys
 import threading
 import time
+from collections import deque
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO
 
 from mrta.core.errors import InputError
+from mrta.runtime import lifeline
 from mrta.runtime.bus.config import free_port
 from mrta.runtime.launchfile import LaunchFile, ProcessSpec
 
 MAX_BACKOFF = 10.0
 MRTA = [sys.executable, "-m", "mrta.runtime"]
+# Exit code of a usage or input error (argparse's, and mrta's InputError).
+USAGE_EXIT = 2
+# A plain command exiting 2 this soon after its start is taken for a usage error.
+USAGE_WINDOW = 10.0
+USAGE_HEAD, USAGE_SAYS = "[launch] ", f"exited with {USAGE_EXIT} (a usage error), not restarting it: "
 
 
 @dataclass
@@ -47,6 +62,14 @@ class Child:
     next_start: float = 0.0
     started_at: float = 0.0
     exit_codes: list[int] = field(default_factory=list)
+    # The last lines the child printed (this life), to explain why it stopped.
+    tail: deque[str] = field(default_factory=lambda: deque(maxlen=20))
+    usage_error: str = ""
+
+    @property
+    def is_mrta(self) -> bool:
+        """One of mrta's own processes (its exit codes follow mrta's conventions)."""
+        return self.argv[: len(MRTA)] == MRTA
 
     @property
     def pid(self) -> int | None:
@@ -64,6 +87,7 @@ class ProcessGroup:
         self.grace = grace
         self._write_lock = threading.Lock()
         self._stopping = False
+        self.out_closed = False  # our stdout is a pipe nobody reads any more (``| head``)
         self.on_event: Callable[[str, str], None] = lambda child_id, event: None
 
     def add(self, spec: ProcessSpec, argv: list[str], env: dict[str, str] | None = None, prefix: bool = True) -> Child:
@@ -77,12 +101,19 @@ class ProcessGroup:
     # --- output -------------------------------------------------------------------
     def say(self, line: str) -> None:
         with self._write_lock:
-            self.out.write(line if line.endswith("\n") else line + "\n")
-            self.out.flush()
+            if self.out_closed:
+                return
+            try:
+                self.out.write(line if line.endswith("\n") else line + "\n")
+                self.out.flush()
+            except BrokenPipeError:
+                # Whoever read our output is gone; the launch goes on (or ends) quietly.
+                self.out_closed = True
 
     def _pump(self, child: Child, stream: IO[bytes]) -> None:
         for raw in iter(stream.readline, b""):
             text = raw.decode("utf-8", "replace").rstrip("\n")
+            child.tail.append(text)
             self.say(f"[{child.spec.id}] {text}" if child.prefix else text)
         stream.close()
 
@@ -98,10 +129,13 @@ class ProcessGroup:
                 # Own session: a terminal's Ctrl-C reaches the launcher only, which then
                 # stops the children in order instead of all of them at once.
                 start_new_session=True,
+                # Dies with us, even when we are SIGKILLed; mrta's own start with SIGINT ignored.
+                preexec_fn=lifeline.preexec(ignore_sigint=child.is_mrta),
             )
         except OSError as exc:
             raise InputError(f"cannot start {child.spec.id}: {' '.join(child.argv)}: {exc.strerror}") from None
         child.state, child.started_at = "running", now
+        child.tail.clear()
         threading.Thread(target=self._pump, args=(child, child.popen.stdout), daemon=True).start()
         self.on_event(child.spec.id, "started")
 
@@ -127,6 +161,14 @@ class ProcessGroup:
         failed = code != 0
         self.on_event(child.spec.id, f"exited {code}")
         policy = child.spec.restart
+        if code == USAGE_EXIT and not self._stopping and (child.is_mrta or now - child.started_at < USAGE_WINDOW):
+            self._pump_done(child)
+            child.state, child.usage_error = "failed", _explain_exit(child)
+            if child.usage_error.startswith(USAGE_HEAD):  # a supervisor passing on its child's
+                self.say(f"[launch] {child.spec.id} exited with {USAGE_EXIT}: {child.usage_error[len(USAGE_HEAD) :]}")
+            else:
+                self.say(f"{USAGE_HEAD}{child.spec.id} {USAGE_SAYS}{child.usage_error}")
+            return
         wants = policy == "always" or (policy == "on-failure" and failed)
         if self._stopping or not wants:
             child.state = "failed" if failed and not self._stopping else "done"
@@ -158,6 +200,20 @@ class ProcessGroup:
         return [c.spec.id for c in self.children.values() if c.state == "failed" and c.spec.required]
 
     @property
+    def gave_up_code(self) -> int:
+        """The exit code for giving up: 2 when only usage errors are to blame, else 1."""
+        failed = [self.children[i] for i in self.gave_up]
+        return USAGE_EXIT if failed and all(c.usage_error for c in failed) else 1
+
+    def _pump_done(self, child: Child, timeout: float = 1.0) -> None:
+        # The child has exited; give its pump a moment to read the last lines it wrote.
+        deadline = time.monotonic() + timeout
+        while child.popen is not None and child.popen.stdout is not None and not child.popen.stdout.closed:
+            if time.monotonic() > deadline:
+                break
+            time.sleep(0.01)
+
+    @property
     def finished(self) -> bool:
         return all(c.state in {"done", "failed", "stopped"} for c in self.children.values())
 
@@ -183,6 +239,16 @@ class ProcessGroup:
                     c.popen.wait(timeout=1.0)
             if c.state in {"running", "backoff", "pending"}:
                 c.state = "stopped"
+
+
+def _explain_exit(child: Child) -> str:
+    """The line that says why a child stopped: a usage error's own words, else its last line."""
+    lines = [line.strip() for line in child.tail if line.strip()]
+    for needle in (USAGE_SAYS, "error:"):
+        hits = [line for line in lines if needle in line]
+        if hits:
+            return hits[-1]
+    return lines[-1] if lines else "(it printed nothing)"
 
 
 def process_argv(spec: ProcessSpec, world: str, connect: str) -> list[str]:
@@ -223,9 +289,9 @@ class Launcher:
         if settings.connect:
             self.connect = settings.connect
         elif settings.router:
-            host_port = settings.router.rpartition(":")
-            port = int(host_port[2]) or free_port()
-            self.connect = f"{host_port[0]}:{port}"
+            # load_launch_file has checked the endpoint: <proto>/<host>:<port>.
+            host, _, port = settings.router.rpartition(":")
+            self.connect = f"{host}:{int(port) or free_port()}"
         else:
             raise InputError(f"{launch.source}: [launch] needs router or connect")
 
@@ -267,7 +333,7 @@ class Launcher:
         self.group.poll()
         if self.group.gave_up:
             self.group.say(f"[launch] giving up: {', '.join(self.group.gave_up)} failed")
-            return 1
+            return self.group.gave_up_code
         workers = [c for c in self.group.children.values() if c is not self.router]
         if workers and all(c.state in {"done", "failed"} for c in workers):
             return 0
@@ -286,6 +352,8 @@ class Launcher:
                 code = self.step()
                 if code is not None:
                     return code
+                if self.group.out_closed:
+                    return 141  # as a program killed by SIGPIPE
                 stop.wait(0.1)
             return 0
         finally:

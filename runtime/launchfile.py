@@ -31,6 +31,9 @@ from typing import Literal
 import msgspec
 
 from mrta.core.errors import InputError
+from mrta.core.loader import _explain
+from mrta.core.world import value_problem
+from mrta.runtime.bus.config import endpoint_problem
 
 PROCESS_KINDS = ("monitor", "infer", "allocate", "sim", "supervise")
 
@@ -72,12 +75,15 @@ def load_launch_file(path: str | Path, world: str | None = None) -> LaunchFile:
         raw = msgspec.json.decode(text) if file.suffix == ".json" else tomllib.loads(text)
     except OSError as exc:
         raise InputError(f"{file}: cannot read: {exc.strerror}") from None
+    except UnicodeDecodeError as exc:
+        raise InputError(f"{file}: not a text file (byte {exc.start} is not UTF-8); a launch file is TOML") from None
     except (tomllib.TOMLDecodeError, msgspec.DecodeError) as exc:
         raise InputError(f"{file}: not valid TOML: {exc}") from None
     try:
         launch = msgspec.convert(raw, LaunchFile)
     except msgspec.ValidationError as exc:
-        raise InputError(f"{file}: {exc}") from None
+        where, what = _explain(str(exc))
+        raise InputError(f"{file}: {where}: {what}") from None
     settings = launch.launch
     if world is not None:
         settings = msgspec.structs.replace(settings, world=str(world))
@@ -116,6 +122,11 @@ def write_json(launch: LaunchFile, path: Path) -> Path:
     return path
 
 
+# Upper bounds that catch typos (a backoff of 1e6 s is a launch that never restarts).
+MAX_RESTARTS = 1000
+MAX_SECONDS = 24 * 3600.0
+
+
 def check(launch: LaunchFile) -> None:
     src = launch.source or "launch file"
     seen: set[str] = set()
@@ -128,9 +139,35 @@ def check(launch: LaunchFile) -> None:
             raise InputError(f'{where}: give exactly one of kind = "monitor"|… or command = [...]')
         if spec.kind and spec.kind not in PROCESS_KINDS:
             raise InputError(f"{where}: unknown kind {spec.kind!r}; one of {', '.join(PROCESS_KINDS)}")
-        if spec.max_restarts < 0 or spec.backoff < 0 or spec.health_timeout <= 0:
-            raise InputError(f"{where}: max_restarts and backoff must be >= 0, health_timeout > 0")
-    if launch.launch.router and launch.launch.connect:
+        if not 0 <= spec.max_restarts <= MAX_RESTARTS:
+            raise InputError(f"{where}: max_restarts = {spec.max_restarts} must be from 0 to {MAX_RESTARTS}")
+        _check_seconds(f"{where}: backoff", spec.backoff, zero=True)
+        _check_seconds(f"{where}: health_timeout", spec.health_timeout, zero=False)
+    settings = launch.launch
+    if settings.router and settings.connect:
         raise InputError(f"{src}: [launch] gives both router and connect; a site has one router")
+    if not settings.router and not settings.connect:
+        raise InputError(f'{src}: [launch] needs router = "tcp/127.0.0.1:0" (start one) or connect = "<endpoint>"')
+    for key in ("router", "connect"):
+        value = getattr(settings, key)
+        problem = endpoint_problem(value) if value else None
+        if problem is not None:
+            raise InputError(f"{src}: [launch] {key} = {value!r}: {problem}")
+    _check_seconds(f"{src}: [launch] grace", settings.grace, zero=False)
+    if not launch.process:
+        raise InputError(
+            f"{src}: no [[process]] tables; a launch file starts at least one process "
+            '(add [[process]] with id = "monitor" and kind = "monitor", or use mrta router for a router alone)'
+        )
     if any(s.kind for s in launch.process) and not launch.launch.world:
         raise InputError(f"{src}: [launch] world is needed for mrta processes (or pass a world)")
+
+
+def _check_seconds(what: str, value: float, *, zero: bool) -> None:
+    problem = value_problem(value, non_negative=True)
+    if problem is None and not zero and value == 0:
+        problem = "must be greater than 0"
+    if problem is None and value > MAX_SECONDS:
+        problem = f"{value:g} s is more than a day; give seconds"
+    if problem is not None:
+        raise InputError(f"{what} = {value!r}: {problem}")

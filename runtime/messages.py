@@ -14,8 +14,9 @@ Schema evolution, the rules every change to this module follows:
   malformed and drop it;
 * ``SCHEMA`` goes up by one with each change, for logs and debugging only.
 
-``Decoder`` never raises: a payload that is too large, not msgpack, of an unknown kind
-or of the wrong shape is counted (by reason), logged (rate-limited) and dropped.
+``Decoder`` never raises: a payload that is too large, not msgpack, of an unknown kind,
+of the wrong shape, or carrying a value ``mrta.runtime.bounds`` refuses (NaN, ±inf, a
+negative or absurd amount) is counted (by reason), logged (rate-limited) and dropped.
 """
 
 from __future__ import annotations
@@ -28,6 +29,7 @@ from typing import Literal
 import msgspec
 
 from mrta.core.issue import Issue
+from mrta.runtime.bounds import message_problem
 
 SCHEMA = 1
 # Larger payloads are dropped before decoding: no message of ours comes near this.
@@ -317,13 +319,18 @@ class Decoder:
         if len(payload) > self.max_size:
             return self._drop("oversized", key, f"{len(payload)} bytes > {self.max_size}")
         try:
-            return self._decoder.decode(payload)
+            message: Message = self._decoder.decode(payload)
         except msgspec.ValidationError as exc:
             return self._drop("invalid", key, str(exc))
         except msgspec.DecodeError as exc:
             return self._drop("undecodable", key, str(exc))
         except Exception as exc:  # anything else msgspec may raise on hostile bytes
             return self._drop("undecodable", key, repr(exc))
+        # NaN, ±inf, negative or absurd amounts never enter a process (mrta.runtime.bounds).
+        problem = message_problem(message)
+        if problem is not None:
+            return self._drop("bad-value", key, problem)
+        return message
 
     def _drop(self, reason: str, key: str, detail: str) -> None:
         self.dropped[reason] += 1

@@ -10,6 +10,10 @@ A reading is the truth about a region: the monitor verifies against it and the
 simulator (if any) adopts it. ``disturb`` goes to the simulator, which changes its site
 and publishes the resulting reading. The sensor opens its own Zenoh client session, waits
 for the router link before the first publication, and closes it on exit.
+
+Bad values never leave the sensor: an amount that is NaN, infinite, negative (readings
+and ``set`` disturbances) or beyond ``mrta.core.world.MAX_MAGNITUDE`` raises
+``BadValueError`` (a ``ValueError``) naming it, and nothing is published.
 """
 
 from __future__ import annotations
@@ -17,6 +21,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 from types import TracebackType
 
+from mrta.core.world import check_value
 from mrta.runtime import messages as m
 from mrta.runtime.bus.base import Bus
 from mrta.runtime.keys import Keys, check_chunk
@@ -43,15 +48,16 @@ class Sensor:
         self.bus = bus
 
     def publish(self, region: str, resource: str, amount: float, unit: str = "") -> None:
-        reading = m.ResourceReading(
-            region=check_chunk(region, "region"), resource=resource, amount=float(amount), unit=unit
-        )
+        value = check_value(amount, f"reading of {resource} at {region}", non_negative=True)
+        reading = m.ResourceReading(region=check_chunk(region, "region"), resource=resource, amount=value, unit=unit)
         self.bus.publish(self.keys.resource(region), m.encode(m.stamp(reading, self.name)))
 
     def disturb(self, region: str, resource: str, amount: float, mode: str = "set") -> None:
         if mode not in {"set", "add"}:
             raise ValueError("mode is 'set' or 'add'")
-        d = m.Disturbance(region=check_chunk(region, "region"), resource=resource, amount=float(amount), mode=mode)  # type: ignore[arg-type]
+        # "set" gives the new amount (never negative); "add" a change of either sign.
+        value = check_value(amount, f"disturbance of {resource} at {region}", non_negative=mode == "set")
+        d = m.Disturbance(region=check_chunk(region, "region"), resource=resource, amount=value, mode=mode)  # type: ignore[arg-type]
         self.bus.publish(self.keys.disturbance(region), m.encode(m.stamp(d, self.name)))
 
     def fail_robot(self, robot: str, reason: str = "injected") -> None:

@@ -35,10 +35,33 @@ def loopback_endpoint(port: int | None = None) -> str:
     return f"tcp/127.0.0.1:{port if port is not None else free_port()}"
 
 
-def check_endpoint(endpoint: str) -> str:
+def endpoint_problem(endpoint: str) -> str | None:
+    """Why ``endpoint`` is not a Zenoh endpoint we can use, or ``None``.
+
+    ``<proto>/<host>:<port>`` (``tcp``, ``tls``, ``quic``, ``udp``; port 0-65535, 0 meaning
+    a free one where we listen), optionally followed by Zenoh's ``?metadata`` or
+    ``#config``; ``unixsock-stream/<path>``.
+    """
+    if not isinstance(endpoint, str):
+        return f"{endpoint!r} is not an endpoint"
     proto, _, rest = endpoint.partition("/")
     if proto not in {"tcp", "tls", "quic", "udp", "unixsock-stream"} or not rest:
-        raise InputError(f"bad Zenoh endpoint {endpoint!r}; expected e.g. tcp/127.0.0.1:7447")
+        return f"bad Zenoh endpoint {endpoint!r}; expected e.g. tcp/127.0.0.1:7447"
+    if proto == "unixsock-stream":
+        return None
+    address = rest.split("?", 1)[0].split("#", 1)[0]
+    host, colon, port = address.rpartition(":")
+    if not colon or not host:
+        return f"bad Zenoh endpoint {endpoint!r}: no port; expected {proto}/HOST:PORT, e.g. {proto}/127.0.0.1:7447"
+    if not port.isdigit() or int(port) > 65535:
+        return f"bad Zenoh endpoint {endpoint!r}: port {port!r} is not a number from 0 to 65535"
+    return None
+
+
+def check_endpoint(endpoint: str) -> str:
+    problem = endpoint_problem(endpoint)
+    if problem is not None:
+        raise InputError(problem)
     return endpoint
 
 

@@ -21,7 +21,7 @@ import time
 from collections.abc import Sequence
 from typing import Any
 
-from mrta.core.errors import BusError
+from mrta.core.errors import BusError, BusUnavailable
 from mrta.runtime.bus import config as zconfig
 from mrta.runtime.bus.base import Bus, Handle, LivelinessCallback, QueryHandler, Sample, SampleCallback
 
@@ -80,7 +80,7 @@ class ZenohBus(Bus):
             if bus.wait_for_router(max(0.0, deadline - time.monotonic())):
                 return bus
             bus.close()
-        raise BusError(f"no Zenoh router reachable at {', '.join(endpoints)} within {timeout:g} s ({last})")
+        raise BusUnavailable(endpoints, timeout, str(last) if last else "")
 
     def wait_for_router(self, timeout: float) -> bool:
         deadline = time.monotonic() + timeout
@@ -171,7 +171,7 @@ class Router:
 
         self.listen = list(listen or ["(from the config file)"])
         try:
-            self.session = zenoh.open(zconfig.build(zconfig.router_settings(self.listen, connect), config_file))
+            self.session = zenoh.open(zconfig.build(zconfig.router_settings(listen, connect), config_file))
         except zenoh.ZError as exc:
             raise BusError(f"cannot open a Zenoh router on {', '.join(self.listen)}: {exc}") from None
 

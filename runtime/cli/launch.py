@@ -19,7 +19,7 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
         help="start the processes of a launch file",
         description="Start a site router and the processes of a launch file, restart them by their policy, "
         "and stop everything in order (SIGINT → SIGTERM → SIGKILL) on Ctrl-C.",
-        epilog="example: mrta launch examples/chemlab/launch.toml",
+        epilog="example: mrta launch deploy/site.toml --world examples/chemlab   (processes for an existing router)",
     )
     launch.add_argument("file", metavar="FILE.toml")
     launch.add_argument("--world", help="override the launch file's [launch] world")

@@ -18,7 +18,7 @@ import threading
 
 from mrta.core.loader import load_world
 from mrta.runtime.bus.config import DEFAULT_ENDPOINT
-from mrta.runtime.cli.common import show_help
+from mrta.runtime.cli.common import endpoint, positive_float, show_help
 
 PROCESSES = {
     "monitor": ("mrta.runtime.processes.monitor", "environment monitor: readings → violations, verification state"),
@@ -53,6 +53,7 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
         "--listen",
         action="append",
         default=[],
+        type=endpoint,
         metavar="ENDPOINT",
         help=f"endpoint to listen on (default {DEFAULT_ENDPOINT}; repeatable)",
     )
@@ -60,6 +61,7 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
         "--connect",
         action="append",
         default=[],
+        type=endpoint,
         metavar="ENDPOINT",
         help="another site router to link to (multi-host sites; repeatable)",
     )
@@ -87,6 +89,7 @@ def add_process_arguments(
         "--connect",
         action="append",
         default=[],
+        type=endpoint,
         metavar="ENDPOINT",
         help=f"router endpoint (default $MRTA_CONNECT or {DEFAULT_ENDPOINT}; repeatable)",
     )
@@ -95,7 +98,9 @@ def add_process_arguments(
     parser.add_argument(
         "--zenoh-config", metavar="FILE", help="a Zenoh JSON5 config (TLS, access control) to start from"
     )
-    parser.add_argument("--connect-timeout", type=float, default=15.0, help="seconds to wait for the router")
+    parser.add_argument(
+        "--connect-timeout", type=positive_float, default=15.0, metavar="S", help="seconds to wait for the router"
+    )
 
 
 def run_process(module_name: str, args: argparse.Namespace) -> int:

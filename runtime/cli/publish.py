@@ -6,8 +6,12 @@ import argparse
 
 from mrta.core.errors import InputError
 from mrta.core.loader import load_world
+from mrta.core.world import check_value
 from mrta.runtime.bus.config import DEFAULT_ENDPOINT
-from mrta.runtime.cli.common import show_help
+from mrta.runtime.cli.common import endpoint, positive_float, show_help, signed_float
+
+# An interactive command should not keep a user waiting as long as a launched process may.
+CONNECT_TIMEOUT = 5.0
 
 
 def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
@@ -25,8 +29,16 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
             "--connect",
             action="append",
             default=[],
+            type=endpoint,
             metavar="ENDPOINT",
             help=f"router endpoint (default $MRTA_CONNECT or {DEFAULT_ENDPOINT})",
+        )
+        p.add_argument(
+            "--connect-timeout",
+            type=positive_float,
+            default=CONNECT_TIMEOUT,
+            metavar="S",
+            help=f"seconds to wait for the router (default {CONNECT_TIMEOUT:g})",
         )
         p.add_argument("--name", default="cli", help="sensor name recorded as the message source")
 
@@ -38,14 +50,16 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     common(res)
     res.add_argument("--region", required=True)
     res.add_argument("--resource", required=True)
-    res.add_argument("--amount", required=True, type=float)
+    res.add_argument("--amount", required=True, type=signed_float, help="what the region holds now (0 or more)")
     res.set_defaults(handler=lambda a: _publish(a, "resource"))
 
     dist = kinds.add_parser("disturbance", help="change the simulated site: set or add AMOUNT")
     common(dist)
     dist.add_argument("--region", required=True)
     dist.add_argument("--resource", required=True)
-    dist.add_argument("--amount", required=True, type=float)
+    dist.add_argument(
+        "--amount", required=True, type=signed_float, help="the new amount (set, 0 or more) or the change (add, ±)"
+    )
     dist.add_argument("--mode", choices=["set", "add"], default="set")
     dist.set_defaults(handler=lambda a: _publish(a, "disturbance"))
 
@@ -65,9 +79,15 @@ def _publish(args: argparse.Namespace, kind: str) -> int:
             raise InputError(f"unknown region {args.region!r}; regions: {', '.join(world.region_by_id)}")
         if args.resource not in world.resource_by_name:
             raise InputError(f"unknown resource {args.resource!r}; resources: {', '.join(world.resource_by_name)}")
-    elif args.robot not in {r.id for r in world.robots}:
-        raise InputError(f"unknown robot {args.robot!r}")
-    with Sensor(world.site.name, args.connect or None, name=args.name) as sensor:
+        # The sign depends on the kind: a reading or a "set" is an amount, an "add" a change.
+        check_value(args.amount, "--amount", non_negative=kind == "resource" or args.mode == "set")
+    else:
+        from mrta.core.fleet import fleet_of
+
+        robots = fleet_of(world).ids  # generated fleets included
+        if args.robot not in robots:
+            raise InputError(f"unknown robot {args.robot!r}; robots: {', '.join(robots[:20])}")
+    with Sensor(world.site.name, args.connect or None, name=args.name, timeout=args.connect_timeout) as sensor:
         if kind == "resource":
             unit = world.resource_by_name[args.resource].unit
             sensor.publish(args.region, args.resource, args.amount, unit)

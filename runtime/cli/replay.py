@@ -5,6 +5,10 @@ from __future__ import annotations
 import argparse
 
 from mrta.runtime.bus.base import Bus
+from mrta.runtime.cli.common import endpoint, non_negative_float, positive_float
+
+# An interactive command should not keep a user waiting as long as a launched process may.
+CONNECT_TIMEOUT = 5.0
 
 
 def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
@@ -18,13 +22,23 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
         ),
     )
     parser.add_argument("recording", metavar="RUN.mcap")
-    parser.add_argument("--speed", type=float, default=1.0, help="pace factor (default 1.0; 0 = no pacing)")
+    parser.add_argument(
+        "--speed", type=non_negative_float, default=1.0, help="pace factor (default 1.0; 0 = no pacing)"
+    )
     parser.add_argument(
         "--connect",
         action="append",
         default=[],
+        type=endpoint,
         metavar="ENDPOINT",
         help="Zenoh router to publish to (default: the local one, tcp/127.0.0.1:7447)",
+    )
+    parser.add_argument(
+        "--connect-timeout",
+        type=positive_float,
+        default=CONNECT_TIMEOUT,
+        metavar="S",
+        help=f"seconds to wait for the router (default {CONNECT_TIMEOUT:g})",
     )
     parser.add_argument("--no-progress", action="store_true", help="do not draw the progress bar")
     parser.add_argument(
@@ -35,7 +49,7 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
 
 
 def run(args: argparse.Namespace) -> int:
-    from mrta.runtime.recording import replay
+    from mrta.runtime.recording import count_messages, replay
 
     if args.report:
         from mrta.runtime.cli.report import load_run
@@ -44,7 +58,8 @@ def run(args: argparse.Namespace) -> int:
         for f in write_report(load_run(args.recording, args.world), args.report):
             print(f)
         return 0
-    bus = _open_bus(args.connect)
+    count_messages(args.recording)  # a missing or broken file is an error before we connect
+    bus = _open_bus(args.connect, args.connect_timeout)
     try:
         count = replay(args.recording, bus, speed=args.speed, progress=not args.no_progress)
     finally:
@@ -53,8 +68,8 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-def _open_bus(endpoints: list[str]) -> Bus:
+def _open_bus(endpoints: list[str], timeout: float) -> Bus:
     # The runtime owns how sessions are opened (loopback, no scouting, wait for the router).
     from mrta.runtime.bus import ZenohBus
 
-    return ZenohBus.open(endpoints or None)
+    return ZenohBus.open(endpoints or None, timeout=timeout)

@@ -23,7 +23,7 @@ import time
 
 import msgspec
 
-from mrta.core.world import EPSILON, World
+from mrta.core.world import EPSILON, World, value_problem
 from mrta.runtime import messages as m
 from mrta.runtime.bus.base import Bus
 from mrta.runtime.engine import DEFAULT_ENGINE, ENGINES, Engine, make_engine
@@ -190,6 +190,12 @@ class SimProcess(Process):
             return
         held = self.engine.amounts().get(d.region, {}).get(d.resource, 0.0)
         amount = d.amount if d.mode == "set" else held + d.amount
+        # The decoder refuses NaN and absurd values; a region still never holds less than nothing.
+        problem = value_problem(max(0.0, amount), non_negative=True)
+        if problem is not None:
+            self.log.warning("disturbance at %s: %s %s %r refused: %s", d.region, d.resource, d.mode, d.amount, problem)
+            return
+        amount = max(0.0, amount)
         self.engine.set_amount(d.region, d.resource, amount, reason=f"disturbance ({d.mode})")
         self.log.info("disturbance at %s: %s %s %g", d.region, d.resource, d.mode, d.amount)
         self._sync_readings()
@@ -198,8 +204,8 @@ class SimProcess(Process):
         # Readings from sensors are the truth about the site; our own come back to us too.
         if r.source == self.id or r.region not in self.world.region_by_id:
             return
-        if r.resource not in self.world.resource_by_name:
-            return
+        if r.resource not in self.world.resource_by_name or value_problem(r.amount, non_negative=True):
+            return  # (the decoder has dropped such a reading already; an engine is never handed one)
         if abs(self.engine.amounts().get(r.region, {}).get(r.resource, float("nan")) - r.amount) > EPSILON:
             self.engine.set_amount(r.region, r.resource, r.amount, reason=f"reading from {r.source or 'a sensor'}")
             self._sync_readings()

@@ -111,7 +111,7 @@ class SuperviseProcess(Process):
             self._check_health(now)
             if self.group.gave_up:
                 self.log.error("giving up: %s failed for good", ", ".join(self.group.gave_up))
-                self.exit_code = 1
+                self.exit_code = self.group.gave_up_code  # 2: a usage error, not worth a restart
                 self.stop()
         if now - self._last_health >= HEALTH_PERIOD:
             self._last_health = now

@@ -1,0 +1,117 @@
+"""Children end with their parent: ``mrta run`` or ``mrta launch`` killed, even by SIGKILL.
+
+A SIGKILLed launcher cannot stop anything, so each child watches its parent itself,
+twice over:
+
+* ``preexec`` (run in the child between fork and exec) asks Linux to send SIGTERM to
+  the child when its parent dies (``prctl(PR_SET_PDEATHSIG)``); this works for any
+  program, mrta's or a launch file's own ``command``. Linux ties it to the parent
+  *thread* that started the child: the launcher and the supervisor start and restart
+  children from their main thread only.
+* ``watch_parent`` (called by the ``mrta`` entry point) is the portable backup: a
+  daemon thread compares ``os.getppid()`` with ``MRTA_PARENT_PID`` (set by the
+  launcher) twice a second, and when the parent is gone sends SIGTERM to its own
+  process, so the ordinary shutdown runs (a supervisor stops its children in order);
+  if that has not ended the process within ``HARD_EXIT_AFTER`` seconds, it exits hard.
+
+``preexec`` also starts mrta's own children with SIGINT ignored: Python then installs no
+``KeyboardInterrupt`` handler at start-up, so a SIGINT that lands while a child is still
+importing or already finalising cannot end in "Fatal Python error … KeyboardInterrupt".
+Each mrta process installs its own SIGINT handler once it can stop cleanly (``serve``,
+``mrta router``); until then the launcher's SIGTERM, ``grace`` seconds later, ends it.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import ctypes.util
+import logging
+import os
+import signal
+import sys
+import threading
+import time
+from collections.abc import Callable
+
+PARENT_ENV = "MRTA_PARENT_PID"
+PR_SET_PDEATHSIG = 1
+POLL_PERIOD = 0.5
+# Enough for a supervisor's orderly shutdown (SIGINT, then SIGTERM, grace seconds apart).
+HARD_EXIT_AFTER = 20.0
+
+log = logging.getLogger("mrta.lifeline")
+
+
+def _load_prctl() -> Callable[..., int] | None:
+    if not sys.platform.startswith("linux"):
+        return None
+    try:
+        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)
+        prctl: Callable[..., int] = libc.prctl
+    except (OSError, AttributeError):
+        return None
+    return prctl
+
+
+# Looked up once, in the parent: the child between fork and exec must do as little as possible.
+_PRCTL = _load_prctl()
+
+
+def die_with_parent(sig: int = signal.SIGTERM) -> bool:
+    """Ask the kernel for ``sig`` when our parent dies; False where that is not available."""
+    if _PRCTL is None:
+        return False
+    return _PRCTL(PR_SET_PDEATHSIG, int(sig), 0, 0, 0) == 0
+
+
+def preexec(ignore_sigint: bool) -> Callable[[], None]:
+    """The ``preexec_fn`` for a child: die with the launcher; mrta's own start with SIGINT ignored."""
+
+    def setup() -> None:
+        die_with_parent(signal.SIGTERM)
+        if ignore_sigint:
+            signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+    return setup
+
+
+def watch_parent() -> threading.Thread | None:
+    """Stop this process when the launcher that started it is gone (see the module docstring)."""
+    text = os.environ.get(PARENT_ENV, "")
+    if not text.isdigit():
+        return None
+    parent = int(text)
+    if os.getppid() != parent:
+        if _alive(parent):
+            return None  # started by a launcher's child (a command of its own), not by the launcher
+        _terminate_self()  # the launcher died before we got here
+        return None
+    die_with_parent(signal.SIGTERM)
+    thread = threading.Thread(target=_watch, args=(parent,), name="mrta-lifeline", daemon=True)
+    thread.start()
+    return thread
+
+
+def _watch(parent: int) -> None:
+    while os.getppid() == parent:
+        time.sleep(POLL_PERIOD)
+    log.warning("the process that started me (pid %d) is gone; stopping", parent)
+    _terminate_self()
+
+
+def _terminate_self() -> None:
+    os.kill(os.getpid(), signal.SIGTERM)
+    # A handler runs the orderly shutdown; without one SIGTERM has already ended us.
+    timer = threading.Timer(HARD_EXIT_AFTER, lambda: os._exit(1))
+    timer.daemon = True  # an orderly exit before then must not wait for it
+    timer.start()
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
