@@ -36,7 +36,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO
 
-from mrta.core.errors import InputError
+from mrta.core.errors import BusError, BusUnavailable, InputError
 from mrta.runtime import lifeline
 from mrta.runtime.bus.config import free_port
 from mrta.runtime.launchfile import LaunchFile, ProcessSpec
@@ -265,16 +265,24 @@ def process_argv(spec: ProcessSpec, world: str, connect: str) -> list[str]:
     return [*MRTA, "process", spec.kind, "--world", world, "--connect", connect, "--id", spec.id, *args]
 
 
-def wait_for_port(endpoint: str, timeout: float = 10.0) -> None:
-    host, _, port = endpoint.partition("/")[2].rpartition(":")
+def wait_for_port(endpoint: str, timeout: float = 10.0) -> bool:
+    """Wait until something accepts TCP connections at ``endpoint``; False when it never did.
+
+    Only ``tcp/`` and ``tls/`` endpoints can be probed this way; others count as reachable.
+    """
+    proto, _, address = endpoint.partition("/")
+    if proto not in {"tcp", "tls"}:
+        return True
+    host, _, port = address.split("?", 1)[0].split("#", 1)[0].rpartition(":")
+    host = host.strip("[]")
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
         try:
             with socket.create_connection((host, int(port)), timeout=0.2):
-                return
+                return True
         except OSError:
             time.sleep(0.05)
-    raise InputError(f"the router on {endpoint} did not come up within {timeout:g} s")
+    return False
 
 
 class Launcher:
@@ -301,7 +309,14 @@ class Launcher:
             spec = ProcessSpec(id="router", command=["x"], restart="on-failure", max_restarts=3)
             self.router = self.group.add(spec, [*MRTA, "router", "--listen", self.connect])
             self.group.start()
-            wait_for_port(self.connect)
+            if not wait_for_port(self.connect, settings.connect_timeout):
+                raise BusError(
+                    f"the site router on {self.connect} did not come up within {settings.connect_timeout:g} s "
+                    "(its own lines above say why)"
+                )
+        elif not wait_for_port(self.connect, settings.connect_timeout):
+            # Better one line now than every process failing to connect, restart after restart.
+            raise BusUnavailable([self.connect], settings.connect_timeout)
         world = settings.world
         if settings.supervised and any(s.kind and s.kind != "supervise" for s in self.launch.process):
             spec = ProcessSpec(id="supervise", kind="supervise", restart="on-failure", max_restarts=3)

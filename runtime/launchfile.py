@@ -5,6 +5,8 @@
     router = "tcp/127.0.0.1:0"      # start the site router here (port 0: a free one); "" for none
     connect = ""                    # or: use an existing router instead of starting one
     supervised = true               # processes run under `mrta supervise` (restarts + health)
+    grace = 3.0                     # seconds between SIGINT, SIGTERM and SIGKILL on shutdown
+    connect_timeout = 10.0          # seconds to wait for the router before giving up (exit 1)
 
     [[process]]
     id = "infer"                    # unique; names the liveliness token and log prefix
@@ -19,7 +21,9 @@
     required = true                 # if it gives up for good, the whole launch fails
 
 Paths in ``world`` are relative to the launch file. In ``args`` and ``command``,
-``{world}``, ``{connect}`` and ``{site}`` are replaced.
+``{world}``, ``{connect}`` and ``{site}`` are replaced. A launch file names at least one
+process; ``router`` and ``connect`` are endpoints ``tcp/HOST:PORT``; durations are finite
+seconds (``backoff`` may be 0, the others must be positive).
 """
 
 from __future__ import annotations
@@ -58,6 +62,8 @@ class LaunchSettings(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_f
     supervised: bool = True
     # Seconds between SIGINT and SIGTERM, and between SIGTERM and SIGKILL, on shutdown.
     grace: float = 3.0
+    # Seconds to wait for the router (started, or given by ``connect``) before giving up.
+    connect_timeout: float = 10.0
 
 
 class LaunchFile(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
@@ -154,6 +160,7 @@ def check(launch: LaunchFile) -> None:
         if problem is not None:
             raise InputError(f"{src}: [launch] {key} = {value!r}: {problem}")
     _check_seconds(f"{src}: [launch] grace", settings.grace, zero=False)
+    _check_seconds(f"{src}: [launch] connect_timeout", settings.connect_timeout, zero=False)
     if not launch.process:
         raise InputError(
             f"{src}: no [[process]] tables; a launch file starts at least one process "
