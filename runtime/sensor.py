@@ -57,7 +57,7 @@ class Sensor:
             raise ValueError("mode is 'set' or 'add'")
         # "set" gives the new amount (never negative); "add" a change of either sign.
         value = check_value(amount, f"disturbance of {resource} at {region}", non_negative=mode == "set")
-        d = m.Disturbance(region=check_chunk(region, "region"), resource=resource, amount=value, mode=mode)  # type: ignore[arg-type]
+        d = m.Disturbance(region=check_chunk(region, "region"), resource=resource, amount=value, mode=mode)
         self.bus.publish(self.keys.disturbance(region), m.encode(m.stamp(d, self.name)))
 
     def fail_robot(self, robot: str, reason: str = "injected") -> None:
