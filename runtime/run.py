@@ -213,6 +213,9 @@ def run(
                 if until_verified and watcher.verified:
                     code = 0
                     break
+                if launcher.group.out_closed:
+                    code = 141  # nobody reads our output any more (`| head`): stop, as if by SIGPIPE
+                    break
                 if deadline is not None and time.monotonic() > deadline:
                     launcher.group.say(
                         f"[run] timed out after {timeout:g} s; still broken: "

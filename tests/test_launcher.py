@@ -190,3 +190,30 @@ def test_launcher_starts_a_router_and_a_command_and_stops_them(tmp_path):
     assert code == 0
     assert "[client] linked" in out.getvalue()
     assert launcher.router is not None and not launcher.router.running
+
+
+def test_a_usage_error_is_not_restarted_and_its_line_is_kept(group):
+    group.add(
+        ProcessSpec(id="typo", command=["x"], restart="on-failure", max_restarts=5, backoff=0.01),
+        py("import sys; print('noise'); print('my-tool: error: unrecognized arguments: --bakend'); sys.exit(2)"),
+    )
+    group.start()
+    run_until(group, lambda: group.finished)
+    child = group.children["typo"]
+    assert child.exit_codes == [2] and child.restarts == 0 and child.state == "failed"
+    assert child.usage_error == "my-tool: error: unrecognized arguments: --bakend"
+    assert group.gave_up == ["typo"] and group.gave_up_code == 2
+    assert "typo exited with 2 (a usage error), not restarting it: my-tool: error:" in group.out.getvalue()
+
+
+def test_a_late_exit_2_of_a_plain_command_is_restarted_as_any_failure(group, monkeypatch):
+    import mrta.runtime.launcher as launcher
+
+    monkeypatch.setattr(launcher, "USAGE_WINDOW", 0.0)  # as if it had run for a long time
+    group.add(
+        ProcessSpec(id="late", command=["x"], restart="on-failure", max_restarts=1, backoff=0.01),
+        py("import sys; sys.exit(2)"),
+    )
+    group.start()
+    run_until(group, lambda: group.finished)
+    assert group.children["late"].exit_codes == [2, 2] and group.gave_up_code == 1
