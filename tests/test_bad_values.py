@@ -4,6 +4,7 @@ every boundary (site file, command line, sensor API, bus decoder, simulator)."""
 from __future__ import annotations
 
 import math
+import re
 import time
 
 import pytest
@@ -205,3 +206,18 @@ def test_a_nan_disturbance_never_enters_the_simulated_site(chemlab):
         assert sim.decoder.dropped["bad-value"] == 1
         held = [a for region in sim.engine.amounts().values() for a in region.values()]
         assert all(math.isfinite(a) and a >= 0 for a in held)
+
+
+@pytest.mark.parametrize(
+    ("event", "where"),
+    [
+        ({"kind": "disturbance", "at": 1.0, "region": "p1", "resource": "water", "delta": NAN}, "events[0].delta"),
+        ({"kind": "disturbance", "at": INF, "region": "p1", "resource": "water", "delta": 1.0}, "events[0].at"),
+        ({"kind": "robot_failure", "at": NAN, "robot": "r1"}, "events[0].at"),
+    ],
+)
+def test_a_scenario_file_cannot_feed_the_simulator_a_bad_number(event, where):
+    from mrta.runtime.pybullet_sim.scenario import ScenarioError, scenario_from_dict
+
+    with pytest.raises(ScenarioError, match=rf"s\.toml: {re.escape(where)}: "):
+        scenario_from_dict({"events": [event]}, "s.toml")

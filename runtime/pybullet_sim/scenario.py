@@ -40,7 +40,7 @@ from typing import Any
 import msgspec
 
 from mrta.core.errors import InputError
-from mrta.core.world import World
+from mrta.core.world import World, value_problem
 from mrta.runtime.pybullet_sim.planner import Obstacle
 
 ANY_ROBOT = "any"
@@ -110,6 +110,8 @@ def load_scenario(path: str | Path, world: World | None = None) -> Scenario:
         raw = tomllib.loads(file.read_text(encoding="utf-8"))
     except OSError as exc:
         raise ScenarioError(str(file), "", f"cannot read: {exc.strerror}") from None
+    except UnicodeDecodeError:
+        raise ScenarioError(str(file), "", "not a text file; a scenario file is TOML") from None
     except tomllib.TOMLDecodeError as exc:
         raise ScenarioError(str(file), "", f"not valid TOML: {exc}") from None
     return scenario_from_dict(raw, source=str(file), world=world)
@@ -120,6 +122,19 @@ def scenario_from_dict(raw: dict[str, Any], source: str = "<dict>", world: World
         parsed = msgspec.convert(raw, _File, strict=False)
     except msgspec.ValidationError as exc:
         raise ScenarioError(source, *_explain(str(exc))) from None
+    # NaN, ±inf and absurd numbers never enter the simulated site (mrta.core.world.value_problem).
+    numbers = [(f"events[{i}].{f}", getattr(e, f, None)) for i, e in enumerate(parsed.events) for f in ("at", "delta")]
+    numbers += [
+        (f"obstacles[{i}].{f}", v)
+        for i, o in enumerate(parsed.obstacles)
+        for f in ("min", "max")
+        for v in getattr(o, f)
+    ]
+    numbers += [(f"obstacles[{i}].height", o.height) for i, o in enumerate(parsed.obstacles)]
+    for where, value in numbers:
+        problem = None if value is None else value_problem(value)
+        if problem is not None:
+            raise ScenarioError(source, where, problem)
     obstacles = []
     for i, spec in enumerate(parsed.obstacles):
         try:
