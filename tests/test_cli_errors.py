@@ -4,11 +4,10 @@ line on stderr naming the thing at fault, within a bounded wait. Run as a user r
 
 from __future__ import annotations
 
+import os
 import socket
 import subprocess
 import sys
-from pathlib import Path
-
 import pytest
 
 from mrta.runtime.bus.config import free_port
@@ -19,8 +18,10 @@ MRTA = [sys.executable, "-m", "mrta.runtime"]
 WORLD = str(CHEMLAB)
 
 
-def mrta(*args: str, cwd: Path | None = None, timeout: float = 60.0) -> subprocess.CompletedProcess[str]:
-    return subprocess.run([*MRTA, *args], capture_output=True, text=True, timeout=timeout, cwd=cwd)
+def mrta(*args: str, env: dict[str, str] | None = None, timeout: float = 60.0) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(
+        [*MRTA, *args], capture_output=True, text=True, timeout=timeout, env={**os.environ, **(env or {})}
+    )
 
 
 def one_line(result: subprocess.CompletedProcess[str]) -> str:
@@ -56,7 +57,7 @@ def files(tmp_path_factory) -> dict[str, str]:
         writer = Writer(f)
         writer.start()
         writer.finish()
-    return {p.stem: str(p) for p in d.iterdir()} | {"router": dead}
+    return {p.stem: str(p) for p in d.iterdir()} | {"router": dead, "folder": str(d)}
 
 
 # (arguments, exit code, words the one line must contain); {name} is a file of the fixture.
@@ -88,6 +89,7 @@ CASES = [
     (["launch", "{grace}", "--world", WORLD], 2, ["grace.toml", "grace", "nan"]),
     (["replay", "{binary}"], 2, ["binary.toml", "MCAP"]),
     (["router", "--zenoh-config", "/no/such/zenoh.json5"], 2, ["/no/such/zenoh.json5"]),
+    (["run", WORLD, "--record", "{folder}"], 2, ["--record", "is a folder"]),
     # environment: no router within the bounded wait, exit 1
     (["replay", "{recording}", "--connect", "{router}", "--connect-timeout", "1"], 1, ["no Zenoh router", "{router}"]),
     (
@@ -121,7 +123,7 @@ CASES = [
 
 
 @pytest.mark.integration
-@pytest.mark.parametrize(("args", "code", "words"), CASES, ids=[" ".join(c[0])[:60] for c in CASES])
+@pytest.mark.parametrize(("args", "code", "words"), CASES, ids=[" ".join(c[0]).replace(WORLD, "WORLD")[:60] for c in CASES])
 def test_bad_input_gives_its_exit_code_and_one_line(files, args, code, words):
     values = {**files, "port": str(free_port())}
     result = mrta(*[a.format(**values) for a in args])
@@ -146,6 +148,13 @@ def test_router_on_a_busy_port_or_an_address_it_cannot_bind():
     line = one_line(result)
     # 1: cannot bind; 2: refused before binding (non-loopback listening needs an opt-in).
     assert result.returncode in (1, 2) and "192.0.2.1" in line, line
+
+
+def test_a_bad_mrta_connect_is_named():
+    args = ["publish", "resource", "--world", WORLD, "--region", "p1", "--resource", "water", "--amount", "1"]
+    result = mrta(*args, env={"MRTA_CONNECT": "localhost:7447"})
+    line = one_line(result)
+    assert result.returncode == 2 and "$MRTA_CONNECT" in line and "localhost:7447" in line, line
 
 
 def test_version_and_help():

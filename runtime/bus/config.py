@@ -117,4 +117,10 @@ def build(settings: dict[str, Any], config_file: str | None = None) -> Any:
 
 
 def default_connect() -> list[str]:
-    return [os.environ.get(ENV_CONNECT, DEFAULT_ENDPOINT)]
+    value = os.environ.get(ENV_CONNECT)
+    if value is None:
+        return [DEFAULT_ENDPOINT]
+    problem = endpoint_problem(value)
+    if problem is not None:
+        raise InputError(f"${ENV_CONNECT}: {problem}")
+    return [value]

@@ -82,4 +82,6 @@ def run_run(args: argparse.Namespace) -> int:
     record = Path(args.record) if args.record else None
     if record is not None and not record.parent.is_dir():
         raise InputError(f"--record {record}: no such folder {record.parent}")
+    if record is not None and record.is_dir():
+        raise InputError(f"--record {record}: is a folder; give a file name, e.g. --record {record / 'run.mcap'}")
     return run(world, launch, until_verified=args.until_verified, timeout=args.timeout, record=record)
