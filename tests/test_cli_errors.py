@@ -8,6 +8,7 @@ import os
 import socket
 import subprocess
 import sys
+
 import pytest
 
 from mrta.runtime.bus.config import free_port
@@ -123,7 +124,9 @@ CASES = [
 
 
 @pytest.mark.integration
-@pytest.mark.parametrize(("args", "code", "words"), CASES, ids=[" ".join(c[0]).replace(WORLD, "WORLD")[:60] for c in CASES])
+@pytest.mark.parametrize(
+    ("args", "code", "words"), CASES, ids=[" ".join(c[0]).replace(WORLD, "WORLD")[:60] for c in CASES]
+)
 def test_bad_input_gives_its_exit_code_and_one_line(files, args, code, words):
     values = {**files, "port": str(free_port())}
     result = mrta(*[a.format(**values) for a in args])
