@@ -265,10 +265,11 @@ def process_argv(spec: ProcessSpec, world: str, connect: str) -> list[str]:
     return [*MRTA, "process", spec.kind, "--world", world, "--connect", connect, "--id", spec.id, *args]
 
 
-def wait_for_port(endpoint: str, timeout: float = 10.0) -> bool:
+def wait_for_port(endpoint: str, timeout: float = 10.0, tries: int = 0) -> bool:
     """Wait until something accepts TCP connections at ``endpoint``; False when it never did.
 
     Only ``tcp/`` and ``tls/`` endpoints can be probed this way; others count as reachable.
+    ``tries`` > 0 gives up after that many attempts, whatever the timeout.
     """
     proto, _, address = endpoint.partition("/")
     if proto not in {"tcp", "tls"}:
@@ -276,13 +277,17 @@ def wait_for_port(endpoint: str, timeout: float = 10.0) -> bool:
     host, _, port = address.split("?", 1)[0].split("#", 1)[0].rpartition(":")
     host = host.strip("[]")
     deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
+    attempt = 0
+    while True:
+        attempt += 1
         try:
             with socket.create_connection((host, int(port)), timeout=0.2):
                 return True
         except OSError:
-            time.sleep(0.05)
-    return False
+            pass
+        if (tries and attempt >= tries) or time.monotonic() >= deadline:
+            return False
+        time.sleep(0.05)
 
 
 class Launcher:
@@ -306,6 +311,11 @@ class Launcher:
     def start(self) -> None:
         settings = self.launch.launch
         if settings.router and not settings.connect:
+            if wait_for_port(self.connect, timeout=0.0, tries=1) and self.connect.startswith(("tcp/", "tls/")):
+                raise BusError(
+                    f"{self.connect} is in use by another program (an old router?): stop it, or give the "
+                    'launch file another port (router = "tcp/127.0.0.1:0" picks a free one)'
+                )
             spec = ProcessSpec(id="router", command=["x"], restart="on-failure", max_restarts=3)
             self.router = self.group.add(spec, [*MRTA, "router", "--listen", self.connect])
             self.group.start()

@@ -138,7 +138,7 @@ def test_bad_input_gives_its_exit_code_and_one_line(files, args, code, words):
 
 
 @pytest.mark.integration
-def test_router_on_a_busy_port_or_an_address_it_cannot_bind():
+def test_router_on_a_busy_port_or_an_address_it_cannot_bind(tmp_path):
     with socket.socket() as busy:
         busy.bind(("127.0.0.1", 0))
         busy.listen()
@@ -146,6 +146,11 @@ def test_router_on_a_busy_port_or_an_address_it_cannot_bind():
         result = mrta("router", "--listen", f"tcp/127.0.0.1:{port}")
         line = one_line(result)
         assert result.returncode == 1 and str(port) in line and "already in use" in line, line
+        launch = tmp_path / "busy.toml"
+        launch.write_text(f'[launch]\nrouter = "tcp/127.0.0.1:{port}"\n[[process]]\nid = "m"\nkind = "monitor"\n')
+        result = mrta("launch", str(launch), "--world", WORLD)
+        line = one_line(result)
+        assert result.returncode == 1 and str(port) in line and "in use" in line, line
     # 192.0.2.1 (TEST-NET-1) is on no interface here: binding fails, and nothing is ever sent.
     result = mrta("router", "--listen", "tcp/192.0.2.1:7447")
     line = one_line(result)
