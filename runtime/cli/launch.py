@@ -61,7 +61,8 @@ def run_launch(args: argparse.Namespace) -> int:
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
-    return Launcher(launch, args.file).run(stop)
+    code: int = Launcher(launch, args.file).run(stop)
+    return code
 
 
 def run_run(args: argparse.Namespace) -> int:
@@ -84,4 +85,5 @@ def run_run(args: argparse.Namespace) -> int:
         raise InputError(f"--record {record}: no such folder {record.parent}")
     if record is not None and record.is_dir():
         raise InputError(f"--record {record}: is a folder; give a file name, e.g. --record {record / 'run.mcap'}")
-    return run(world, launch, until_verified=args.until_verified, timeout=args.timeout, record=record)
+    code: int = run(world, launch, until_verified=args.until_verified, timeout=args.timeout, record=record)
+    return code

@@ -71,7 +71,9 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
 
 def add_process_parser(sub: argparse._SubParsersAction, name: str) -> argparse.ArgumentParser:  # type: ignore[type-arg]
     module_name, summary = PROCESSES[name]
-    parser = sub.add_parser(name, help=summary, description=summary[0].upper() + summary[1:] + ".")
+    parser: argparse.ArgumentParser = sub.add_parser(
+        name, help=summary, description=summary[0].upper() + summary[1:] + "."
+    )
     add_process_arguments(parser, name)
     importlib.import_module(module_name).add_arguments(parser)
     parser.set_defaults(handler=lambda args, _m=module_name: run_process(_m, args))
