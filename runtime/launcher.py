@@ -65,6 +65,7 @@ class Child:
     # The last lines the child printed (this life), to explain why it stopped.
     tail: deque[str] = field(default_factory=lambda: deque(maxlen=20))
     usage_error: str = ""
+    pump: threading.Thread | None = None
 
     @property
     def is_mrta(self) -> bool:
@@ -136,7 +137,8 @@ class ProcessGroup:
             raise InputError(f"cannot start {child.spec.id}: {' '.join(child.argv)}: {exc.strerror}") from None
         child.state, child.started_at = "running", now
         child.tail.clear()
-        threading.Thread(target=self._pump, args=(child, child.popen.stdout), daemon=True).start()
+        child.pump = threading.Thread(target=self._pump, args=(child, child.popen.stdout), daemon=True)
+        child.pump.start()
         self.on_event(child.spec.id, "started")
 
     def start(self) -> None:
@@ -237,6 +239,10 @@ class ProcessGroup:
             if c.popen is not None:
                 with contextlib.suppress(subprocess.TimeoutExpired):
                     c.popen.wait(timeout=1.0)
+            if c.pump is not None:
+                # Its last lines are out before we return: a pump still writing while the
+                # interpreter shuts down could end in "Fatal Python error" on our stdout.
+                c.pump.join(timeout=1.0)
             if c.state in {"running", "backoff", "pending"}:
                 c.state = "stopped"
 
