@@ -75,6 +75,28 @@ def test_the_parent_watchdog_stops_a_child_without_the_kernel_signal():
     assert gone_after_parent_killed(parent, child)
 
 
+def test_an_orphan_stuck_in_its_shutdown_is_ended_hard():
+    # SIGTERM only sets a flag here, and a non-daemon thread never returns (a model call that
+    # hangs): the orderly path cannot finish, so the watchdog's hard exit must.
+    parent, child = start_parent(f"""
+        import os, subprocess, sys, time
+        code = (
+            "import signal, threading, time\\n"
+            "from mrta.runtime import lifeline\\n"
+            "lifeline.die_with_parent = lambda *a: True\\n"
+            "lifeline.HARD_EXIT_AFTER = 1.0\\n"
+            "signal.signal(signal.SIGTERM, lambda *a: None)\\n"
+            "threading.Thread(target=time.sleep, args=(120,)).start()\\n"
+            "lifeline.watch_parent()\\n"
+        )
+        env = {{**os.environ, "MRTA_PARENT_PID": str(os.getpid())}}
+        c = subprocess.Popen([sys.executable, "-c", code], env=env, cwd={str(ROOT)!r})
+        print(c.pid, flush=True)
+        time.sleep(120)
+    """)
+    assert gone_after_parent_killed(parent, child)
+
+
 def _sigkill_mid_run(argv: list[str]) -> None:
     """Start ``argv``, wait until every worker is up, SIGKILL it, and check its whole tree ends."""
     proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, cwd=ROOT)
