@@ -12,7 +12,9 @@ Schema evolution, the rules every change to this module follows:
 * a field's type and meaning never change; a changed meaning is a new field;
 * a new message kind is a new class added to ``Message``; old processes count it as
   malformed and drop it;
-* ``SCHEMA`` goes up by one with each change, for logs and debugging only.
+* ``SCHEMA`` goes up by one with each change, for logs and debugging only;
+* no float may be NaN or ±inf (say "no value" with ``None``), and a new field holding
+  resource amounts is named in ``mrta.runtime.bounds.AMOUNTS`` so it is checked as one.
 
 ``Decoder`` never raises: a payload that is too large, not msgpack, of an unknown kind,
 of the wrong shape, or carrying a value ``mrta.runtime.bounds`` refuses (NaN, ±inf, a
