@@ -56,7 +56,7 @@ def world_from_dict(raw: Mapping[str, Any], source: str = "<dict>") -> World:
     try:
         world = msgspec.convert(dict(raw), World, strict=False)
     except msgspec.ValidationError as exc:
-        raise WorldError(source, *_explain(str(exc))) from None
+        raise WorldError(source, *explain_validation(str(exc))) from None
     world = msgspec.structs.replace(world, source=source)
     validate(world)
     return world
@@ -106,7 +106,7 @@ def _merge(base: dict[str, Any], extra: dict[str, Any]) -> dict[str, Any]:
 _PATH = re.compile(r" - at `\$(?P<path>[^`]*)`$")
 
 
-def _explain(message: str) -> tuple[str, str]:
+def explain_validation(message: str) -> tuple[str, str]:
     """Turn msgspec's ``... - at `$.regions[0].center``` into (where, what to do)."""
     where = ""
     match = _PATH.search(message)

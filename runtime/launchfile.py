@@ -35,7 +35,7 @@ from typing import Literal
 import msgspec
 
 from mrta.core.errors import InputError
-from mrta.core.loader import _explain
+from mrta.core.loader import explain_validation
 from mrta.core.world import value_problem
 from mrta.runtime.bus.config import endpoint_problem
 
@@ -88,7 +88,7 @@ def load_launch_file(path: str | Path, world: str | None = None) -> LaunchFile:
     try:
         launch = msgspec.convert(raw, LaunchFile)
     except msgspec.ValidationError as exc:
-        where, what = _explain(str(exc))
+        where, what = explain_validation(str(exc))
         raise InputError(f"{file}: {where}: {what}") from None
     settings = launch.launch
     if world is not None:
