@@ -4,7 +4,8 @@
 it starts each child with ``subprocess`` (never fork: Zenoh sessions do not survive
 it), prefixes every line a child prints with ``[id]``, applies the restart policy
 (never / on-failure / always, ``max_restarts``, exponential ``backoff``) and shuts down
-in order SIGINT → SIGTERM → SIGKILL, ``grace`` seconds apart.
+in order SIGINT → SIGTERM → SIGKILL, ``grace`` seconds apart, to each child's process
+group (what a child started itself goes with it).
 
 Usage errors fail fast: a child that exits with code 2 (mrta's exit code for bad input)
 is not restarted — a typo in a process's ``args`` would fail the same way every time —
@@ -190,7 +191,7 @@ class ProcessGroup:
         child = self.children[child_id]
         if child.running and child.popen is not None:
             self.say(f"[launch] killing {child_id}: {reason}")
-            child.popen.kill()
+            _signal_group(child.popen, signal.SIGKILL)
             child.popen.wait()
             # A child we had to kill counts as failed whatever its exit code says.
             self._exited(child, child.popen.returncode or -signal.SIGKILL, time.monotonic())
@@ -230,8 +231,7 @@ class ProcessGroup:
                 break
             for c in alive:
                 assert c.popen is not None
-                with contextlib.suppress(ProcessLookupError):
-                    c.popen.send_signal(sig)
+                _signal_group(c.popen, sig)
             deadline = time.monotonic() + (self.grace if sig != signal.SIGKILL else 5.0)
             while time.monotonic() < deadline and any(c.running for c in alive):
                 time.sleep(0.02)
@@ -245,6 +245,19 @@ class ProcessGroup:
                 c.pump.join(timeout=1.0)
             if c.state in {"running", "backoff", "pending"}:
                 c.state = "stopped"
+
+
+def _signal_group(popen: subprocess.Popen[bytes], sig: int) -> None:
+    """Signal a child and whatever it started itself (``sh -c "a & b"``): its process group.
+
+    Each child leads its own session and group (``start_new_session``); mrta's supervisor
+    starts its workers in groups of their own, so it still stops them in order itself.
+    """
+    try:
+        os.killpg(popen.pid, sig)
+    except (ProcessLookupError, PermissionError):
+        with contextlib.suppress(ProcessLookupError):
+            popen.send_signal(sig)
 
 
 def _explain_exit(child: Child) -> str:

@@ -217,3 +217,28 @@ def test_a_late_exit_2_of_a_plain_command_is_restarted_as_any_failure(group, mon
     group.start()
     run_until(group, lambda: group.finished)
     assert group.children["late"].exit_codes == [2, 2] and group.gave_up_code == 1
+
+
+def test_shutdown_reaches_what_a_child_started_itself(group):
+    import psutil
+
+    group.add(
+        ProcessSpec(id="shell", command=["x"]),
+        py("""
+            import subprocess, sys, time
+            g = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(60)"])
+            print('grandchild', g.pid, flush=True)
+            time.sleep(60)
+        """),
+    )
+    group.start()
+    deadline = time.monotonic() + 20
+    while "grandchild" not in group.out.getvalue() and time.monotonic() < deadline:
+        time.sleep(0.02)
+    grandchild = psutil.Process(int(group.out.getvalue().split("grandchild")[1].split()[0]))
+    group.stop()
+    try:
+        grandchild.wait(timeout=10)
+    except psutil.TimeoutExpired:
+        grandchild.kill()
+        raise AssertionError("the grandchild outlived the shutdown") from None
