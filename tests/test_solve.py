@@ -5,16 +5,13 @@ from __future__ import annotations
 import itertools
 import json
 import math
-import subprocess
-from pathlib import Path
 
 import pytest
 
+from mrta.core.check import check_report, rule_violations
 from mrta.core.inference import Inference
 from mrta.core.loader import apply_overrides
 from mrta.core.solve import report_json, solve
-
-CHECKER = Path("/work/shared/tools/check_solve.py")
 
 
 @pytest.fixture(scope="module")
@@ -64,12 +61,69 @@ def test_report_shape(doc) -> None:
     assert {"environment", "inference", "allocation", "execution", "total"} <= set(doc["timings"])
 
 
-def test_independent_checker_accepts_the_json(doc, python) -> None:
-    done = subprocess.run([python, str(CHECKER)], input=json.dumps(doc), capture_output=True, text=True, timeout=60)
-    assert done.returncode == 0, done.stdout + done.stderr
-    broken = dict(doc, repairs=[dict(doc["repairs"][0], visits=list(reversed(doc["repairs"][0]["visits"])))])
-    done = subprocess.run([python, str(CHECKER)], input=json.dumps(broken), capture_output=True, text=True, timeout=60)
-    assert done.returncode == 1  # the checker can fail: reversed visits violate the formula
+def test_independent_check_accepts_the_report(doc, chemlab) -> None:
+    assert check_report(chemlab, doc) == []
+
+
+@pytest.mark.parametrize(
+    ("mutate", "expected"),
+    [
+        (lambda r: r.update(visits=list(reversed(r["visits"]))), "do not satisfy"),
+        (lambda r: r.update(visits=[v for v in r["visits"] if v != r["region"]]), "never reach the broken region"),
+        (lambda r: r.update(allocation=r["allocation"][:0]), "no robots allocated"),
+        (lambda r: r.update(required={c: 1e6 for c in r["required"]}), "< required"),
+        (lambda r: r.update(formula="F(p1 &"), "does not parse"),
+        (lambda r: r.update(visits=[*r["visits"], "p99"]), "regions this site does not have"),
+    ],
+)
+def test_independent_check_catches_a_broken_repair(doc, chemlab, mutate, expected) -> None:
+    repair = json.loads(json.dumps(doc["repairs"][0]))
+    mutate(repair)
+    failures = check_report(chemlab, dict(doc, repairs=[repair]))
+    assert any(expected in f for f in failures), failures
+
+
+def test_independent_check_catches_final_readings_and_verdict(doc, chemlab) -> None:
+    final = json.loads(json.dumps(doc["final"]))
+    final["p1"]["water"] = 0.0
+    failures = check_report(chemlab, dict(doc, final=final, satisfied=False))
+    assert any("p1.water ends at 0.0, below" in f for f in failures)
+    assert any("not verified" in f for f in failures)
+
+
+def test_independent_check_enforces_site_rules() -> None:
+    from mrta.core.loader import load_world
+
+    from .conftest import WAREHOUSE
+
+    world = load_world(WAREHOUSE)  # rule: the key cabinet p6 before entering the storeroom p5
+    assert rule_violations(world, ["p6", "p5", "p3"], []) == []
+    assert rule_violations(world, ["p3", "p8"], []) == []  # never enters the storeroom: not bound
+    assert rule_violations(world, ["p5", "p6", "p3"], []) == ["enters p5 without visiting p6 first"]
+
+
+def test_independent_check_binds_fetching_rules_only_to_runs_that_fetch(chemlab) -> None:
+    import msgspec
+
+    from mrta.core.world import OrderingRule
+
+    world = msgspec.structs.replace(chemlab, rules=[OrderingRule(visit="p6", before_fetching="water")])
+    fetch = [{"from": "p7", "to": "p1", "resource": "water", "amount": 4.0}]
+    assert rule_violations(world, ["p6", "p7", "p1"], fetch) == []
+    assert rule_violations(world, ["p7", "p1"], []) == []  # nothing fetched: the rule does not bind
+    assert rule_violations(world, ["p7", "p1", "p6"], fetch) == ["fetches water without visiting p6 first"]
+
+
+def test_solve_check_on_the_command_line(cli) -> None:
+    from .conftest import CHEMLAB, WAREHOUSE
+
+    for world in (CHEMLAB, WAREHOUSE):
+        result = cli("solve", str(world), "--check")
+        assert result.code == 0, result.out + result.err
+        assert "repairs re-checked, 0 failures" in result.out
+    result = cli("solve", str(CHEMLAB), "--check", "--json")
+    assert result.code == 0 and json.loads(result.out)["satisfied"]  # stdout stays one JSON document
+    assert "0 failures" in result.err
 
 
 def test_allocation_infeasibility_is_fed_back_to_inference(chemlab) -> None:

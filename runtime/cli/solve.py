@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import argparse
+import sys
 
+from mrta.core.check import check_report
 from mrta.core.robot_tree import AT_HOME
 from mrta.core.solve import SolveReport, report_json, solve
 from mrta.runtime.cli.common import add_override_arguments, add_world_argument, print_json, world_from_args
@@ -22,6 +24,13 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     add_world_argument(parser)
     add_override_arguments(parser)
     parser.add_argument("--json", action="store_true", help="print the report as JSON")
+    parser.add_argument(
+        "--check",
+        action="store_true",
+        help="re-check every repair independently of the planner: its visits against its formula (Spot) and "
+        "the site's rules, the allocation against the amounts, the final readings against the thresholds; "
+        "exit 1 on any failure",
+    )
     parser.add_argument("--backend", default="symbolic", help="LLM backend plugin (default: symbolic)")
     parser.add_argument("--allocator", default="ortools", help="allocator plugin (default: ortools)")
     parser.add_argument("--prompt-set", default="default", help="prompt set plugin (default: default)")
@@ -40,10 +49,20 @@ def run(args: argparse.Namespace) -> int:
         prompt_set=args.prompt_set,
         suffix_cycles=args.suffix_cycles,
     )
+    doc = report_json(report)
     if args.json:
-        print_json(report_json(report))
+        print_json(doc)
     else:
         print(render(report))
+    if args.check:
+        failures = check_report(world, doc)
+        # With --json, stdout stays one JSON document; the check speaks on stderr.
+        out = sys.stderr if args.json else sys.stdout
+        for failure in failures:
+            print(f"check: {failure}", file=out)
+        print(f"check: {len(doc['repairs'])} repairs re-checked, {len(failures)} failures", file=out)
+        if failures:
+            return 1
     return 0 if report.satisfied else 1
 
 
