@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import shutil
 import subprocess
 import sys
@@ -99,3 +100,11 @@ def test_a_site_runs_with_the_plugin_backend_and_allocator(installed):
     )
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-2000:]
     assert "environment LTL verified" in proc.stdout
+    # The plugin's own classes did the work, inside the processes that own each step
+    # (its backend answers like `symbolic`, so the verdict alone would not show it).
+    assert re.search(r"^\[infer\] INFO mrta_hello: hello backend proposes .+ for p\d", proc.stdout, re.M), proc.stdout[
+        -3000:
+    ]
+    assert re.search(r"^\[allocate\] INFO mrta_hello: nearest-first allocates \d+ robot", proc.stdout, re.M), (
+        proc.stdout[-3000:]
+    )

@@ -6,11 +6,15 @@ unique across everything installed (``mrta plugins`` lists them).
 
 from __future__ import annotations
 
+import logging
 from collections.abc import Callable
 
 from mrta.core.allocation import AllocationProblem, AllocationResult, infeasible, result_for
 from mrta.core.hookspecs import hookimpl
 from mrta.core.inference import GenerationRequest
+
+# Plugins log through the standard library; a process shows INFO lines with its own prefix.
+log = logging.getLogger("mrta_hello")
 
 
 class HelloBackend:
@@ -26,7 +30,9 @@ class HelloBackend:
         # one answers from the facts, like the built-in ``symbolic`` backend it defers to.
         from mrta.core import registry
 
-        return str(registry.create("backend", "symbolic").generate(request))
+        formula = str(registry.create("backend", "symbolic").generate(request))
+        log.info("hello backend proposes %s for %s", formula, request.issue.region)
+        return formula
 
 
 class HelloPrompts:
@@ -61,6 +67,7 @@ class NearestFirst:
                 need = {c: need[c] - gives[c] for c in need}
         if any(v > 1e-9 for v in need.values()):
             return infeasible(problem, self.name)
+        log.info("nearest-first allocates %d robot(s) to %s", len(chosen), problem.region)
         return result_for(problem, chosen, self.name)
 
 
