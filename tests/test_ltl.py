@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import pytest
+import spot
 
 from mrta.core import ltl
 from mrta.core.errors import LTLError
@@ -114,3 +115,12 @@ def test_mutex_formula():
     mutex = ltl.parse(ltl.at_most_one(["p1", "p2", "p3"]))
     aut = ltl.translate(mutex, ["p1", "p2", "p3"])
     assert aut.accepts(["p1", "p2", "p3"])
+    # The one-proposition letters satisfy it by construction, so check it on full valuations
+    # (Spot words), where two regions can hold at once.
+    one_at_a_time = spot.parse_word("p1 & !p2 & !p3; !p1 & p2 & !p3; cycle{!p1 & !p2 & !p3}")
+    two_at_once = spot.parse_word("p1 & !p2 & !p3; p1 & !p2 & p3; cycle{!p1 & !p2 & !p3}")
+    later_pair = spot.parse_word("!p1 & !p2 & !p3; cycle{!p1 & p2 & p3}")
+    twa = spot.translate(mutex)
+    assert twa.intersects(one_at_a_time.as_automaton())
+    assert not twa.intersects(two_at_once.as_automaton())
+    assert not twa.intersects(later_pair.as_automaton())
