@@ -76,12 +76,22 @@ def test_query_and_queryable(site):
 def test_liveliness_with_history_sees_existing_and_lost_tokens(site):
     a, b = site
     token = a.declare_token("mrta/t/alive/monitor")
-    events: queue.Queue = queue.Queue()
-    time.sleep(0.2)
-    b.subscribe_liveliness("mrta/t/alive/*", lambda k, alive: events.put((k, alive)), history=True)
-    assert _wait(events) == ("mrta/t/alive/monitor", True)
+    # Wait until b's session can see the token (a liveliness query), so that it exists there
+    # before any subscriber below is declared.
+    deadline = time.monotonic() + 10.0
+    while not [r for r in b.session.liveliness().get("mrta/t/alive/*", timeout=1.0) if r.ok is not None]:
+        assert time.monotonic() < deadline, "the token never reached the other session"
+        time.sleep(0.05)
+    with_history: queue.Queue = queue.Queue()
+    without_history: queue.Queue = queue.Queue()
+    b.subscribe_liveliness("mrta/t/alive/*", lambda k, alive: with_history.put((k, alive)), history=True)
+    b.subscribe_liveliness("mrta/t/alive/*", lambda k, alive: without_history.put((k, alive)), history=False)
+    # The token was declared before both: only history can report it.
+    assert _wait(with_history) == ("mrta/t/alive/monitor", True)
     token.undeclare()
-    assert _wait(events) == ("mrta/t/alive/monitor", False)
+    assert _wait(with_history) == ("mrta/t/alive/monitor", False)
+    assert _wait(without_history) == ("mrta/t/alive/monitor", False)  # it hears only the live loss
+    assert without_history.empty()
 
 
 def test_open_without_router_fails_with_bus_error():
