@@ -127,8 +127,11 @@ def test_launch_file_errors_name_the_problem(tmp_path):
     bad.write_text('[[process]]\nid = "a"\nkind = "sim"\ncommand = ["x"]\n[launch]\nworld = "w"\n')
     with pytest.raises(InputError, match="exactly one"):
         load_launch_file(bad)
-    bad.write_text('[[process]]\nid = "a"\nkind = "sim"\nrestart = "sometimes"\n')
-    with pytest.raises(InputError):
+    bad.write_text('[[process]]\nid = "a"\nkind = "sim"\nrestart = "sometimes"\n[launch]\nworld = "w"\n')
+    with pytest.raises(InputError, match=r"'sometimes'.*process\[0\]\.restart"):
+        load_launch_file(bad)
+    bad.write_text('[[process]]\nid = "a"\nkind = "sim"\n')
+    with pytest.raises(InputError, match="world"):
         load_launch_file(bad)
 
 
