@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 
+import msgspec
 import pytest
 
 from mrta.core.issue import describe
@@ -145,15 +146,23 @@ def test_a_plan_for_a_region_already_restored_completes_without_moving_anything(
 
 
 def test_disturbances_standby_and_unknown_plans(chemlab):
+    # Every chemlab robot starts beside the standby area p0: move r3 away first, so that
+    # "parked at standby" can only hold if the command really drove it back.
+    far = (6.0, 4.0)
+    world = msgspec.structs.replace(
+        chemlab, robots=[msgspec.structs.replace(r, position=far) if r.id == "r3" else r for r in chemlab.robots]
+    )
     hub = MemoryHub()
     tap = Tap(hub, "chemlab")
-    sim = _sim(chemlab, hub, speedup=5.0)  # slow enough to see the short trip to the standby area
+    sim = _sim(world, hub, speedup=20.0)
     with running(sim):
+        first = tap.wait(lambda x: isinstance(x, m.RobotState) and x.robot == "r3")
+        assert first.position == pytest.approx(far, abs=0.5)
         tap.publish(tap.keys.disturbance("p1"), m.Disturbance(region="p1", resource="water", amount=-2.0, mode="add"))
         tap.wait(lambda x: isinstance(x, m.ResourceReading) and x.region == "p1" and x.amount == pytest.approx(1.0))
-        tap.publish(tap.keys.plan("t9"), _plan(chemlab, "p1", ["p6", "p1"], ["r99"], task_id="t9"))
+        tap.publish(tap.keys.plan("t9"), _plan(world, "p1", ["p6", "p1"], ["r99"], task_id="t9"))
         tap.publish(tap.keys.command("fleet"), m.SupervisorCommand(action="standby", region="p0"))
-        tap.wait(lambda x: isinstance(x, m.RobotState) and x.robot == "r3" and x.status == "standby")
+        tap.wait(lambda x: isinstance(x, m.RobotState) and x.robot == "r3" and x.status == "standby", timeout=60)
         tap.drain(1.5)  # there, and parked (every robot's state goes out each second)
     # Parked at the standby area, and the plan naming an unknown robot was never started.
     r3 = [s for s in tap.of(m.RobotState) if s.robot == "r3"][-1]
