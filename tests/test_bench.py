@@ -43,6 +43,13 @@ def test_real_valued_robots_sweep_goes_through_the_ilp():
     point = bench.run_point("robots-real", 60, repeat=1, memory=False)
     assert point.satisfied
     assert point.paper == bench.PAPER["robots"][60]
+    assert point.ilps > 0
+    # Each repair's allocation went to the solver, not to the exact class enumeration
+    # (which whole-number fleets take) nor to the trivial "nothing needed" answer.
+    from mrta.core.solve import solve
+
+    solvers = {record.plan.solver for record in solve(world).repairs}
+    assert solvers and not any(s.endswith((":exact-classes", ":trivial")) for s in solvers), solvers
 
 
 @pytest.mark.integration
