@@ -55,7 +55,12 @@ def test_every_process_holds_a_liveliness_token(site):
 
 def test_garbage_on_every_key_is_counted_and_survived(site):
     since = site.mark()
-    before = {k: site.heartbeat(k, 0) for k in KINDS}
+    for kind in KINDS:  # a heartbeat of every process since now, then the last of each before the garbage
+        site.heartbeat(kind, since)
+    garbage_from = site.mark()
+    before = {
+        k: [x for x in site.seen[:garbage_from] if isinstance(x, m.Heartbeat) and x.process == k][-1] for k in KINDS
+    }
     for key in site.keys.every_key():
         for junk in (
             b"\xc1\xc1garbage",
@@ -66,7 +71,7 @@ def test_garbage_on_every_key_is_counted_and_survived(site):
         ):
             site.bus.publish(key, junk)
     for kind in KINDS:
-        hb = site.heartbeat(kind, since, lambda h, k=kind: h.dropped > before[k].dropped)
+        hb = site.heartbeat(kind, garbage_from, lambda h, k=kind: h.dropped > before[k].dropped)
         assert hb.pid == before[kind].pid, f"{kind} was restarted"
     # And still working: a disturbance is repaired.
     mark = site.mark()
