@@ -148,7 +148,17 @@ def test_bad_regions(chemlab):
 
 
 def test_backend_protocol_and_unknown_backend(chemlab):
-    assert isinstance(Scripted([]), Backend)
+    from mrta.core import registry
+
+    backends = registry.registry("backend")
+    assert {"symbolic", "openai", "ollama", "transformers", "replay"} <= set(backends)
+    for name, (factory, _plugin) in backends.items():
+        # Every installed backend, built-in or not, is a class that speaks the protocol.
+        assert isinstance(factory, type) and issubclass(factory, Backend), name
+    assert not issubclass(int, Backend)  # the protocol check can fail
+    # Instances too, for those that need no server or model to construct.
+    assert isinstance(registry.create("backend", "symbolic"), Backend)
+    assert isinstance(registry.create("backend", "replay", answers=["F p1"]), Backend)
     with pytest.raises(InputError, match="unknown backend 'nope'"):
         Inference(chemlab, backend="nope")
     with pytest.raises(InputError, match="bad backend config"):
