@@ -247,33 +247,6 @@ def test_allocator_sends_an_uncoverable_task_back_to_inference():
         assert not tap.of(m.AllocationPlan)
 
 
-def test_sim_executes_a_plan_applies_its_effects_and_reports_progress(chemlab):
-    hub = MemoryHub()
-    tap = Tap(hub, "chemlab")
-    task = _task(chemlab, "p1", "F(p6 & F(p7 & F p1))")
-    plan = m.AllocationPlan(
-        task_id="t1",
-        region="p1",
-        visits=["p6", "p7", "p1"],
-        robots=["r1", "r7"],
-        issue=task.issue,
-        task_visits=["p6", "p7", "p1"],
-    )
-    with running(build("sim", chemlab, hub, speedup=400.0)):
-        tap.publish(tap.keys.plan("t1"), plan)
-        tap.publish(tap.keys.plan("t1"), plan)  # a repeat is ignored
-        done = tap.wait(lambda x: isinstance(x, m.ExecutionProgress) and x.status == "completed")
-        assert done.delivered == {"water": 5.0}
-        assert {(r.region, r.resource): r.amount for r in done.readings}[("p1", "water")] == 8.0
-        visited = [p.visited[-1] for p in tap.of(m.ExecutionProgress) if p.status == "visited"]
-        assert visited == ["p6", "p7", "p1"]
-        tap.drain(0.3)
-        assert len([p for p in tap.of(m.ExecutionProgress) if p.status == "completed"]) == 1
-        # Disturbance: the site changes and the new reading is published.
-        tap.publish(tap.keys.disturbance("p1"), m.Disturbance(region="p1", resource="water", amount=-2.0, mode="add"))
-        tap.wait(lambda x: isinstance(x, m.ResourceReading) and x.region == "p1" and x.amount == 6.0)
-
-
 def test_every_process_counts_garbage_and_keeps_working(chemlab):
     hub = MemoryHub()
     tap = Tap(hub, "chemlab")

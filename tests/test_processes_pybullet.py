@@ -71,6 +71,9 @@ def test_both_engines_execute_a_plan_with_one_message_contract(chemlab, engine):
         robots = {decoder.decode(s.payload).robot for s in tap.bus.query(tap.keys.robot_state())}
         assert robots == {r.id for r in chemlab.robots}
         assert tap.bus.query(tap.keys.plan()) == []  # nothing running any more
+        # Disturbance: the site changes and the new reading is published.
+        tap.publish(tap.keys.disturbance("p1"), m.Disturbance(region="p1", resource="water", amount=-2.0, mode="add"))
+        tap.wait(lambda x: isinstance(x, m.ResourceReading) and x.region == "p1" and x.amount == pytest.approx(6.0))
 
 
 def test_a_robot_failure_mid_task_is_reallocated_by_the_allocator_and_the_region_restored(chemlab):
