@@ -5,6 +5,10 @@ when they run short, converters) can cover each deficit, which acceptors can tak
 surplus, and which ordering rules add visits. The symbolic planner turns a plan into a
 formula and the verifier turns it into obligations.
 
+``site_rules`` gives the site's ordering rules that bind a repair, as LTL safety
+constraints the robotic planning tree enforces on every plan (robots execute formula ∧
+site rules) and the verifier assumes when it checks the task's obligations.
+
 ``apply`` is the offline execution model: the fleet walks a sequence of visits, loading
 at sources before the destination, unloading there, taking surplus away and dropping it
 at acceptors after it. It returns the new state, so ``mrta solve`` can run the whole
@@ -14,7 +18,7 @@ loop without a bus.
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Literal
 
@@ -191,6 +195,99 @@ def prerequisites(
         if targets:
             out.append((rule.visit, targets))
     return out
+
+
+@dataclass(frozen=True)
+class SiteRule:
+    """An ordering rule that binds one repair: no visit to ``targets`` before a visit to ``visit``.
+
+    ``!(t1 | t2) W v`` (weak until): a run that never goes to the targets is not bound,
+    so a rule binds only the runs it speaks about.
+    """
+
+    visit: str
+    targets: tuple[str, ...]
+    doing: str  # "fetching water" / "entering p5 (Storeroom)"
+    reason: str = ""
+
+    @property
+    def formula(self) -> str:
+        guarded = self.targets[0] if len(self.targets) == 1 else f"({' | '.join(self.targets)})"
+        return f"!{guarded} W {self.visit}"
+
+    @property
+    def regions(self) -> tuple[str, ...]:
+        return (self.visit, *self.targets)
+
+    def text(self, world: World) -> str:
+        """ "visit p6 (Key Cabinet) before entering p5 (Storeroom): the storeroom is locked …"."""
+        why = f": {self.reason}" if self.reason else ""
+        return f"visit {_label(world, self.visit)} before {self.doing}{why}"
+
+
+def _label(world: World, region_id: str) -> str:
+    region = world.region_by_id.get(region_id)
+    return f"{region_id} ({region.name})" if region is not None and region.name else region_id
+
+
+def fetch_regions(world: World, state: State, resource: str, dest: str) -> list[str]:
+    """Regions a repair at ``dest`` could fetch ``resource`` from now: suppliers with spare, converters with input."""
+    index = site_index(world)
+    found = [s.region for s in index.suppliers_of(resource) if s.region != dest and world.spare(s, state) > EPSILON]
+    found += [
+        c.region for c in index.converters_to(resource) if c.region != dest and world.convertible(c, state) > EPSILON
+    ]
+    return sorted(set(found))
+
+
+def site_rules(world: World, state: State, issue: Issue) -> list[SiteRule]:
+    """The site's ordering rules that bind a repair of ``issue`` (SPEC §4, check 3).
+
+    "Visit v before fetching r" binds only a repair that has r to fetch, and only runs
+    that visit a region this repair could fetch r from; "visit v before entering t" binds
+    every run that enters t. Both are safety constraints of the site, not the formula's job.
+    """
+    out: list[SiteRule] = []
+    for rule in world.rules:
+        if rule.before_fetching is not None:
+            if rule.before_fetching not in issue.deficits:
+                continue
+            targets = [t for t in fetch_regions(world, state, rule.before_fetching, issue.region) if t != rule.visit]
+            doing = f"fetching {rule.before_fetching}"
+        else:
+            target = rule.before_visiting
+            if target is None or target not in world.region_by_id or target == rule.visit:
+                continue
+            targets = [target]
+            doing = f"entering {_label(world, target)}"
+        if targets and rule.visit in world.region_by_id:
+            out.append(SiteRule(rule.visit, tuple(targets), doing, rule.reason))
+    return out
+
+
+def binding(rules: Sequence[SiteRule], regions: Iterable[str]) -> list[SiteRule]:
+    """The rules that bind runs over ``regions``: those naming a target there, closed under the regions they add.
+
+    A plan that visits only ``regions`` never reaches the targets of the other rules, so
+    they hold on it trivially; a rule that binds adds its own region, which may bring
+    another rule in ("the key is in the shed, and the shed needs the badge").
+    """
+    alphabet = set(regions)
+    chosen: list[SiteRule] = []
+    changed = True
+    while changed:
+        changed = False
+        for rule in rules:
+            if rule not in chosen and alphabet & set(rule.targets):
+                chosen.append(rule)
+                alphabet.add(rule.visit)
+                changed = True
+    return [r for r in rules if r in chosen]
+
+
+def rules_formula(rules: Sequence[SiteRule]) -> str | None:
+    """The conjunction of the rules' LTL, or ``None`` when there are none."""
+    return " & ".join(f"({r.formula})" for r in rules) if rules else None
 
 
 @dataclass

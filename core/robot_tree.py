@@ -2,17 +2,25 @@
 
 A node is (automaton state s, task state q, alloc, stage g) with stages pre/suf/end
 (n_s = 1, rule (9)). Children follow the Büchi transitions under one-proposition letters
-(the void letter included: the fleet may idle), minus automaton states already on the
-branch in the same stage (Γ, repeated-state pruning). All propositions of one formula
-share one fleet (the mapping L_F): the ILP (8) is solved at the first task node of a
-branch and reused below it. After a node the allocated fleet stands at that region, so
-the next node's cost (10)–(11) is the slowest allocated robot's travel time from there,
-each robot at its own speed. The search is best-first by cost, so the first accepted
-leaf is the cheapest one (12).
+(the void letter included: the fleet may idle). All propositions of one formula share one
+fleet (the mapping L_F): the ILP (8) is solved at the first task node of a branch and
+reused below it. After a node the allocated fleet stands at that region, so the next
+node's cost (10)–(11) is the slowest allocated robot's travel time from there, each robot
+at its own speed.
 
-The plan's visit list, followed by the fleet resting forever (no proposition), must be
-accepted by the formula — that is how ``mrta solve`` output is checked — so a leaf is
-taken only once Spot accepts that word.
+The search is best-first by cost and exact: the future cost of a node depends only on its
+key — automaton state, stage, the region where the fleet stands and the team — so of the
+nodes with one key only the first popped (the cheapest) is expanded. That subsumes the
+repeated-state pruning Γ (a state revisited in the same stage with the fleet at the same
+place and team is the same key) and, unlike pruning by (state, stage) alone, never drops
+a costlier prefix that leaves the fleet nearer the rest (``F(p7 & F p1) | F(p6 & F p1)``).
+A leaf is a node in stage ``end`` whose automaton state can rest forever on the void
+letter; the first one popped is the cheapest (12). Its visit list, followed by the fleet
+resting (no proposition), is accepted by the formula — how ``mrta solve`` output is checked.
+
+Site rules (``logistics.site_rules``) are enforced here: the tree searches the automaton
+of formula ∧ the rules that bind the formula's regions, so "visit the key cabinet before
+the storeroom" holds on every plan whether or not the formula says so.
 
 Each plan starts the fleet from ``positions`` (``mrta.core.resource_tree.Positions``:
 the robots that stand at a region centre instead of their home position, as earlier
@@ -28,16 +36,18 @@ from __future__ import annotations
 
 import heapq
 import math
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
 
-from mrta.core import ltl
+from mrta.core import logistics, ltl
 from mrta.core.allocation import AllocationProblem, AllocationResult, Allocator, Shortfall
 from mrta.core.errors import LTLError
 from mrta.core.fleet import Fleet, FloatArray, fleet_of
+from mrta.core.logistics import SiteRule
 from mrta.core.resource_tree import HOME, Positions, Stage, partition, stage_label
+from mrta.core.verify import resting_states
 from mrta.core.world import World
 
 AT_HOME = "home"  # ``RobotPlan.starts`` entry of a robot that starts from its home position
@@ -72,6 +82,7 @@ class RobotPlan:
     ilp_calls: int = 0  # ILPs actually solved for this plan (memo hits excluded)
     starts: tuple[str, ...] = ()  # per allocated robot: the region it starts from, or "home"
     start_points: tuple[tuple[float, float], ...] = ()  # per allocated robot: its starting coordinates
+    rules: tuple[str, ...] = ()  # the site rules enforced on the visits, beside the formula (LTL)
 
     @property
     def moved(self) -> tuple[tuple[int, str], ...]:
@@ -79,6 +90,11 @@ class RobotPlan:
         if not self.visits:
             return ()
         return tuple((i, self.visits[-1]) for i in self.robots)
+
+
+# What decides a node's future: automaton state, stage, where the fleet stands, which team.
+_Key = tuple[int, int, str | None, tuple[int, ...] | None]
+_END = 2  # stage index of end with n_s = 1
 
 
 @dataclass
@@ -90,7 +106,19 @@ class _Node:
     parent: int
     alloc: AllocationResult | None
     at: str | None  # region where the allocated fleet stands, None = where the plan started it
-    gamma: frozenset[int]
+    hops: int = 0  # visits on the branch: among equal costs the shorter plan wins
+
+    @property
+    def key(self) -> _Key:
+        """Two nodes with the same key have the same children at the same extra costs (10)–(11).
+
+        The cost of what follows depends on the automaton state and stage, on where the
+        fleet stands and on which robots it is (their speeds), nothing else: so of the
+        nodes with one key only the cheapest is expanded, and best-first order makes it
+        the first popped. Keying by (state, stage) alone would drop a costlier prefix that
+        leaves the fleet nearer the rest of the task.
+        """
+        return (self.state, self.stage, self.at, self.alloc.chosen if self.alloc is not None else None)
 
 
 @dataclass
@@ -165,60 +193,63 @@ class RoboticPlanningTree:
         return float(math.hypot(a[0] - b[0], a[1] - b[1]) / speeds.min())
 
     # --- search -------------------------------------------------------------------
-    def plan(self, formula: str, required: Mapping[str, float], positions: Positions = HOME) -> RobotPlan:
-        """Search Tree^A for ``formula`` needing ``required`` capability amounts, the fleet at ``positions``."""
+    def plan(
+        self,
+        formula: str,
+        required: Mapping[str, float],
+        positions: Positions = HOME,
+        rules: Sequence[SiteRule] = (),
+    ) -> RobotPlan:
+        """Search Tree^A for ``formula`` needing ``required`` capability amounts, the fleet at ``positions``.
+
+        ``rules`` are the site's ordering rules for this repair (``logistics.site_rules``):
+        the plan satisfies formula ∧ the rules that bind its regions (``logistics.binding``),
+        so the fleet fetches the key before the storeroom even when the formula forgot it.
+        """
         need = {c: float(a) for c, a in required.items()}
         positions = tuple(positions)
-        aut = ltl.translate(formula)
-        unknown = [p for p in aut.alphabet if p not in self.world.region_by_id]
+        own = ltl.translate(formula)
+        unknown = [p for p in own.alphabet if p not in self.world.region_by_id]
         if unknown:
             raise LTLError(f"{formula!r} names {', '.join(unknown)}, which are not regions of {self.world.site.name}")
+        enforced = tuple(logistics.binding(rules, own.alphabet))
+        conjunct = logistics.rules_formula(enforced)
+        aut = own if conjunct is None else ltl.translate(f"({formula}) & {conjunct}")
+        resting = resting_states(aut)
         solved_before = self.stats.ilp_solved
-        nodes: list[_Node] = [_Node(aut.initial, ltl.VOID, 0, 0.0, -1, None, None, frozenset({aut.initial}))]
+        nodes: list[_Node] = [_Node(aut.initial, ltl.VOID, 0, 0.0, -1, None, None)]
         heap: list[tuple[float, int, int]] = [(0.0, 0, 0)]
-        closed: set[tuple[int, int, int, str | None, frozenset[int]]] = set()
+        closed: set[_Key] = set()
         last_failure: AllocationResult | None = None
-        end = 2  # stage index of end with n_s = 1
         while heap:
             _, _, index = heapq.heappop(heap)
             node = nodes[index]
-            if node.stage == end:
-                # Termination node: never expanded; take it if the visit word is accepted.
-                visits = self._visits(nodes, index, aut)
-                if self._accepted(aut, tuple(visits)):
-                    return self._result(formula, need, aut, nodes, index, visits, solved_before, positions)
-                self.stats.rejected_leaves += 1
-                continue
-            key = (node.state, node.stage, id(node.alloc) if node.alloc else 0, node.at, node.gamma)
+            key = node.key
             if key in closed:
                 self.stats.pruned_cost += 1
                 continue
             closed.add(key)
+            if node.stage == _END and node.state in resting:
+                # A termination node whose fleet can rest forever: the cheapest one, popped first (12).
+                visits = self._visits(nodes, index, aut)
+                if self._accepted(own, tuple(visits)):
+                    return self._result(formula, need, aut, nodes, index, visits, solved_before, positions, enforced)
+                self.stats.rejected_leaves += 1
             self.stats.expanded += 1
-            best: dict[tuple[int, int], _Node] = {}
             for letter in range(len(aut.alphabet) + 1):
                 for succ in aut.successors[node.state][letter]:
-                    stage = _next_stage(node.stage, succ in aut.accepting)
-                    if stage == node.stage and succ in node.gamma:
-                        self.stats.pruned_repeated += 1
-                        continue
+                    # Rule (9), with end absorbing: a run may pass acceptance before its last visit.
+                    stage = min(_END, _next_stage(node.stage, succ in aut.accepting))
                     child = self._child(node, index, letter, succ, stage, aut, need, positions)
-                    if child is None:
-                        continue
                     if isinstance(child, AllocationResult):
                         last_failure = child
                         continue
-                    # Cost-based pruning among siblings with the same (s, g).
-                    other = best.get((succ, stage))
-                    if other is not None and other.cost <= child.cost:
+                    if child.key in closed:
                         self.stats.pruned_cost += 1
                         continue
-                    if other is not None:
-                        self.stats.pruned_cost += 1
-                    best[(succ, stage)] = child
-            for child in best.values():
-                nodes.append(child)
-                heapq.heappush(heap, (child.cost, len(nodes) - 1, len(nodes) - 1))
+                    nodes.append(child)
+                    # Costs rounded so that float noise does not beat the shorter of two equal plans.
+                    heapq.heappush(heap, (round(child.cost, 9), child.hops, len(nodes) - 1))
         return self._failure(formula, need, last_failure, solved_before)
 
     def _child(
@@ -231,11 +262,10 @@ class RoboticPlanningTree:
         aut: ltl.Automaton,
         need: dict[str, float],
         positions: Positions,
-    ) -> _Node | AllocationResult | None:
-        gamma = node.gamma | {succ} if stage == node.stage else frozenset({succ})
+    ) -> _Node | AllocationResult:
         if letter == ltl.VOID:
             # Idling moves nobody: the cost (10) of every robot stays J(parent).
-            return _Node(succ, letter, stage, node.cost, index, node.alloc, node.at, gamma)
+            return _Node(succ, letter, stage, node.cost, index, node.alloc, node.at, node.hops)
         region = aut.alphabet[letter - 1]
         alloc = node.alloc
         if alloc is None:
@@ -244,7 +274,7 @@ class RoboticPlanningTree:
             if not alloc.feasible:
                 return alloc
         cost = node.cost + self._travel(alloc, node.at, region, positions)
-        return _Node(succ, letter, stage, cost, index, alloc, region, gamma)
+        return _Node(succ, letter, stage, cost, index, alloc, region, node.hops + 1)
 
     def _branch(self, nodes: list[_Node], index: int) -> list[int]:
         out = []
@@ -274,6 +304,7 @@ class RoboticPlanningTree:
         visits: list[str],
         solved_before: int,
         positions: Positions,
+        enforced: tuple[SiteRule, ...] = (),
     ) -> RobotPlan:
         branch = self._branch(nodes, index)
         steps = tuple(
@@ -306,6 +337,7 @@ class RoboticPlanningTree:
             ilp_calls=self.stats.ilp_solved - solved_before,
             starts=starts,
             start_points=points,
+            rules=tuple(r.formula for r in enforced),
         )
 
     def _failure(

@@ -140,6 +140,7 @@ class Solver:
         if issue is None:
             return None
         required = issue.required(self.world)
+        rules = logistics.site_rules(self.world, state, issue)
         feedback: tuple[str, ...] = ()
         rejected: tuple[str, ...] = ()
         attempts = regenerations = 0
@@ -155,7 +156,8 @@ class Solver:
             if not result.ok or result.formula is None:
                 self.failures.append(f"inference gave up on {region}: {_reason(result)}")
                 return None
-            plan = self.robot_tree.plan(result.formula, required, positions)
+            # Robots execute formula ∧ the site's ordering rules (the planner adds the key, the pump).
+            plan = self.robot_tree.plan(result.formula, required, positions, rules=rules)
             self.timings["allocation"] += time.perf_counter() - t1
             if plan.feasible:
                 break

@@ -7,11 +7,13 @@ can repair ``issue``, in this order:
 2. under the mutual exclusion ``G(at most one p_k)`` it is satisfiable, and it can be
    finished: it is satisfiable together with ``F G !(p_a | p_b | …)`` (the fleet
    eventually rests, the word shape ``visits; cycle{no proposition}``);
-3. it cannot be bypassed: every run of ``formula ∧ mutex ∧ rest`` satisfies each
-   obligation the world implies for this issue (visit the region; a set of sources that
-   can cover each deficit before it; acceptors that can take each surplus after it; the
-   site's ordering rules). Inclusion is checked with Spot: the product with the
-   obligation's negation must be empty; otherwise its accepting word is the
+3. it cannot be bypassed: every run of ``formula ∧ site rules ∧ mutex ∧ rest`` satisfies
+   each obligation the world implies for this issue (visit the region; a set of sources
+   that can cover each deficit before it; acceptors that can take each surplus after it).
+   The site's ordering rules are not obligations: the robotic planning tree enforces
+   them on every plan, so the verifier assumes them (and first checks that the formula
+   can finish while respecting them). Inclusion is checked with Spot: the product with
+   the obligation's negation must be empty; otherwise its accepting word is the
    counterexample, told in words a person (or a model) can act on.
 
 Everything is over the site's alphabet of region ids; automata, products and inclusion
@@ -47,6 +49,9 @@ class Verdict(msgspec.Struct, frozen=True, kw_only=True):
     ok: bool
     reasons: list[str] = []
     counterexample: list[str] = []
+    # The site rules the plan will respect, in words: "visit p6 (…) before entering p5 (…): why
+    # (added by the planner)" or "(stated by the formula)".
+    rules: list[str] = []
 
 
 @dataclass(frozen=True)
@@ -57,7 +62,7 @@ class Obligation:
     "the fleet can {path} and never visit the reagent supplier p2 (…) before p4".
     """
 
-    kind: Literal["visit", "deficit", "surplus", "rule"]
+    kind: Literal["visit", "deficit", "surplus"]
     formula: str
     failure: str
 
@@ -93,7 +98,6 @@ def obligations(world: World, state: State, issue: Issue) -> list[Obligation]:
         candidates = _sinks(world, state, resource, dest)
         if candidates:
             out.append(_cover_obligation(world, resource, extra, candidates, dest, before=False))
-    out.extend(_rule_obligations(world, state, issue))
     return out
 
 
@@ -192,50 +196,12 @@ def _cover_obligation(
 
 
 def rule_guards(world: World, state: State, issue: Issue) -> list[str]:
-    """The ordering rules as LTL safety conjuncts a formula must carry itself.
+    """The site's ordering rules that bind this repair, as LTL (``!p5 W p6``).
 
-    ``F(p6 & F(p5 & F p2))`` still lets the fleet pass p5 before p6 (eventually says
-    nothing about what comes in between), so a formula meets a rule only by stating it:
-    the symbolic backend conjoins these.
+    The robotic planning tree enforces them on every plan and the verifier assumes them,
+    so a formula need not state them; a backend may still conjoin them to be explicit.
     """
-    return [o.formula for o in _rule_obligations(world, state, issue)]
-
-
-def _rule_obligations(world: World, state: State, issue: Issue) -> list[Obligation]:
-    """Ordering rules as weak until: the guarded regions are not visited before the rule's region.
-
-    Weak until (``!targets W first``) is vacuous when the targets are never visited, so a
-    rule only bites formulas that actually go there.
-    """
-    out: list[Obligation] = []
-    regions = set(alphabet(world))
-    for rule in world.rules:
-        if rule.before_fetching is not None:
-            if rule.before_fetching not in issue.deficits:
-                continue
-            targets = sorted(
-                {c.region for c in _sources(world, state, rule.before_fetching, issue.region)} - {rule.visit}
-            )
-            doing = f"fetching {rule.before_fetching}"
-        else:
-            target = rule.before_visiting
-            if target is None or target not in regions or target == rule.visit:
-                continue
-            targets = [target]
-            doing = f"visiting {_label(world, target)}"
-        if not targets:
-            continue
-        guarded = targets[0] if len(targets) == 1 else f"({' | '.join(targets)})"
-        why = f" ({rule.reason})" if rule.reason else ""
-        out.append(
-            Obligation(
-                "rule",
-                f"!{guarded} W {rule.visit}",
-                f"the fleet can {{path}}, reaching {' or '.join(targets)} before {_label(world, rule.visit)}, "
-                f"which must be visited before {doing}{why}",
-            )
-        )
-    return out
+    return [r.formula for r in logistics.site_rules(world, state, issue)]
 
 
 def infeasibility(world: World, plan: logistics.Plan) -> list[str]:
@@ -272,7 +238,13 @@ def _role_label(world: World, c: _Candidate) -> str:
 
 
 def verify(world: World, state: State, issue: Issue, formula: str) -> Verdict:
-    """Check 1 (syntax, propositions), 2 (satisfiable, finishable) and 3 (not bypassable)."""
+    """Check 1 (syntax, propositions), 2 (satisfiable, finishable) and 3 (not bypassable).
+
+    Checks 2 and 3 read the runs of formula ∧ site rules ∧ mutex: the site's ordering
+    rules are enforced by the robotic planning tree on every plan, so a formula that
+    forgets the key is executed with it, and only what the rules cannot add (a source,
+    an acceptor, the region, the order of fetching and delivering) is the formula's job.
+    """
     props = alphabet(world)
     try:
         parsed = ltl.parse(formula, known=set(props))
@@ -282,13 +254,24 @@ def verify(world: World, state: State, issue: Issue, formula: str) -> Verdict:
     problem = _satisfiability_problem(text, formula.strip(), props)
     if problem:
         return Verdict(ok=False, reasons=[problem])
+    rules = logistics.site_rules(world, state, issue)
+    context = executed(text, rules)
+    if context != text and not _nonempty(context, props, rest=True):
+        listed = "; ".join(r.text(world) for r in rules)
+        return Verdict(
+            ok=False,
+            reasons=[
+                f"breaks the site rules: no finishing run of {formula.strip()} respects them ({listed}); "
+                "let the rule regions be visited first"
+            ],
+        )
 
     reasons: list[str] = []
     counterexample: list[str] = []
     plan = logistics.plan(world, state, issue)
     reasons.extend(infeasibility(world, plan))
     for obligation in obligations(world, state, issue):
-        word = bypass(text, obligation.formula, props)
+        word = bypass(context, obligation.formula, props)
         if word is None:
             continue
         reasons.append(obligation.explain(word))
@@ -296,7 +279,24 @@ def verify(world: World, state: State, issue: Issue, formula: str) -> Verdict:
             counterexample = list(word)
         if obligation.kind == "visit":
             break  # everything else follows from never reaching the region
-    return Verdict(ok=not reasons, reasons=reasons, counterexample=counterexample)
+    return Verdict(
+        ok=not reasons, reasons=reasons, counterexample=counterexample, rules=respected(world, text, rules, props)
+    )
+
+
+def executed(text: str, rules: Sequence[logistics.SiteRule]) -> str:
+    """What the robots execute: ``text`` ∧ the site rules (normalised, so caches hit across spellings)."""
+    conjunct = logistics.rules_formula(rules)
+    return text if conjunct is None else str(spot.formula(f"({text}) & {conjunct}"))
+
+
+def respected(world: World, text: str, rules: Sequence[logistics.SiteRule], props: tuple[str, ...]) -> list[str]:
+    """The rules a plan of ``text`` will respect, each saying whether the formula states it or the planner adds it."""
+    out = []
+    for rule in logistics.binding(rules, ltl.propositions(text)):
+        own = bypass(text, rule.formula, props) is None
+        out.append(f"{rule.text(world)} ({'stated by the formula' if own else 'added by the planner'})")
+    return out
 
 
 def _satisfiability_problem(text: str, shown: str, props: tuple[str, ...]) -> str | None:
@@ -397,7 +397,7 @@ def shortest_visits(formula: str, props: Sequence[str]) -> list[str] | None:
     the offline execution model (``logistics.apply``) walks.
     """
     aut = ltl.translate(formula, tuple(props))
-    goal = _resting_states(aut)
+    goal = resting_states(aut)
     start = aut.initial
     best: dict[int, int] = {start: 0}
     parent: dict[int, tuple[int, int]] = {}
@@ -423,7 +423,7 @@ def shortest_visits(formula: str, props: Sequence[str]) -> list[str] | None:
     return None
 
 
-def _resting_states(aut: ltl.Automaton) -> set[int]:
+def resting_states(aut: ltl.Automaton) -> frozenset[int]:
     """States from which the void letter alone leads round an accepting cycle forever."""
     void = [aut.successors[s][ltl.VOID] for s in range(aut.num_states)]
 
@@ -439,7 +439,7 @@ def _resting_states(aut: ltl.Automaton) -> set[int]:
 
     reachable = [reach(s) for s in range(aut.num_states)]
     looping = {t for t in aut.accepting if t in reachable[t]}
-    return {s for s in range(aut.num_states) if s in looping or reachable[s] & looping}
+    return frozenset(s for s in range(aut.num_states) if s in looping or reachable[s] & looping)
 
 
 def _backtrack(aut: ltl.Automaton, parent: dict[int, tuple[int, int]], s: int) -> list[str]:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import math
 
 import pytest
@@ -45,14 +46,15 @@ def test_fleet_reuse_one_ilp_per_formula_branch_and_memo(chemlab) -> None:
     counting = CountingAllocator()
     tree = RoboticPlanningTree(chemlab, counting)
     plan = tree.plan("F(p6 & F(p7 & F p1))", {"carry_water": 5.0})
-    # Every branch starts at p6 (the only first task of this formula): one ILP, reused at p7 and p1.
-    assert len(counting.problems) == 1 and counting.problems[0].region == "p6"
-    assert plan.ilp_calls == 1
+    # One ILP per first task of a branch (p6, or a detour to p7 or p1 first, which would pick
+    # another team), reused for every later node of the branch: never one per node.
+    assert sorted(p.region for p in counting.problems) == ["p1", "p6", "p7"]
+    assert plan.ilp_calls == 3 and plan.visits == ("p6", "p7", "p1")
     again = tree.plan("F(p6 & F(p7 & F p1))", {"carry_water": 5.0})
-    assert len(counting.problems) == 1 and again.ilp_calls == 0 and tree.stats.ilp_memo_hits >= 1
+    assert len(counting.problems) == 3 and again.ilp_calls == 0 and tree.stats.ilp_memo_hits >= 1
     # A declarative formula has two possible first tasks: one ILP per branch start.
     tree.plan("F p2 & F p4", {"carry_water": 2.0})
-    assert sorted(p.region for p in counting.problems[1:]) == ["p2", "p4"]
+    assert sorted(p.region for p in counting.problems[3:]) == ["p2", "p4"]
 
 
 def test_cost_is_makespan_along_the_branch(chemlab) -> None:
@@ -84,3 +86,123 @@ def test_infeasible_allocation_is_explained(chemlab) -> None:
     assert not plan.feasible and plan.visits == ()
     assert "needs carry_water 40, the fleet has 15" in plan.message
     assert plan.shortfalls[0].needed == 40.0 and plan.shortfalls[0].available == 15.0
+
+
+# --- exactness against brute force ---------------------------------------------------------
+
+
+def test_the_nearer_branch_of_a_disjunction_wins(chemlab) -> None:
+    """The issue's case: one robot at (5, 2.5), speed 1; p6 is nearer, but p7 leaves it nearer p1."""
+    import msgspec
+
+    lone = msgspec.structs.replace(chemlab.robots[0], position=(5.0, 2.5), speed=1.0)
+    world = msgspec.structs.replace(chemlab, robots=[lone])
+    tree = RoboticPlanningTree(world, registry.create("allocator", "ortools"))
+    plan = tree.plan("F(p7 & F p1) | F(p6 & F p1)", {"carry_water": 1.0})
+    assert plan.visits == ("p7", "p1") and plan.cost == pytest.approx(7.74, abs=0.005)
+
+
+def _brute_force(tree: RoboticPlanningTree, formula: str, need: dict[str, float], max_len: int) -> float:
+    """The cheapest visit word (up to ``max_len`` visits) Spot accepts, costed by (8), (10)–(11) directly."""
+    aut = ltl.translate(formula)
+    props = aut.alphabet
+    best = math.inf
+    fleet = tree.fleet
+
+    def cost(word: tuple[str, ...]) -> float:
+        alloc = tree.allocate(word[0], need)  # the team: ILP (8) at the first task node
+        team = list(alloc.chosen)
+        total = float(max(tree.start_times(word[0])[team]))
+        slowest = float(min(fleet.speeds[team]))
+        for a, b in itertools.pairwise(word):
+            total += math.dist(tree.world.region(a).center, tree.world.region(b).center) / slowest
+        return total
+
+    def alive(states: set[int], region: str) -> set[int]:
+        letter = aut.letter_of(region)
+        return {d for s in states for d in aut.successors[s][letter]}
+
+    # Depth-first over words, pruning prefixes no run can read; Spot decides acceptance of each.
+    stack: list[tuple[tuple[str, ...], set[int]]] = [((), {aut.initial})]
+    while stack:
+        word, states = stack.pop()
+        if word and aut.accepts(word):
+            best = min(best, cost(word))
+        if len(word) < max_len:
+            for region in props:
+                nxt = alive(states, region)
+                if nxt:
+                    stack.append(((*word, region), nxt))
+    return best
+
+
+def _random_world(chemlab, rng):
+    import msgspec
+
+    robots = []
+    for i in range(rng.randint(1, 3)):
+        caps = {"carry_water": float(rng.randint(1, 4))}
+        robots.append(
+            msgspec.structs.replace(
+                chemlab.robots[0],
+                id=f"b{i}",
+                position=(rng.uniform(0, 16), rng.uniform(0, 10)),
+                speed=rng.choice([0.5, 1.0, 1.5]),
+                capabilities=caps,
+            )
+        )
+    return msgspec.structs.replace(chemlab, robots=robots)
+
+
+TEMPLATES = (
+    "F({a} & F {d}) | F({b} & F {d})",
+    "(F({a} & F {d}) | F({b} & F {d})) & F({c} & F {d})",
+    "F({a} & F({b} & F {d})) | F({c} & F {d})",
+    "F {a} & F {b} & F {d}",
+    "F({a} & F {d}) & (!{d} U {b})",
+    "F({d} & F({a} | {b}))",
+)
+
+
+def test_plans_match_brute_force_on_random_disjunctive_instances(chemlab) -> None:
+    import random
+
+    rng = random.Random(12)
+    regions = [r.id for r in chemlab.regions]
+    checked = 0
+    for trial in range(60):
+        world = _random_world(chemlab, rng)
+        a, b, c, d = rng.sample(regions, 4)
+        formula = TEMPLATES[trial % len(TEMPLATES)].format(a=a, b=b, c=c, d=d)
+        need = {"carry_water": float(rng.randint(1, 3))}
+        tree = RoboticPlanningTree(world, registry.create("allocator", "ortools"))
+        if sum(r.capabilities["carry_water"] for r in world.robots) < need["carry_water"]:
+            continue
+        plan = tree.plan(formula, need)
+        expected = _brute_force(tree, formula, need, max_len=5)
+        assert plan.feasible and plan.cost == pytest.approx(expected), (formula, plan.visits, need)
+        assert ltl.translate(formula).accepts(plan.visits)
+        checked += 1
+    assert checked >= 40
+
+
+def test_plans_with_site_rules_match_brute_force_on_the_rule_automaton() -> None:
+    from mrta.core import logistics
+    from mrta.core.issue import describe
+    from mrta.core.loader import load_world
+
+    from .conftest import EXAMPLES
+
+    world = load_world(EXAMPLES / "greenhouse" / "world.toml")
+    state = world.initial_state()
+    tree = RoboticPlanningTree(world, registry.create("allocator", "ortools"))
+    for region, formula in (
+        ("bed", "F(tank & F bed)"),
+        ("bench", "F(store & F bench) | F(bench & F(shed & F(store & F bench)))"),
+    ):
+        issue = describe(world, state, region)
+        rules = logistics.site_rules(world, state, issue)
+        need = issue.required(world)
+        plan = tree.plan(formula, need, rules=rules)
+        executed = f"({formula}) & {logistics.rules_formula(logistics.binding(rules, ltl.propositions(formula)))}"
+        assert plan.cost == pytest.approx(_brute_force(tree, executed, need, max_len=5)), formula

@@ -158,17 +158,37 @@ def test_what_the_site_cannot_supply_is_reported(chemlab):
     assert not v.ok and any("cannot supply" in r and "water" in r for r in v.reasons)
 
 
-def test_ordering_rule_is_weak_until():
+def test_site_rules_are_assumed_not_demanded():
     world = load_world(WAREHOUSE)
     state = world.initial_state()
     issue = describe(world, state, "p2")  # boxes (from the locked storeroom p5) and parcels short
     assert issue is not None and set(issue.deficits) == {"boxes", "parcels"}
-    bad = verify(world, state, issue, "F(p1 & F(p5 & F p2))")
-    assert not bad.ok and any("p6" in r and "storeroom is locked" in r for r in bad.reasons)
-    # Eventually says nothing about what comes in between: the run p5 → p6 → … satisfies it.
-    loose = verify(world, state, issue, "F(p6 & F(p1 & F(p5 & F p2)))")
-    assert not loose.ok and loose.counterexample[0] == "p5"
-    assert verify(world, state, issue, "F(p6 & F(p1 & F(p5 & F p2))) & (!p5 W p6)").ok
+    # The key is the planner's job: forgetting it (or leaving eventually loose) is fine.
+    for formula in ("F(p1 & F(p5 & F p2))", "F(p6 & F(p1 & F(p5 & F p2)))", "F(p5 & F p2) & F(p1 & F p2)"):
+        v = verify(world, state, issue, formula)
+        assert v.ok, (formula, v.reasons)
+        assert any("p6" in r and "storeroom is locked" in r and "added by the planner" in r for r in v.rules)
+    stated = verify(world, state, issue, "F(p6 & F(p1 & F(p5 & F p2))) & (!p5 W p6)")
+    assert stated.ok and "stated by the formula" in stated.rules[0]
+    # What the rules cannot add is still the formula's job: the boxes' source.
+    bad = verify(world, state, issue, "F(p6 & F(p1 & F p2))")
+    assert not bad.ok and any("p5" in r and "boxes" in r for r in bad.reasons)
+
+
+def test_a_rule_binds_only_the_runs_it_speaks_about():
+    world = load_world(WAREHOUSE)
+    state = world.initial_state()
+    issue = describe(world, state, "p3")  # surplus parcels to the returns bay: the storeroom plays no part
+    v = verify(world, state, issue, "F(p3 & F p8)")
+    assert v.ok and v.rules == []
+
+
+def test_a_formula_that_cannot_respect_the_rules_is_rejected():
+    world = load_world(WAREHOUSE)
+    state = world.initial_state()
+    issue = describe(world, state, "p2")
+    v = verify(world, state, issue, "F(p1 & F(p5 & F p2)) & G !p6")
+    assert not v.ok and "breaks the site rules" in v.reasons[0]
 
 
 def test_shortest_visits():

@@ -2,10 +2,12 @@
 
 ``logistics.plan`` says which rule regions, converters, suppliers and acceptors a
 repair needs; the formula visits them in that order, nested eventually:
-``F(p6 & F(p7 & F p1))``, conjoined with the site's ordering rules that apply
-(``!p5 W p6``: nothing in between may reach the storeroom before its key; eventually alone
-would allow it). On regeneration (say the Robot Module could not allocate the
-first one) it offers the next ordering of the same visits that has not been tried yet.
+``F(p6 & F(p7 & F p1))``, the regions the site's ordering rules ask for first
+(``F(p6 & F(p5 & F p2))``: the key cabinet, then the storeroom). It states no ``W``
+guards: the robotic planning tree enforces the site rules on every plan, so
+"eventually" leaving room for the storeroom before the key is not a flaw of the formula.
+On regeneration (say the Robot Module could not allocate the first one) it offers the
+next ordering of the same visits that has not been tried yet.
 """
 
 from __future__ import annotations
@@ -16,7 +18,6 @@ from collections.abc import Callable, Iterator, Sequence
 from mrta.core import logistics
 from mrta.core.hookspecs import hookimpl
 from mrta.core.inference import GenerationRequest, normalise
-from mrta.core.verify import rule_guards
 
 # Orderings offered on regeneration; beyond this the loop has long hit its fail-safe.
 MAX_CANDIDATES = 48
@@ -57,10 +58,9 @@ class SymbolicBackend:
     def generate(self, request: GenerationRequest) -> str:
         plan = logistics.plan(request.world, request.state, request.issue)
         tried = {normalise(a.formula) for a in request.attempts if a.formula}
-        guards = "".join(f" & ({g})" for g in rule_guards(request.world, request.state, request.issue))
         first = None
         for order in itertools.islice(visit_orders(plan), MAX_CANDIDATES):
-            formula = nested_eventually(order) + guards
+            formula = nested_eventually(order)
             first = first or formula
             if normalise(formula) not in tried:
                 return formula

@@ -114,7 +114,14 @@ def run_verify(args: argparse.Namespace) -> int:
         return 0
     verdict = verify(world, world.initial_state(), issue, args.ltl)
     if args.json:
-        print_json({"ok": verdict.ok, "reasons": verdict.reasons, "counterexample": verdict.counterexample})
+        print_json(
+            {
+                "ok": verdict.ok,
+                "reasons": verdict.reasons,
+                "counterexample": verdict.counterexample,
+                "rules": verdict.rules,
+            }
+        )
     else:
         print(f"issue     {issue.text(world)}")
         print(f"formula   {args.ltl}")
@@ -123,6 +130,11 @@ def run_verify(args: argparse.Namespace) -> int:
             print(f"  - {reason}")
         if verdict.counterexample:
             print(f"bypassing run  {' → '.join(verdict.counterexample)}")
+        if verdict.ok:
+            # The planner enforces the site's ordering rules on every plan of this formula.
+            print("site rules " + ("the plan will respect:" if verdict.rules else "none bind this formula"))
+            for rule in verdict.rules:
+                print(f"  - {rule}")
     return 0 if verdict.ok else 1
 
 

@@ -23,7 +23,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from mrta.core import registry
+from mrta.core import logistics, registry
 from mrta.core.fleet import Fleet, fleet_of
 from mrta.core.robot_tree import RoboticPlanningTree, RobotPlan
 from mrta.core.world import World
@@ -164,9 +164,16 @@ class AllocateProcess(Process):
             capabilities=self.fleet.capabilities[index] if index else np.zeros((0, len(self.fleet.capability_names))),
         )
 
-    def _plan(self, formula: str, required: dict[str, float], candidates: list[str]) -> RobotPlan:
+    def _plan(
+        self, formula: str, required: dict[str, float], candidates: list[str], task: m.VerifiedTask | None = None
+    ) -> RobotPlan:
         tree = RoboticPlanningTree(self.world, self.allocator, fleet=self._subfleet(candidates))
-        return tree.plan(formula, required)
+        # A new task's plan respects the site's ordering rules (formula ∧ rules); a
+        # reallocation replans the rest of a plan that already did.
+        if task is None:
+            return tree.plan(formula, required)
+        rules = logistics.site_rules(self.world, task.state or self.world.initial_state(), task.issue.to_issue())
+        return tree.plan(formula, required, rules=rules)
 
     def _dispatch(self) -> None:
         """Serve waiting tasks in arrival order with the robots free now."""
@@ -174,12 +181,12 @@ class AllocateProcess(Process):
             job = self.jobs[task_id]
             working = [r for r in self.fleet.ids if r not in self.failed]
             free = [r for r in working if r not in self._busy()]
-            plan = self._plan(job.task.formula, job.task.required, free) if free else None
+            plan = self._plan(job.task.formula, job.task.required, free, job.task) if free else None
             if plan is not None and plan.feasible:
                 self.queue.remove(task_id)
                 self._publish_plan(job, plan, revision=0, done=[], reason="initial")
                 continue
-            whole = self._plan(job.task.formula, job.task.required, working)
+            whole = self._plan(job.task.formula, job.task.required, working, job.task)
             if not whole.feasible:
                 self.queue.remove(task_id)
                 job.finished = True
