@@ -186,6 +186,16 @@ def _cover_obligation(
         else:
             what = f"any {resource} {direction} (" + " or ".join(_role_label(world, c) for c in choices) + ")"
         failure = f"the fleet can {{path}} and never visit {what} {where} {dest}"
+        # Say why a nearer candidate is not enough ("p7 can spare only 4 L of the 5 L").
+        chosen = {c.region for cover in covers for c in cover}
+        short = [c for c in candidates if c.region not in chosen]
+        if short:
+            verb = "spare" if before else "take"
+            failure += (
+                f" ({qty} of {resource} to move; "
+                + ", ".join(f"{c.region} can {verb} only {_quantity(world, resource, c.amount)}" for c in short)
+                + ")"
+            )
     else:
         sets = "; or ".join(" together with ".join(_role_label(world, c) for c in cover) for cover in covers)
         failure = (

@@ -344,7 +344,7 @@ def test_prompts_have_the_paper_parts(s1):
     for prompt in (p1, p2, p3):
         assert "p2 Reagent Preparation Room" in prompt  # background
         assert "p2 supplies reagent" in prompt  # the site's facts
-        assert "F(p7 & F p1)" in prompt  # LTL syntax with its example
+        assert "F(s & F r)" in prompt and "planner" in prompt  # LTL syntax with its example, rules left to the planner
         assert issue.text(s1) in prompt  # current issue
         assert "$" not in prompt  # every template field was filled
     assert "```ltl" in p1 and "Failed attempts" not in p1

@@ -23,14 +23,14 @@ def verify(cli, formula, *extra):
 def test_verify_accepts_with_exit_0_and_json_shape(cli):
     r = verify(cli, "F (p7 & F (p2 & F (p4)))", "--json")
     assert r.code == 0
-    assert json.loads(r.out) == {"ok": True, "reasons": [], "counterexample": []}
+    assert json.loads(r.out) == {"ok": True, "reasons": [], "counterexample": [], "rules": []}
 
 
 def test_verify_rejects_with_exit_1_and_reasons(cli):
     r = verify(cli, "F (p7 & F p4)", "--json")
     assert r.code == 1
     doc = json.loads(r.out)
-    assert set(doc) == {"ok", "reasons", "counterexample"}
+    assert set(doc) == {"ok", "reasons", "counterexample", "rules"}
     assert doc["ok"] is False and any("p2" in reason for reason in doc["reasons"])
     assert doc["counterexample"] == ["p7", "p4"]
 

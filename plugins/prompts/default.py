@@ -100,7 +100,7 @@ def background(world: World, state: State) -> str:
     for rule in world.rules:
         what = f"fetching {rule.before_fetching}" if rule.before_fetching else f"visiting {rule.before_visiting}"
         why = f" ({rule.reason})" if rule.reason else ""
-        facts.append(f"- {rule.visit} must be visited before {what}{why}")
+        facts.append(f"- {rule.visit} must be visited before {what}{why}; the planner adds this visit itself")
     if facts:
         lines.append("What the site can do:")
         lines.extend(facts)

@@ -38,7 +38,7 @@ getting started:
 
 one step at a time:
   mrta infer examples/chemlab --region p1        a verified robot task for a broken region
-  mrta verify examples/chemlab --region p1 --ltl "F(p7 & F p1)"
+  mrta verify examples/chemlab --region p1 --ltl "F(p6 & F(p7 & F p1))"
   mrta ltl show "GF pi1 & GF pi2"                the Büchi automaton of a formula (Spot)
 
 on a bus, across machines:

@@ -72,16 +72,28 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
         description=(
             "Check a robot LTL formula against the issue at a region: it parses and names only this "
             "site's regions; it is satisfiable one region at a time and can finish; and it cannot be "
-            "bypassed (sources before the region, acceptors after it, ordering rules). Exit 0 accepted, "
-            "1 rejected (with reasons and a bypassing run), 2 bad input."
+            "bypassed (sources before the region, acceptors after it) on any run that also respects the "
+            "site's ordering rules, which the planner enforces on every plan (an accepted formula lists the "
+            "rules its plan will respect). Exit 0 accepted, 1 rejected (with reasons and a bypassing run), "
+            "2 bad input."
         ),
-        epilog='example: mrta verify examples/chemlab --region p1 --ltl "F(p7 & F p1)" --json',
+        epilog=(
+            "examples:\n"
+            '  mrta verify examples/chemlab --region p1 --ltl "F(p6 & F(p7 & F p1))"   accepted: recycled and\n'
+            "      reservoir water (the reservoir alone holds 4 L of the 5 L needed)\n"
+            '  mrta verify examples/greenhouse --region bed --ltl "F(tank & F bed)"   accepted: the planner\n'
+            "      visits the pump first (a site rule)\n"
+            '  mrta verify examples/chemlab --region p1 --ltl "F(p7 & F p1)" --json   rejected, with a bypassing run'
+        ),
+        formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     add_world_argument(check)
     check.add_argument("--region", required=True, metavar="R", help="the region to repair")
     add_override_arguments(check)
-    check.add_argument("--ltl", required=True, metavar="FORMULA", help='e.g. "F(p7 & F p1)" (Spot or LTL2BA syntax)')
-    check.add_argument("--json", action="store_true", help='print {"ok", "reasons", "counterexample"}')
+    check.add_argument(
+        "--ltl", required=True, metavar="FORMULA", help='e.g. "F(p6 & F(p7 & F p1))" (Spot or LTL2BA syntax)'
+    )
+    check.add_argument("--json", action="store_true", help='print {"ok", "reasons", "counterexample", "rules"}')
     check.set_defaults(handler=run_verify)
 
 
@@ -130,7 +142,7 @@ def run_verify(args: argparse.Namespace) -> int:
             print(f"  - {reason}")
         if verdict.counterexample:
             print(f"bypassing run  {' → '.join(verdict.counterexample)}")
-        if verdict.ok:
+        if verdict.ok and world.rules:
             # The planner enforces the site's ordering rules on every plan of this formula.
             print("site rules " + ("the plan will respect:" if verdict.rules else "none bind this formula"))
             for rule in verdict.rules:

@@ -22,7 +22,7 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
         epilog='example: mrta ltl show "GF pi1 & GF pi2" --format dot | dot -Tpng > aut.png',
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    show.add_argument("formula", help='e.g. "GF pi1 && GF pi2" or "F(p7 & F p1)"')
+    show.add_argument("formula", help='e.g. "GF pi1 && GF pi2" or "F(p6 & F(p7 & F p1))"')
     show.add_argument(
         "--format", choices=["table", "hoa", "dot"], default="table", help="output format (default: table)"
     )
