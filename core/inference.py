@@ -26,6 +26,7 @@ import re
 import time
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any, Literal, Protocol, runtime_checkable
 
 import msgspec
@@ -127,27 +128,56 @@ class PromptSet(Protocol):
 
 
 class TaskLibrary(Protocol):
-    """Verified formulas by (site, issue signature): the paper's task set T^A (section III-D)."""
+    """Verified formulas by (site, issue signature, source): the paper's task set T^A (section III-D).
 
-    def lookup(self, site: str, signature: str) -> str | None: ...
+    ``source`` names who wrote the formula — backend, model, prompt set
+    (``openai:gpt-4o:default``) — so a library never answers for another backend or model.
+    """
 
-    def store(self, site: str, signature: str, formula: str) -> None: ...
+    def lookup(self, site: str, signature: str, source: str = "") -> str | None: ...
+
+    def store(self, site: str, signature: str, formula: str, source: str = "") -> None: ...
 
 
 class MemoryTaskLibrary:
     """A task library that lives as long as the process (``runtime.task_library`` persists one)."""
 
     def __init__(self) -> None:
-        self._tasks: dict[tuple[str, str], str] = {}
+        self._tasks: dict[tuple[str, str, str], str] = {}
 
-    def lookup(self, site: str, signature: str) -> str | None:
-        return self._tasks.get((site, signature))
+    def lookup(self, site: str, signature: str, source: str = "") -> str | None:
+        return self._tasks.get((site, signature, source))
 
-    def store(self, site: str, signature: str, formula: str) -> None:
-        self._tasks[(site, signature)] = formula
+    def store(self, site: str, signature: str, formula: str, source: str = "") -> None:
+        self._tasks[(site, signature, source)] = formula
 
     def __len__(self) -> int:
         return len(self._tasks)
+
+
+def backend_identity(backend: object) -> str:
+    """What makes a backend's answers its own: the model (or model directory, recording), if any."""
+    for attribute in ("identity", "model", "path"):
+        value = getattr(backend, attribute, None)
+        if isinstance(value, (str, Path)) and str(value):
+            return str(value)
+    return ""
+
+
+def check_backend(name: str, config: Mapping[str, Any] | None = None) -> Backend:
+    """Create backend ``name`` and run its preflight (``check()``: key, model, server), or raise ``InputError``.
+
+    Run before any process starts, so a misconfiguration is one clear error (exit 2) and
+    not a restart loop or a fail-safe per region.
+    """
+    try:
+        backend: Backend = registry.create("backend", name, **dict(config or {}))
+    except TypeError as exc:
+        raise InputError(f"backend {name!r}: bad backend config ({exc}); check --backend-config keys") from None
+    check = getattr(backend, "check", None)
+    if check is not None:
+        check()
+    return backend
 
 
 # --- reading a model's answer --------------------------------------------------------
@@ -302,6 +332,9 @@ class Inference:
         self.prompts: PromptSet = (
             registry.lookup("prompt_set", prompt_set) if isinstance(prompt_set, str) else prompt_set
         )
+        prompts_name = prompt_set if isinstance(prompt_set, str) else type(prompt_set).__name__
+        # The task library's key beside the issue: who wrote the formula, with what prompts.
+        self.source = f"{self.backend_name}:{backend_identity(self.backend)}:{prompts_name}"
         self.alphabet = alphabet(world)
 
     # -- public ---------------------------------------------------------------------
@@ -349,7 +382,7 @@ class Inference:
             history.append(attempt)
             if attempt.ok and attempt.formula is not None:
                 if self.library is not None:
-                    self.library.store(self.world.site.name, issue.signature(), attempt.formula)
+                    self.library.store(self.world.site.name, issue.signature(), attempt.formula, self.source)
                 return finish(attempt.formula)
         return finish(None, fail_safe=self._fail_safe(issue, history, list(history[-1].reasons) if history else []))
 
@@ -385,7 +418,7 @@ class Inference:
         if self.library is None:
             return None
         t = time.perf_counter()
-        formula = self.library.lookup(self.world.site.name, issue.signature())
+        formula = self.library.lookup(self.world.site.name, issue.signature(), self.source)
         timings["library"] += time.perf_counter() - t
         if formula is None or normalise(formula) in banned:
             return None

@@ -17,6 +17,7 @@
     backoff = 0.5                   # seconds before the first restart, doubled each time
     health_timeout = 10.0           # seconds to show a liveliness token / keep heartbeating
     required = true                 # if it gives up for good, the whole launch fails
+    backend_config = { model = "llama3.1" }   # infer only: --backend-config KEY=VALUE (docs/llm.md)
 
 Paths in ``world`` are relative to the launch file. In ``args`` and ``command``,
 ``{world}``, ``{connect}`` and ``{site}`` are replaced.
@@ -46,6 +47,8 @@ class ProcessSpec(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fiel
     backoff: float = 0.5
     health_timeout: float = 15.0
     required: bool = True
+    # Backend options of an inference process, as --backend-config KEY=VALUE (docs/llm.md).
+    backend_config: dict[str, str] = {}
 
 
 class LaunchSettings(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
@@ -85,7 +88,16 @@ def load_launch_file(path: str | Path, world: str | None = None) -> LaunchFile:
         settings = msgspec.structs.replace(settings, world=str((file.parent / settings.world).resolve()))
     launch = msgspec.structs.replace(launch, launch=settings, source=str(file))
     check(launch)
-    return launch
+    # ``backend_config = { model = "llama3.1" }`` is the launch-file form of --backend-config.
+    procs = [
+        msgspec.structs.replace(
+            spec,
+            args=[*spec.args, *(a for k, v in spec.backend_config.items() for a in ("--backend-config", f"{k}={v}"))],
+            backend_config={},
+        )
+        for spec in launch.process
+    ]
+    return msgspec.structs.replace(launch, process=procs)
 
 
 def default_launch_path() -> Path:
@@ -109,6 +121,15 @@ def override_args(launch: LaunchFile, kind: str, flag: str, value: str) -> Launc
     return msgspec.structs.replace(launch, process=procs)
 
 
+def add_args(launch: LaunchFile, kind: str, extra: list[str]) -> LaunchFile:
+    """Append ``extra`` to the args of every process of ``kind`` (repeatable options such as --backend-config)."""
+    procs = [
+        msgspec.structs.replace(spec, args=[*spec.args, *extra]) if spec.kind == kind else spec
+        for spec in launch.process
+    ]
+    return msgspec.structs.replace(launch, process=procs)
+
+
 def write_json(launch: LaunchFile, path: Path) -> Path:
     raw = msgspec.to_builtins(launch)
     raw.pop("source", None)
@@ -128,6 +149,8 @@ def check(launch: LaunchFile) -> None:
             raise InputError(f'{where}: give exactly one of kind = "monitor"|… or command = [...]')
         if spec.kind and spec.kind not in PROCESS_KINDS:
             raise InputError(f"{where}: unknown kind {spec.kind!r}; one of {', '.join(PROCESS_KINDS)}")
+        if spec.backend_config and spec.kind != "infer":
+            raise InputError(f'{where}: backend_config applies only to kind = "infer" processes')
         if spec.max_restarts < 0 or spec.backoff < 0 or spec.health_timeout <= 0:
             raise InputError(f"{where}: max_restarts and backoff must be >= 0, health_timeout > 0")
     if launch.launch.router and launch.launch.connect:

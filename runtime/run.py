@@ -27,6 +27,7 @@ from mrta.runtime.launcher import Launcher
 from mrta.runtime.launchfile import LaunchFile, write_json
 
 PROGRESS_PERIOD = 5.0  # wall seconds between progress lines
+STUCK_GRACE = 3.0  # wall seconds the fail-safe state must hold before --until-verified gives up
 
 
 @dataclass
@@ -108,6 +109,15 @@ class RunWatcher:
     def verified(self) -> bool:
         return self.state is not None and self.state.verified
 
+    def stuck(self) -> list[str]:
+        """The broken regions, when every one is in the fail-safe and no task runs: nothing can change any more."""
+        if self.state is None or self.state.verified:
+            return []
+        broken = sorted(set(self.state.violated) | set(self.state.pending))
+        failed = {f.region for f in self.failsafes}
+        running = any(r.status in {"inferred", "allocated"} for r in self.repairs.values())
+        return broken if broken and set(broken) <= failed and not running else []
+
     def broken(self) -> list[str]:
         if self.state is None:
             return ["no verification state received"]
@@ -162,7 +172,7 @@ class RunWatcher:
                 held = self.state.readings.get(region.id, {})
                 cells = ", ".join(f"{res}={held.get(res, 0.0):g}" for res in region.thresholds)
                 lines.append(f"    {region.id:<4} {region.name:<34} {cells}")
-        for f in self.failsafes:
+        for f in {f.region: f for f in self.failsafes}.values():  # the latest per region
             lines.append(f"  fail-safe at {f.region}: {f.message}")
         return "\n".join(lines)
 
@@ -199,6 +209,7 @@ def run(
                 recorder.seed()
             watcher = RunWatcher(world, bus)
             next_progress = time.monotonic() + PROGRESS_PERIOD
+            stuck_since: float | None = None
             while not stop.is_set():
                 watcher.pump(0.1)
                 if time.monotonic() >= next_progress:
@@ -212,6 +223,15 @@ def run(
                     break
                 if until_verified and watcher.verified:
                     code = 0
+                    break
+                # Every broken region in the fail-safe and no task running: waiting cannot verify.
+                stuck = watcher.stuck() if until_verified else []
+                stuck_since = (stuck_since or time.monotonic()) if stuck else None
+                if stuck_since is not None and time.monotonic() - stuck_since >= STUCK_GRACE:
+                    launcher.group.say(
+                        f"[run] nothing can change any more: {', '.join(stuck)} in the fail-safe, no task running"
+                    )
+                    code = 1
                     break
                 if deadline is not None and time.monotonic() > deadline:
                     launcher.group.say(

@@ -1,8 +1,11 @@
 """The persistent task library (section III-D): verified formulas in SQLite.
 
-Keyed by site name and ``Issue.signature()`` (region, resource kinds and directions, not
-amounts), so a repeated kind of trouble costs no model call. The inference loop still
-re-verifies a hit formally before trusting it. Default location
+Keyed by site name, ``Issue.signature()`` (region, resource kinds and directions, not
+amounts) and the source — backend, model and prompt set (``ollama:llama3.1:default``) —
+so a repeated kind of trouble costs no model call, and one backend's formula never
+answers for another's. The inference loop still re-verifies a hit formally before
+trusting it. A file written before sources were kept is migrated: its rows keep an
+empty source, which no backend asks for. Default location
 ``~/.cache/mrta/tasks.sqlite``, overridden by ``MRTA_TASK_LIBRARY`` or ``--library PATH``.
 Several processes may share one file: every write is its own short transaction.
 """
@@ -24,12 +27,26 @@ _SCHEMA = """
 CREATE TABLE IF NOT EXISTS tasks (
     site      TEXT NOT NULL,
     signature TEXT NOT NULL,
+    source    TEXT NOT NULL DEFAULT '',
     formula   TEXT NOT NULL,
     stored    REAL NOT NULL,
     hits      INTEGER NOT NULL DEFAULT 0,
-    PRIMARY KEY (site, signature)
+    PRIMARY KEY (site, signature, source)
 )
 """
+
+
+def _migrate(db: sqlite3.Connection) -> None:
+    """Give a library from before sources were kept the new key; its rows keep source ''."""
+    columns = [row[1] for row in db.execute("PRAGMA table_info(tasks)")]
+    if columns and "source" not in columns:
+        db.execute("ALTER TABLE tasks RENAME TO tasks_unsourced")
+        db.execute(_SCHEMA)
+        db.execute(
+            "INSERT INTO tasks (site, signature, source, formula, stored, hits) "
+            "SELECT site, signature, '', formula, stored, hits FROM tasks_unsourced"
+        )
+        db.execute("DROP TABLE tasks_unsourced")
 
 
 def default_path() -> Path:
@@ -47,29 +64,32 @@ class SqliteTaskLibrary:
             self.path.parent.mkdir(parents=True, exist_ok=True)
             # The inference process calls from a worker thread; one lock serialises this connection.
             self._db = sqlite3.connect(self.path, timeout=5.0, check_same_thread=False)
+            _migrate(self._db)
             self._db.execute(_SCHEMA)
             self._db.commit()
         except (OSError, sqlite3.Error) as exc:
             raise InputError(f"task library {str(self.path)!r} cannot be opened: {exc}; pass --library PATH") from None
         self._lock = threading.Lock()
 
-    def lookup(self, site: str, signature: str) -> str | None:
+    def lookup(self, site: str, signature: str, source: str = "") -> str | None:
+        key = (site, signature, source)
         with self._lock:
             row = self._db.execute(
-                "SELECT formula FROM tasks WHERE site = ? AND signature = ?", (site, signature)
+                "SELECT formula FROM tasks WHERE site = ? AND signature = ? AND source = ?", key
             ).fetchone()
             if row is None:
                 return None
-            self._db.execute("UPDATE tasks SET hits = hits + 1 WHERE site = ? AND signature = ?", (site, signature))
+            self._db.execute("UPDATE tasks SET hits = hits + 1 WHERE site = ? AND signature = ? AND source = ?", key)
             self._db.commit()
             return str(row[0])
 
-    def store(self, site: str, signature: str, formula: str) -> None:
+    def store(self, site: str, signature: str, formula: str, source: str = "") -> None:
         with self._lock:
             self._db.execute(
-                "INSERT INTO tasks (site, signature, formula, stored) VALUES (?, ?, ?, ?) "
-                "ON CONFLICT (site, signature) DO UPDATE SET formula = excluded.formula, stored = excluded.stored",
-                (site, signature, formula, time.time()),
+                "INSERT INTO tasks (site, signature, source, formula, stored) VALUES (?, ?, ?, ?, ?) "
+                "ON CONFLICT (site, signature, source) DO UPDATE SET formula = excluded.formula, "
+                "stored = excluded.stored",
+                (site, signature, source, formula, time.time()),
             )
             self._db.commit()
 

@@ -61,14 +61,15 @@ def test_library_survives_reopening(chemlab, tmp_path):
 def test_a_cached_task_that_no_longer_fits_is_reverified_and_replaced(chemlab):
     library = MemoryTaskLibrary()
     world = s2(chemlab)
-    library.store("chemlab", "p4:+reagent,+water", "F(p7 & F(p2 & F p4))")
     # Now 6 L of water are missing and the reservoir spares 4 L: the converter is needed.
     short = s2(chemlab, "p4.water=2")
     backend = Counting()
-    result = Inference(short, backend=backend, library=library).infer(short.initial_state(), "p4")
+    inference = Inference(short, backend=backend, library=library)
+    library.store("chemlab", "p4:+reagent,+water", "F(p7 & F(p2 & F p4))", inference.source)
+    result = inference.infer(short.initial_state(), "p4")
     assert backend.calls == 1 and not result.from_library and result.ok
     assert result.attempts[0].phase == "library" and any("converter p6" in r for r in result.attempts[0].reasons)
-    assert "p6" in library.lookup("chemlab", "p4:+reagent,+water")
+    assert "p6" in library.lookup("chemlab", "p4:+reagent,+water", inference.source)
     assert world.site.name == "chemlab"
 
 
@@ -108,3 +109,50 @@ def test_cli_caches_and_no_cache_bypasses(cli, tmp_path, monkeypatch):
     assert _infer(cli)["from_library"] is False
     assert _infer(cli)["from_library"] is True
     assert (tmp_path / "env.sqlite").exists()
+
+
+def test_the_library_never_answers_for_another_backend_model_or_prompt_set(chemlab, tmp_path):
+    from mrta.core.inference import Backend
+
+    world = s2(chemlab)
+
+    class Other(Counting):
+        model = "model-b"
+
+    path = tmp_path / "tasks.sqlite"
+    with SqliteTaskLibrary(path) as library:
+        first = Inference(world, backend=Counting(), library=library)
+        first.infer(world.initial_state(), "p4")
+        for backend in (Other(), Counting()):
+            prompts = "default" if isinstance(backend, Other) else _Prompts()
+            assert isinstance(backend, Backend)
+            again = Inference(world, backend=backend, library=library, prompt_set=prompts)
+            result = again.infer(world.initial_state(), "p4")
+            assert backend.calls == 1 and not result.from_library, again.source
+        # Three writers, three rows: one formula per (site, signature, source).
+        assert len(library.entries()) == 3
+
+
+class _Prompts:
+    def render(self, kind, world, state, issue, attempts, formula=None):
+        from mrta.core import registry
+
+        return registry.lookup("prompt_set", "default").render(kind, world, state, issue, attempts, formula)
+
+
+def test_a_library_from_before_sources_is_migrated_and_its_rows_answer_for_no_backend(chemlab, tmp_path):
+    path = tmp_path / "old.sqlite"
+    db = sqlite3.connect(path)
+    db.execute(
+        "CREATE TABLE tasks (site TEXT NOT NULL, signature TEXT NOT NULL, formula TEXT NOT NULL, "
+        "stored REAL NOT NULL, hits INTEGER NOT NULL DEFAULT 0, PRIMARY KEY (site, signature))"
+    )
+    db.execute("INSERT INTO tasks VALUES ('chemlab', 'p4:+reagent,+water', 'F(p7 & F(p2 & F p4))', 0, 0)")
+    db.commit()
+    db.close()
+    world = s2(chemlab)
+    with SqliteTaskLibrary(path) as library:
+        backend = Counting()
+        result = Inference(world, backend=backend, library=library).infer(world.initial_state(), "p4")
+        assert backend.calls == 1 and not result.from_library
+        assert len(library.entries()) == 2

@@ -16,12 +16,13 @@ from typing import Any
 import msgspec
 
 from mrta.core.errors import InputError
-from mrta.core.inference import Inference, InferenceResult
+from mrta.core.inference import Inference, InferenceResult, check_backend
 from mrta.core.issue import Issue, describe
 from mrta.core.verify import verify
 from mrta.core.world import World
 from mrta.runtime.cli.common import add_override_arguments, add_world_argument, print_json, world_from_args
 from mrta.runtime.cli.processes import add_process_arguments
+from mrta.runtime.launchfile import LaunchFile
 
 
 def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
@@ -107,6 +108,27 @@ def backend_config(items: list[str]) -> dict[str, str]:
     return config
 
 
+def preflight_launch(launch: LaunchFile) -> None:
+    """Check the backend of every inference process of a launch before anything starts (exit 2 on a misconfiguration).
+
+    Without it a missing key or an unreachable server shows up as a process that dies and
+    is restarted, or as one fail-safe per region, long after the command was typed.
+    """
+    import importlib
+
+    module = importlib.import_module("mrta.runtime.processes.infer")
+    parser = argparse.ArgumentParser(add_help=False, exit_on_error=False)
+    module.add_arguments(parser)
+    for spec in launch.process:
+        if spec.kind != "infer":
+            continue
+        try:
+            args, _ = parser.parse_known_args(spec.args)
+        except argparse.ArgumentError as exc:
+            raise InputError(f"{launch.source or 'launch file'}: process {spec.id!r}: {exc}") from None
+        check_backend(args.backend, backend_config(args.backend_config))
+
+
 def _issue(world: World, region: str) -> Issue | None:
     if region not in world.region_by_id:
         known = ", ".join(r.id for r in world.regions)
@@ -158,6 +180,7 @@ def run_infer(args: argparse.Namespace) -> int:
         # One command name, two jobs: with --connect this is the site's inference process.
         from mrta.runtime.cli.processes import run_process
 
+        check_backend(args.backend, backend_config(args.backend_config))
         return run_process("mrta.runtime.processes.infer", args)
     if not args.region:
         raise InputError("mrta infer: --region is required offline (or give --connect to run the bus process)")
@@ -167,6 +190,8 @@ def run_infer(args: argparse.Namespace) -> int:
         return 0
     if args.max_regenerations < 0:
         raise InputError(f"--max-regenerations {args.max_regenerations}: must be 0 or more")
+    config = backend_config(args.backend_config)
+    check_backend(args.backend, config)  # a misconfigured backend is one clear error (exit 2), not N fail-safes
     library = None
     if not args.no_cache:
         from mrta.runtime.task_library import SqliteTaskLibrary
@@ -180,7 +205,7 @@ def run_infer(args: argparse.Namespace) -> int:
             max_regenerations=args.max_regenerations,
             library=library,
             model_review=args.model_review,
-            backend_config=backend_config(args.backend_config),
+            backend_config=config,
         )
         result = inference.infer(world.initial_state(), args.region)
     finally:

@@ -9,8 +9,9 @@ from pathlib import Path
 
 from mrta.core.errors import InputError
 from mrta.core.loader import load_world, resolve_world_path
+from mrta.runtime.cli.infer import preflight_launch
 from mrta.runtime.engine import ENGINES
-from mrta.runtime.launchfile import default_launch_path, load_launch_file, override_args
+from mrta.runtime.launchfile import add_args, default_launch_path, load_launch_file, override_args
 
 
 def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
@@ -40,6 +41,13 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     run.add_argument("--timeout", type=float, metavar="S", help="exit 1 after S seconds, saying what is still broken")
     run.add_argument("--launch", metavar="FILE", help="a launch file instead of the built-in one")
     run.add_argument("--backend", help="LLM backend plugin for inference (default: the launch file's, symbolic)")
+    run.add_argument(
+        "--backend-config",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="backend option for inference, e.g. model=llama3.1 (repeatable; see docs/llm.md)",
+    )
     run.add_argument("--prompt-set", help="prompt set plugin")
     run.add_argument("--allocator", help="allocator plugin (default: the launch file's, ortools)")
     run.add_argument("--speedup", type=float, help="simulated seconds per wall second")
@@ -58,6 +66,7 @@ def run_launch(args: argparse.Namespace) -> int:
     from mrta.runtime.launcher import Launcher
 
     launch = load_launch_file(args.file, world=str(resolve_world_path(args.world)) if args.world else None)
+    preflight_launch(launch)
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
@@ -79,6 +88,9 @@ def run_run(args: argparse.Namespace) -> int:
     ):
         if value is not None:
             launch = override_args(launch, kind, flag, str(value))
+    for item in args.backend_config:
+        launch = add_args(launch, "infer", ["--backend-config", item])
+    preflight_launch(launch)  # a misconfigured backend: one clear error (exit 2) before any process starts
     record = Path(args.record) if args.record else None
     if record is not None and not record.parent.is_dir():
         raise InputError(f"--record {record}: no such folder {record.parent}")

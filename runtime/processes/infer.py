@@ -54,6 +54,7 @@ class InferProcess(Process):
         prompt_set: str = "default",
         max_regenerations: int = 3,
         max_retries: int = 3,
+        backend_config: dict[str, str] | None = None,
     ) -> None:
         super().__init__(world, bus, process_id)
         from mrta.core.inference import Inference, MemoryTaskLibrary
@@ -65,6 +66,7 @@ class InferProcess(Process):
             prompt_set=prompt_set,
             max_regenerations=max_regenerations,
             library=MemoryTaskLibrary(),
+            backend_config=backend_config,
         )
         self.max_retries = max_retries
         self.handling: dict[str, Handling] = {}
@@ -223,9 +225,24 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--backend", default="symbolic", help="LLM backend plugin (see `mrta plugins`)")
     parser.add_argument("--prompt-set", default="default", help="prompt set plugin")
     parser.add_argument("--max-regenerations", type=int, default=3, help="N_m, regenerations before the fail-safe")
+    parser.add_argument(
+        "--backend-config",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="backend option, e.g. model=llama3.1 or base_url=http://127.0.0.1:8000/v1 (repeatable; docs/llm.md)",
+    )
 
 
 def build(world: World, bus: Bus, args: argparse.Namespace) -> Process:
+    from mrta.runtime.cli.infer import backend_config
+
     return InferProcess(
-        world, bus, args.id, backend=args.backend, prompt_set=args.prompt_set, max_regenerations=args.max_regenerations
+        world,
+        bus,
+        args.id,
+        backend=args.backend,
+        prompt_set=args.prompt_set,
+        max_regenerations=args.max_regenerations,
+        backend_config=backend_config(args.backend_config),
     )
