@@ -17,7 +17,7 @@ from __future__ import annotations
 import random
 import statistics
 import time
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -28,7 +28,7 @@ from mrta.core import logistics
 from mrta.core.inference import Inference
 from mrta.core.issue import Issue, State, describe
 from mrta.core.verify import alphabet, shortest_visits, verify
-from mrta.core.world import World
+from mrta.core.world import EPSILON, World
 
 KINDS = ("SS", "SM", "MS", "MM")
 METHODS = ("symbolic", "rule_based")
@@ -181,3 +181,151 @@ def run(repeat: int = 10, seed: int = 0, world: World | None = None) -> dict[str
         {"kind": sc.kind, "breakages": [msgspec.to_builtins(b) for b in sc.breakages]} for sc in scenarios
     ]
     return report
+
+
+# --- the loop with model-like answers (``mrta bench inference``, per site) --------------------
+
+SITES = ("chemlab", "warehouse", "greenhouse")
+MAX_ORACLE_VISITS = 5
+
+
+def example(site: str) -> World:
+    """An example site from the source tree (``examples/<site>/world.toml``)."""
+    from mrta.core.loader import load_world
+
+    return load_world(Path(__file__).resolve().parent.parent / "examples" / site / "world.toml")
+
+
+def repairs_every_run(world: World, state: State, issue: Issue, formula: str) -> bool:
+    """Ground truth, independent of the verifier's obligations: does every finishing run repair the issue?
+
+    Every visit word of up to ``MAX_ORACLE_VISITS`` visits over the formula's regions, the
+    rule regions it brings in and the broken region, that formula ∧ site rules accepts
+    (the runs the planner may execute), is executed with the offline model
+    (``logistics.apply``); the formula is right when there is such a run and every one of
+    them restores the region. Regions outside that alphabet could only add sources.
+    """
+    from mrta.core import ltl
+    from mrta.core.errors import LTLError
+    from mrta.core.verify import executed, resting_states
+
+    try:
+        text = str(ltl.parse(formula, known=set(alphabet(world))))
+    except LTLError:
+        return False
+    rules = logistics.binding(logistics.site_rules(world, state, issue), [*ltl.propositions(text), issue.region])
+    props = sorted({*ltl.propositions(text), issue.region, *(r for rule in rules for r in rule.regions)})
+    aut = ltl.translate(executed(text, rules), props)
+    rest = resting_states(aut)
+    mutex_ok = True
+    found = False
+    stack: list[tuple[tuple[str, ...], frozenset[int]]] = [((), frozenset({aut.initial}))]
+
+    def closure(states: frozenset[int]) -> frozenset[int]:
+        # Idling (the void letter) between visits is free: the run may take it any number of times.
+        seen = set(states)
+        todo = list(states)
+        while todo:
+            for d in aut.successors[todo.pop()][ltl.VOID]:
+                if d not in seen:
+                    seen.add(d)
+                    todo.append(d)
+        return frozenset(seen)
+
+    while stack and mutex_ok:
+        word, states = stack.pop()
+        states = closure(states)
+        if states & rest:
+            found = True
+            if not _repaired(world, state, issue, word):
+                return False
+        if len(word) < MAX_ORACLE_VISITS:
+            for region in props:
+                nxt = frozenset(d for s in states for d in aut.successors[s][aut.letter_of(region)])
+                if nxt:
+                    stack.append(((*word, region), nxt))
+    return found
+
+
+def _repaired(world: World, state: State, issue: Issue, visits: Sequence[str]) -> bool:
+    """The region is restored and every surplus was dropped at an acceptor (not left on the robots)."""
+    outcome = logistics.apply(world, state, issue, visits)
+    dropped = all(outcome.removed.get(r, 0.0) >= a - EPSILON for r, a in issue.surpluses.items())
+    return dropped and not logistics.remaining_problems(world, outcome.state, issue.region)
+
+
+def model_like(repeat: int = 5, seed: int = 0, sites: tuple[str, ...] = SITES) -> dict[str, Any]:
+    """The Inference loop with the ``mimic`` backend at each site: how the verifier fares on model-like answers.
+
+    Every broken watched region of a site's initial state is one task, ``repeat`` times with
+    different seeds. Each answer is labelled right or wrong by ``repairs_every_run``;
+    the report counts right answers accepted, wrong ones caught, regenerations per task,
+    fail-safes, and whether the accepted formula's plan (formula ∧ site rules, Tree^A)
+    repairs the region and keeps the rules.
+    """
+    from mrta.core import registry
+    from mrta.core.robot_tree import RoboticPlanningTree
+
+    if repeat < 1:
+        raise ValueError("repeat must be at least 1")
+    report: dict[str, Any] = {"repeat": repeat, "seed": seed, "sites": {}}
+    for site in sites:
+        world = example(site)
+        state: State = world.initial_state()
+        tree = RoboticPlanningTree(world, registry.create("allocator", "ortools"))
+        row = dict.fromkeys(
+            ("tasks", "right", "right_accepted", "wrong", "wrong_caught", "regenerations", "fail_safes", "plans_ok"), 0
+        )
+        styles: dict[str, int] = {}
+        seconds = 0.0
+        for region in world.proposition_of_region:
+            issue = describe(world, state, region)
+            if issue is None:
+                continue
+            for k in range(repeat):
+                inference = Inference(world, backend="mimic", backend_config={"seed": seed * 1000 + k})
+                t = time.perf_counter()
+                result = inference.infer(state, region)
+                seconds += time.perf_counter() - t
+                row["tasks"] += 1
+                row["regenerations"] += result.regenerations
+                row["fail_safes"] += result.fail_safe is not None
+                for a in result.attempts:
+                    if a.formula is None:
+                        continue
+                    right = repairs_every_run(world, state, issue, a.formula)
+                    row["right" if right else "wrong"] += 1
+                    row["right_accepted" if right else "wrong_caught"] += a.ok if right else not a.ok
+                    key = f"{'right' if right else 'wrong'}-{'accepted' if a.ok else 'rejected'}"
+                    styles[key] = styles.get(key, 0) + 1
+                if result.ok and result.formula is not None:
+                    rules = logistics.site_rules(world, state, issue)
+                    plan = tree.plan(result.formula, issue.required(world), rules=rules)
+                    visits = plan.visits
+                    kept = all(
+                        t not in visits or (r.visit in visits and visits.index(r.visit) < visits.index(t))
+                        for r in logistics.binding(rules, visits)
+                        for t in r.targets
+                    )
+                    row["plans_ok"] += plan.feasible and kept and _repaired(world, state, issue, visits)
+        row["regenerations_per_task"] = row["regenerations"] / row["tasks"] if row["tasks"] else 0.0
+        row["time_s"] = seconds
+        row["outcomes"] = styles
+        report["sites"][site] = row
+    return report
+
+
+def model_like_text(result: dict[str, Any]) -> str:
+    """One line per site: right answers accepted, wrong ones caught, NR per task, fail-safes, plans."""
+    lines = [
+        f"inference loop with model-like answers (backend mimic, {result['repeat']} seed(s) per task; "
+        "right/wrong by executing every run)",
+        f"{'site':<12}{'tasks':>6}{'right acc.':>12}{'wrong caught':>14}{'NR/task':>9}{'fail-safe':>11}"
+        f"{'plans ok':>10}",
+    ]
+    for site, r in result["sites"].items():
+        lines.append(
+            f"{site:<12}{r['tasks']:>6}{r['right_accepted']:>7}/{r['right']:<4}{r['wrong_caught']:>9}/{r['wrong']:<4}"
+            f"{r['regenerations_per_task']:>9.2f}{r['fail_safes']:>11}{r['plans_ok']:>6}/{r['tasks']:<3}"
+        )
+    return "\n".join(lines)

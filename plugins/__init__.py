@@ -13,5 +13,6 @@ DEFAULT_PLUGINS: list[str] = [
     "mrta.plugins.backends.ollama",
     "mrta.plugins.backends.transformers",
     "mrta.plugins.backends.replay",
+    "mrta.plugins.backends.mimic",
     "mrta.plugins.prompts.default",
 ]

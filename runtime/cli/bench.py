@@ -71,6 +71,12 @@ def run(args: argparse.Namespace) -> int:
         if not args.json:
             print()
             print(_inference_text(result))
+        # The loop with model-like answers at every example site (chemlab, warehouse, greenhouse).
+        loop = inference_bench.model_like(repeat=args.repeat, seed=args.seed)
+        doc["model_like"] = loop
+        if not args.json:
+            print()
+            print(inference_bench.model_like_text(loop))
     if args.sweep == "latency":
         # Not part of "all": it starts a router and the processes, and takes about a minute.
         from mrta.runtime import latency_bench
