@@ -303,15 +303,16 @@ def model_like(repeat: int = 5, seed: int = 0, sites: tuple[str, ...] = SITES) -
                     plan = tree.plan(result.formula, issue.required(world), rules=rules)
                     visits = plan.visits
                     kept = all(
-                        t not in visits or (r.visit in visits and visits.index(r.visit) < visits.index(t))
+                        g not in visits or (r.visit in visits and visits.index(r.visit) < visits.index(g))
                         for r in logistics.binding(rules, visits)
-                        for t in r.targets
+                        for g in r.targets
                     )
                     row["plans_ok"] += plan.feasible and kept and _repaired(world, state, issue, visits)
-        row["regenerations_per_task"] = row["regenerations"] / row["tasks"] if row["tasks"] else 0.0
-        row["time_s"] = seconds
-        row["outcomes"] = styles
-        report["sites"][site] = row
+        out: dict[str, Any] = dict(row)
+        out["regenerations_per_task"] = row["regenerations"] / row["tasks"] if row["tasks"] else 0.0
+        out["time_s"] = seconds
+        out["outcomes"] = styles
+        report["sites"][site] = out
     return report
 
 
