@@ -211,10 +211,12 @@ def run_infer(args: argparse.Namespace) -> int:
     finally:
         if library is not None:
             library.close()
+    # The site rules the planner will add to the accepted formula (the key, the pump).
+    rules = verify(world, world.initial_state(), result.issue, result.formula).rules if result.formula else []
     if args.json:
-        print_json(result_document(result))
+        print_json({**result_document(result), "rules": rules})
     else:
-        print(report(world, result))
+        print(report(world, result, rules))
     return 0 if result.ok else 1
 
 
@@ -224,7 +226,7 @@ def result_document(result: InferenceResult) -> dict[str, Any]:
     return doc
 
 
-def report(world: World, result: InferenceResult) -> str:
+def report(world: World, result: InferenceResult, rules: list[str] | None = None) -> str:
     lines = [f"issue     {result.issue.text(world)}", ""]
     for i, a in enumerate(result.attempts, 1):
         shown = a.formula if a.formula is not None else "(no formula)"
@@ -239,6 +241,9 @@ def report(world: World, result: InferenceResult) -> str:
         lines.append(f"formula   {result.formula}{source}")
         needs = ", ".join(f"{cap} {amount:g}" for cap, amount in sorted(result.required.items()))
         lines.append(f"required  {needs}")
+        if rules:
+            lines.append("site rules the plan will respect:")
+            lines.extend(f"  - {rule}" for rule in rules)
     elif result.fail_safe is not None:
         lines.append(f"FAIL-SAFE {result.fail_safe.message}")
     t = result.timings
