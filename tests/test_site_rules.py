@@ -135,3 +135,17 @@ def test_table_iii_formulas_are_unaffected_by_rules(chemlab):
     state = chemlab.initial_state()
     issue = describe(chemlab, state, "p1")
     assert verify(chemlab, state, issue, "F(p6 & F(p7 & F p1))").ok
+
+
+def test_the_live_allocator_plans_within_the_site_rules(greenhouse):
+    from mrta.runtime import messages as m
+    from mrta.runtime.bus import MemoryHub
+
+    from .test_processes import Tap, _task, build, running
+
+    hub = MemoryHub()
+    tap = Tap(hub, "greenhouse")
+    with running(build("allocate", greenhouse, hub, allocator="ortools")):
+        tap.publish(tap.keys.task("t1"), _task(greenhouse, "bed", "F(tank & F bed)"))
+        plan = tap.wait(lambda x: isinstance(x, m.AllocationPlan))
+        assert plan.visits == ["pump", "tank", "bed"] and plan.formula == "F(tank & F bed)"
