@@ -8,9 +8,10 @@ reused below it. After a node the allocated fleet stands at that region, so the 
 node's cost (10)–(11) is the slowest allocated robot's travel time from there, each robot
 at its own speed.
 
-The search is best-first by cost and exact: the future cost of a node depends only on its
-key — automaton state, stage, the region where the fleet stands and the team — so of the
-nodes with one key only the first popped (the cheapest) is expanded. That subsumes the
+The search is A* (a consistent lower bound of the rest, ``_to_go``) and exact: the future
+cost of a node depends only on its key — automaton state, stage, the region where the
+fleet stands and the team — so of the nodes with one key only the first popped (the
+cheapest) is expanded. First task nodes wait at a lower bound before their ILP is solved. That subsumes the
 repeated-state pruning Γ (a state revisited in the same stage with the fleet at the same
 place and team is the same key) and, unlike pruning by (state, stage) alone, never drops
 a costlier prefix that leaves the fleet nearer the rest (``F(p7 & F p1) | F(p6 & F p1)``).
@@ -107,6 +108,9 @@ class _Node:
     alloc: AllocationResult | None
     at: str | None  # region where the allocated fleet stands, None = where the plan started it
     hops: int = 0  # visits on the branch: among equal costs the shorter plan wins
+    # A first task node whose ILP is not solved yet: ``cost`` is a lower bound (the fastest
+    # capable robot's travel time), so the ILP runs only if the node could still be cheapest.
+    pending: bool = False
 
     @property
     def key(self) -> _Key:
@@ -221,9 +225,25 @@ class RoboticPlanningTree:
         heap: list[tuple[float, int, int]] = [(0.0, 0, 0)]
         closed: set[_Key] = set()
         last_failure: AllocationResult | None = None
+        bound, vmax = self._first_leg_bound(aut.alphabet, need, positions)
+        h = self._to_go(aut, resting, vmax)
+
+        def priority(n: _Node) -> float:
+            # A*: the cost so far plus a lower bound of the rest (the fastest capable robot, straight lines).
+            return round(n.cost + (h.get((n.state, n.at), 0.0) if n.at is not None else 0.0), 9)
+
         while heap:
             _, _, index = heapq.heappop(heap)
             node = nodes[index]
+            if node.pending:
+                # Popped at its lower bound: now solve the ILP (8) for this first task node.
+                real = self._first_task(nodes[node.parent], node, aut, need, positions)
+                if isinstance(real, AllocationResult):
+                    last_failure = real
+                elif real.key not in closed:
+                    nodes.append(real)
+                    heapq.heappush(heap, (priority(real), real.hops, len(nodes) - 1))
+                continue
             key = node.key
             if key in closed:
                 self.stats.pruned_cost += 1
@@ -240,41 +260,86 @@ class RoboticPlanningTree:
                 for succ in aut.successors[node.state][letter]:
                     # Rule (9), with end absorbing: a run may pass acceptance before its last visit.
                     stage = min(_END, _next_stage(node.stage, succ in aut.accepting))
-                    child = self._child(node, index, letter, succ, stage, aut, need, positions)
-                    if isinstance(child, AllocationResult):
-                        last_failure = child
-                        continue
-                    if child.key in closed:
+                    child = self._child(node, index, letter, succ, stage, aut, bound)
+                    if not child.pending and child.key in closed:
                         self.stats.pruned_cost += 1
                         continue
                     nodes.append(child)
                     # Costs rounded so that float noise does not beat the shorter of two equal plans.
-                    heapq.heappush(heap, (round(child.cost, 9), child.hops, len(nodes) - 1))
+                    pending = h.get((child.state, aut.alphabet[child.letter - 1]), 0.0) if child.pending else 0.0
+                    heapq.heappush(heap, (round(priority(child) + pending, 9), child.hops, len(nodes) - 1))
         return self._failure(formula, need, last_failure, solved_before)
 
     def _child(
-        self,
-        node: _Node,
-        index: int,
-        letter: int,
-        succ: int,
-        stage: int,
-        aut: ltl.Automaton,
-        need: dict[str, float],
-        positions: Positions,
-    ) -> _Node | AllocationResult:
+        self, node: _Node, index: int, letter: int, succ: int, stage: int, aut: ltl.Automaton, bound: dict[str, float]
+    ) -> _Node:
         if letter == ltl.VOID:
             # Idling moves nobody: the cost (10) of every robot stays J(parent).
             return _Node(succ, letter, stage, node.cost, index, node.alloc, node.at, node.hops)
         region = aut.alphabet[letter - 1]
-        alloc = node.alloc
-        if alloc is None:
-            # First task node of this branch: L_F gives the whole formula one fleet, solved here.
-            alloc = self.allocate(region, need, positions)
-            if not alloc.feasible:
-                return alloc
-        cost = node.cost + self._travel(alloc, node.at, region, positions)
-        return _Node(succ, letter, stage, cost, index, alloc, region, node.hops + 1)
+        if node.alloc is None:
+            # First task node of this branch: L_F gives the whole formula one fleet, solved
+            # lazily (see ``pending``) so that an ILP is spent only on a branch that can win.
+            return _Node(succ, letter, stage, node.cost + bound[region], index, None, None, node.hops + 1, True)
+        cost = node.cost + self._travel(node.alloc, node.at, region, HOME)
+        return _Node(succ, letter, stage, cost, index, node.alloc, region, node.hops + 1)
+
+    def _first_task(
+        self, parent: _Node, node: _Node, aut: ltl.Automaton, need: dict[str, float], positions: Positions
+    ) -> _Node | AllocationResult:
+        region = aut.alphabet[node.letter - 1]
+        alloc = self.allocate(region, need, positions)
+        if not alloc.feasible:
+            return alloc
+        cost = parent.cost + self._travel(alloc, None, region, positions)
+        return _Node(node.state, node.letter, node.stage, cost, node.parent, alloc, region, node.hops)
+
+    def _first_leg_bound(
+        self, regions: Sequence[str], need: Mapping[str, float], positions: Positions
+    ) -> tuple[dict[str, float], float]:
+        """Per region, a lower bound on the first leg (10) — no team arrives before its fastest
+        capable robot — and the top speed of a capable robot (no team moves faster)."""
+        names = self.fleet.capability_names
+        columns = [names.index(c) for c, a in need.items() if a > 0 and c in names]
+        capable = (
+            (self.fleet.capabilities[:, columns] > 0).any(axis=1) if columns else np.ones(len(self.fleet.ids), bool)
+        )
+        out: dict[str, float] = {}
+        for region in regions:
+            times = self.start_times(region, positions)[capable]
+            out[region] = float(times.min()) if times.size else 0.0
+        speeds = self.fleet.speeds[capable]
+        return out, float(speeds.max()) if speeds.size else math.inf
+
+    def _to_go(self, aut: ltl.Automaton, resting: frozenset[int], vmax: float) -> dict[tuple[int, str], float]:
+        """h(s, at): the cheapest way from automaton state s, the fleet at ``at``, to a state that can rest.
+
+        Straight-line hops at ``vmax`` (a relaxation of (11): the team moves at its slowest
+        robot's speed), by a backward Dijkstra over (state, region); consistent, so A* with
+        it stays exact. Pairs that cannot finish are absent (read as 0: never pruned by it).
+        """
+        regions = aut.alphabet
+        centre = {r: self.world.region(r).center for r in regions}
+        preds: dict[tuple[int, str], list[tuple[tuple[int, str], float]]] = {}
+        for s in range(aut.num_states):
+            for a in regions:
+                for letter in range(len(regions) + 1):
+                    y = a if letter == ltl.VOID else regions[letter - 1]
+                    hop = 0.0 if y == a or vmax == math.inf else math.dist(centre[a], centre[y]) / vmax
+                    for d in aut.successors[s][letter]:
+                        preds.setdefault((d, y), []).append(((s, a), hop))
+        best: dict[tuple[int, str], float] = {}
+        heap = [(0.0, s, a) for s in resting for a in regions]
+        heapq.heapify(heap)
+        while heap:
+            cost, s, a = heapq.heappop(heap)
+            if (s, a) in best:
+                continue
+            best[(s, a)] = cost
+            for (ps, pa), hop in preds.get((s, a), []):
+                if (ps, pa) not in best:
+                    heapq.heappush(heap, (cost + hop, ps, pa))
+        return best
 
     def _branch(self, nodes: list[_Node], index: int) -> list[int]:
         out = []

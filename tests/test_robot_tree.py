@@ -46,15 +46,18 @@ def test_fleet_reuse_one_ilp_per_formula_branch_and_memo(chemlab) -> None:
     counting = CountingAllocator()
     tree = RoboticPlanningTree(chemlab, counting)
     plan = tree.plan("F(p6 & F(p7 & F p1))", {"carry_water": 5.0})
-    # One ILP per first task of a branch (p6, or a detour to p7 or p1 first, which would pick
-    # another team), reused for every later node of the branch: never one per node.
-    assert sorted(p.region for p in counting.problems) == ["p1", "p6", "p7"]
-    assert plan.ilp_calls == 3 and plan.visits == ("p6", "p7", "p1")
+    # At most one ILP per first task of a branch (p6, or a detour to p7 or p1 first, which
+    # would pick another team; solved only if its lower bound can still win), reused for
+    # every later node of the branch: never one per node.
+    regions = [p.region for p in counting.problems]
+    assert "p6" in regions and len(regions) == len(set(regions)) <= 3
+    assert plan.ilp_calls == len(regions) and plan.visits == ("p6", "p7", "p1")
     again = tree.plan("F(p6 & F(p7 & F p1))", {"carry_water": 5.0})
-    assert len(counting.problems) == 3 and again.ilp_calls == 0 and tree.stats.ilp_memo_hits >= 1
-    # A declarative formula has two possible first tasks: one ILP per branch start.
+    assert len(counting.problems) == len(regions) and again.ilp_calls == 0 and tree.stats.ilp_memo_hits >= 1
+    # A declarative formula has two possible first tasks: at most one ILP per branch start.
     tree.plan("F p2 & F p4", {"carry_water": 2.0})
-    assert sorted(p.region for p in counting.problems[3:]) == ["p2", "p4"]
+    later = [p.region for p in counting.problems[len(regions) :]]
+    assert later and set(later) <= {"p2", "p4"} and len(later) == len(set(later))
 
 
 def test_cost_is_makespan_along_the_branch(chemlab) -> None:

@@ -144,8 +144,8 @@ def test_a_robot_left_at_p6_is_the_nearest_for_p6_work(chemlab) -> None:
     assert there.objective == pytest.approx(0.0)
     assert there.cost == pytest.approx(6.0)  # no first leg, then p6 -> p1 at speed 1
     assert there.cost < home.cost and there.moved == ((r7, "p1"),)
-    # One ILP per first region (p6, or p1 first) per fleet position: the memo did not answer for the other positions.
-    assert tree.stats.ilp_solved == 4
+    # The memo did not answer for the other positions: the second plan solved its own ILP(s).
+    assert tree.stats.ilp_solved >= 2 and tree.stats.ilp_memo_hits == 0
 
 
 def test_the_repair_memo_never_answers_for_other_positions(chemlab) -> None:
