@@ -205,15 +205,6 @@ def _cover_obligation(
     return Obligation("deficit" if before else "surplus", formula, failure)
 
 
-def rule_guards(world: World, state: State, issue: Issue) -> list[str]:
-    """The site's ordering rules that bind this repair, as LTL (``!p5 W p6``).
-
-    The robotic planning tree enforces them on every plan and the verifier assumes them,
-    so a formula need not state them; a backend may still conjoin them to be explicit.
-    """
-    return [r.formula for r in logistics.site_rules(world, state, issue)]
-
-
 def infeasibility(world: World, plan: logistics.Plan) -> list[str]:
     """Why no formula at all can repair the plan's issue (empty when the site has what it takes)."""
     dest = plan.issue.region
