@@ -106,3 +106,27 @@ def test_infer_fail_safe_exits_1(cli, tmp_path):
     assert r.code == 1
     assert "FAIL-SAFE" in r.out and "p0 Standby Area" in r.out
     assert "reagent supplier p2" in r.out and "mutual exclusion" in r.out
+
+
+def test_every_verify_example_in_help_and_docs_gets_the_verdict_it_claims(cli):
+    import re
+
+    from mrta.runtime.cli import EXAMPLES
+
+    from .conftest import ROOT
+
+    help_text = cli("verify", "--help").out
+    sources = [
+        help_text,
+        EXAMPLES,
+        *(p.read_text() for p in (ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md")))),
+    ]
+    pattern = re.compile(r'mrta verify (\S+) --region (\S+) --ltl "([^"]+)"([^\n]*)')
+    found = 0
+    for text in sources:
+        for world, region, formula, rest in pattern.findall(text):
+            r = cli("verify", str(ROOT / world), "--region", region, "--ltl", formula)
+            expected = 1 if "rejected" in rest else 0
+            assert r.code == expected, (world, region, formula, r.out)
+            found += 1
+    assert found >= 4
