@@ -78,8 +78,13 @@ def _options(world: World, region: str) -> list[tuple[str, int]]:
 def scenario(world: World, kind: str, rng: random.Random) -> Scenario:
     """One random scenario of ``kind``: 1 or 2–3 regions, 1 or 2–3 broken resources each."""
     multi_region, multi_resource = kind[1] == "M", kind[0] == "M"
-    rooms = [r for r in LAB_ROOMS if r in world.region_by_id and _options(world, r)]
-    regions = rng.sample(rooms, rng.randint(2, min(3, len(rooms))) if multi_region else 1)
+    # The paper's laboratory rooms; at another site, the regions its environment LTL watches.
+    rooms = [r for r in LAB_ROOMS if r in world.region_by_id and _options(world, r)] or [
+        r for r in world.proposition_of_region if _options(world, r)
+    ]
+    if not rooms:
+        raise ValueError(f"site {world.site.name!r} has no region the benchmark can break and repair")
+    regions = rng.sample(rooms, rng.randint(2, min(3, len(rooms))) if multi_region and len(rooms) > 1 else 1)
     breakages: list[Breakage] = []
     for region in regions:
         options = _options(world, region)
@@ -145,7 +150,7 @@ def attempt(world: World, sc: Scenario, method: Method) -> dict[str, Any]:
         seconds += time.perf_counter() - t
         regenerations += nr
         formulas.append(formula)
-        visits = shortest_visits(formula, props) if accepted and formula is not None else None
+        visits = shortest_visits(_with_rules(site, state, issue, formula), props) if accepted and formula else None
         if visits is None:
             ok = False
             break
@@ -155,6 +160,15 @@ def attempt(world: World, sc: Scenario, method: Method) -> dict[str, Any]:
             ok = False
             break
     return {"ok": ok, "seconds": seconds, "regenerations": regenerations, "formulas": formulas}
+
+
+def _with_rules(world: World, state: State, issue: Issue, formula: str) -> str:
+    """What the robots execute: the formula ∧ the site rules that bind its regions."""
+    from mrta.core import ltl
+    from mrta.core.verify import executed
+
+    text = str(ltl.parse(formula))
+    return executed(text, logistics.binding(logistics.site_rules(world, state, issue), ltl.propositions(text)))
 
 
 def run(repeat: int = 10, seed: int = 0, world: World | None = None) -> dict[str, Any]:
