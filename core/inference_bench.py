@@ -168,7 +168,7 @@ def _with_rules(world: World, state: State, issue: Issue, formula: str) -> str:
     from mrta.core.verify import executed
 
     text = str(ltl.parse(formula))
-    return executed(text, logistics.binding(logistics.site_rules(world, state, issue), ltl.propositions(text)))
+    return str(executed(text, logistics.binding(logistics.site_rules(world, state, issue), ltl.propositions(text))))
 
 
 def run(repeat: int = 10, seed: int = 0, world: World | None = None) -> dict[str, Any]:
