@@ -36,7 +36,9 @@ def visits_satisfy(formula: str, visits: Sequence[str], props: set[str]) -> bool
     return bool(automaton.intersects(word.as_automaton()))
 
 
-def rule_violations(world: World, visits: Sequence[str], moves: Sequence[Mapping[str, Any]]) -> list[str]:
+def rule_violations(
+    world: World, visits: Sequence[str], moves: Sequence[Mapping[str, Any]], region: str | None = None
+) -> list[str]:
     """The site's ordering rules that ``visits`` breaks.
 
     A rule binds only the runs it speaks about: "visit v before entering t" binds a
@@ -52,7 +54,12 @@ def rule_violations(world: World, visits: Sequence[str], moves: Sequence[Mapping
             if first_v is None or first_v > entry:
                 problems.append(f"enters {rule.before_visiting} without visiting {rule.visit} first")
         if rule.before_fetching is not None:
-            sources = {str(mv["from"]) for mv in moves if mv.get("resource") == rule.before_fetching}
+            # Taking a surplus away from the repaired ``region`` is not fetching it.
+            sources = {
+                str(mv["from"])
+                for mv in moves
+                if mv.get("resource") == rule.before_fetching and mv.get("from") != region
+            }
             fetch_visits = [i for i, v in enumerate(visits) if v in sources]
             if fetch_visits and (first_v is None or first_v > max(fetch_visits)):
                 problems.append(f"fetches {rule.before_fetching} without visiting {rule.visit} first")
@@ -80,7 +87,7 @@ def check_report(world: World, doc: Mapping[str, Any]) -> list[str]:
             failures.append(f"{where}: the visits {visits} never reach the broken region")
         if not visits_satisfy(formula, visits, props):
             failures.append(f"{where}: the visits {' -> '.join(visits) or '(none)'} do not satisfy {formula}")
-        for problem in rule_violations(world, visits, repair.get("moves") or []):
+        for problem in rule_violations(world, visits, repair.get("moves") or [], repair.get("region")):
             failures.append(f"{where}: {problem} (site rule)")
         allocation: Sequence[Mapping[str, Any]] = repair.get("allocation") or []
         if not allocation:

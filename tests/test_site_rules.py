@@ -149,3 +149,9 @@ def test_the_live_allocator_plans_within_the_site_rules(greenhouse):
         tap.publish(tap.keys.task("t1"), _task(greenhouse, "bed", "F(tank & F bed)"))
         plan = tap.wait(lambda x: isinstance(x, m.AllocationPlan))
         assert plan.visits == ["pump", "tank", "bed"] and plan.formula == "F(tank & F bed)"
+
+
+def test_the_independent_check_passes_at_the_rule_sites(cli):
+    for site in ("greenhouse", "warehouse"):
+        r = cli("solve", str(EXAMPLES / site), "--check")
+        assert r.code == 0 and "0 failures" in r.out, r.out
