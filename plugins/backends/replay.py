@@ -59,11 +59,14 @@ class ReplayBackend:
     def __init__(self, path: str | None = None, answers: Sequence[str] | None = None) -> None:
         if answers is not None:
             recorded = [{"kind": "generation", "answer": a} for a in answers]
+            self.identity = "answers"
         else:
             where = setting(path, "MRTA_REPLAY_FILE")
             if where is None:
                 raise InputError("backend 'replay' needs a recording: --backend-config path=FILE")
             recorded = load_answers(Path(where))
+            # The task library keys formulas by it: one recording's answers never stand for another's.
+            self.identity = str(Path(where).resolve())
         self._generate = [a["answer"] for a in recorded if a["kind"] != "review"]
         self._review = [a["answer"] for a in recorded if a["kind"] == "review"]
         self._lock = threading.Lock()
