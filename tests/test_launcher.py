@@ -128,7 +128,7 @@ def test_launch_file_errors_name_the_problem(tmp_path):
     with pytest.raises(InputError, match="exactly one"):
         load_launch_file(bad)
     bad.write_text('[[process]]\nid = "a"\nkind = "sim"\nrestart = "sometimes"\n[launch]\nworld = "w"\n')
-    with pytest.raises(InputError, match=r"'sometimes'.*process\[0\]\.restart"):
+    with pytest.raises(InputError, match=r"process\[0\]\.restart: invalid enum value 'sometimes'"):
         load_launch_file(bad)
     bad.write_text('[[process]]\nid = "a"\nkind = "sim"\n')
     with pytest.raises(InputError, match="world"):
