@@ -35,7 +35,8 @@ def value_problem(value: float, *, non_negative: bool = False) -> str | None:
     """Why ``value`` may not enter mrta, or ``None`` when it may.
 
     Refused: NaN, ±inf, anything with ``|value| > MAX_MAGNITUDE``, and, with
-    ``non_negative`` (amounts held, capabilities), anything below 0.
+    ``non_negative`` (amounts held, capabilities), anything below 0 — beyond ``EPSILON``,
+    so that a repair's arithmetic (``8 - 3 - 5`` in floats) never loses a message.
     """
     if isinstance(value, bool) or not isinstance(value, int | float):
         return f"{value!r} is not a number"
@@ -45,7 +46,7 @@ def value_problem(value: float, *, non_negative: bool = False) -> str | None:
         return f"{value} is not finite; give a finite value"
     if abs(value) > MAX_MAGNITUDE:
         return f"{value:g} is beyond the bound of {MAX_MAGNITUDE:g} in magnitude (a typo or a broken sensor?)"
-    if non_negative and value < 0:
+    if non_negative and value < -EPSILON:
         return f"{value:g} is negative; an amount is 0 or more"
     return None
 

@@ -6,7 +6,8 @@ to every float of a decoded message, whatever its kind:
 
 * no float is NaN or infinite, in any field;
 * resource amounts (fields named in ``AMOUNTS``: readings, states, deficits and surpluses,
-  capabilities, what a repair delivered or removed) are from 0 to ``MAX_MAGNITUDE``;
+  capabilities, what a repair delivered or removed) are from 0 (less ``EPSILON``, for
+  float rounding) to ``MAX_MAGNITUDE``;
 * signed quantities (``SIGNED``: thresholds, positions, an ``add`` disturbance) are at
   most ``MAX_MAGNITUDE`` in magnitude;
 * any other float (times, costs, durations) only has to be finite, so a new field of
@@ -23,7 +24,7 @@ from typing import Any
 
 import msgspec
 
-from mrta.core.world import MAX_MAGNITUDE, value_problem
+from mrta.core.world import EPSILON, MAX_MAGNITUDE, value_problem
 
 # Field names whose floats (at any depth below them) are resource amounts.
 AMOUNTS = frozenset(
@@ -63,7 +64,7 @@ def _value(value: Any, where: str, rule: str) -> str | None:
         # The common case first and cheap: every message of the site passes through here.
         if rule == "finite":
             return None if math.isfinite(value) else f"{where}: {value} is not finite"
-        if -MAX_MAGNITUDE <= value <= MAX_MAGNITUDE and (rule != "amount" or value >= 0):
+        if -MAX_MAGNITUDE <= value <= MAX_MAGNITUDE and (rule != "amount" or value >= -EPSILON):
             return None  # (NaN fails every comparison and falls through)
         problem = value_problem(value, non_negative=rule == "amount")
         return None if problem is None else f"{where}: {problem}"

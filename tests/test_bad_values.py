@@ -221,3 +221,11 @@ def test_a_scenario_file_cannot_feed_the_simulator_a_bad_number(event, where):
 
     with pytest.raises(ScenarioError, match=rf"s\.toml: {re.escape(where)}: "):
         scenario_from_dict({"events": [event]}, "s.toml")
+
+
+def test_float_rounding_below_zero_is_not_a_bad_value():
+    # 0.3 - 0.1 - 0.2 is -2.8e-17: a repair's bookkeeping must never lose its message.
+    rounding = 0.3 - 0.1 - 0.2
+    assert rounding < 0 and value_problem(rounding, non_negative=True) is None
+    progress = m.ExecutionProgress(task_id="t1", status="completed", removed={"water": rounding})
+    assert m.Decoder().decode(m.encode(progress)) is not None
