@@ -330,7 +330,7 @@ class Launcher:
     def start(self) -> None:
         settings = self.launch.launch
         if settings.router and not settings.connect:
-            if wait_for_port(self.connect, timeout=0.0, tries=1) and self.connect.startswith(("tcp/", "tls/")):
+            if self.connect.startswith(("tcp/", "tls/")) and wait_for_port(self.connect, timeout=0.0, tries=1):
                 raise BusError(
                     f"{self.connect} is in use by another program (an old router?): stop it, or give the "
                     'launch file another port (router = "tcp/127.0.0.1:0" picks a free one)'
