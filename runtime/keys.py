@@ -4,14 +4,15 @@ All keys live under ``mrta/<site>/``; the last chunk names the thing (region, ta
 robot, process). Subscribers use ``*`` for one chunk, never ``**``, so that adding a
 deeper key later (``task/<id>/failed``) never reaches an old subscriber by surprise.
 
-    mrta/<site>/resource/<region>        ResourceReading   sensors, sim -> monitor, sim
+    mrta/<site>/resource/<region>        ResourceReading   sensors, sim -> monitor, infer, sim (queryables on sim and monitor)
     mrta/<site>/disturbance/<region>     Disturbance       tests, CLI   -> sim
-    mrta/<site>/violation/<region>       Violation         monitor      -> infer
+    mrta/<site>/violation/<region>       Violation         monitor      -> infer (queryable on infer: violations handled)
     mrta/<site>/verification             VerificationState monitor      -> run, supervise
-    mrta/<site>/task/<id>                VerifiedTask      infer        -> allocate (queryable: open tasks)
+    mrta/<site>/task/<id>                VerifiedTask      infer        -> allocate (queryables on infer and allocate: open tasks)
     mrta/<site>/task/<id>/failed         TaskFailed        allocate     -> infer, monitor
-    mrta/<site>/failsafe/<region>        FailSafe          infer        -> supervise, monitor
-    mrta/<site>/plan/<task>              AllocationPlan    allocate     -> sim (queryable on sim: plans running)
+    mrta/<site>/failsafe/<region>        FailSafe          infer        -> supervise, monitor (queryable on infer: engaged)
+    mrta/<site>/plan/<task>              AllocationPlan    allocate     -> sim (queryables on sim and allocate: plans running)
+    mrta/<site>/plan/<task>/ack          PlanAck           sim          -> allocate
     mrta/<site>/robot/<id>/state         RobotState        sim          -> allocate
     mrta/<site>/robot/<id>/failure       RobotFailure      sim, tests   -> allocate, sim
     mrta/<site>/progress/<task>          ExecutionProgress sim          -> monitor, infer, allocate
@@ -70,6 +71,9 @@ class Keys:
     def plan(self, task_id: str = "*") -> str:
         return f"{self.prefix}/plan/{task_id}"
 
+    def plan_ack(self, task_id: str = "*") -> str:
+        return f"{self.prefix}/plan/{task_id}/ack"
+
     def robot_state(self, robot: str = "*") -> str:
         return f"{self.prefix}/robot/{robot}/state"
 
@@ -105,6 +109,7 @@ class Keys:
             self.task_failed("t-x"),
             self.failsafe("p1"),
             self.plan("t-x"),
+            self.plan_ack("t-x"),
             self.robot_state("r1"),
             self.robot_failure("r1"),
             self.progress("t-x"),

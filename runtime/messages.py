@@ -29,7 +29,7 @@ import msgspec
 
 from mrta.core.issue import Issue
 
-SCHEMA = 1
+SCHEMA = 2
 # Larger payloads are dropped before decoding: no message of ours comes near this.
 MAX_SIZE = 1 << 20
 
@@ -85,6 +85,13 @@ class ResourceReading(_Msg, frozen=True, kw_only=True):
     # so a reading can be overtaken by a later message on another key; the sequence lets
     # the monitor ignore a reading older than one it already applied from the same source.
     seq: int = 0
+    # The life of the source that numbered it (``new_epoch``: larger in every later life), so
+    # a restarted simulator's readings, whose ``seq`` starts again, are not taken for old ones.
+    # Readings are ordered by (epoch, seq) per source.
+    epoch: int = 0
+
+    def order(self) -> tuple[int, int]:
+        return (self.epoch, self.seq)
 
 
 class Disturbance(_Msg, frozen=True, kw_only=True):
@@ -186,6 +193,20 @@ class AllocationPlan(_Msg, frozen=True, kw_only=True):
     detected: float = 0.0
 
 
+class PlanAck(_Msg, frozen=True, kw_only=True):
+    """The executor's answer to every plan it receives, repeats included.
+
+    ``running`` (it follows this revision or a later one), ``ended`` (the task is over: its
+    final progress is published again), ``rejected`` (names unknown robots or regions). A
+    plan without an ack within a bound is sent again by the allocator.
+    """
+
+    task_id: str
+    revision: int = 0
+    status: Literal["running", "ended", "rejected"] = "running"
+    executing: int = 0  # the revision the executor follows
+
+
 class RobotState(_Msg, frozen=True, kw_only=True):
     robot: str
     status: Literal["idle", "moving", "working", "failed", "standby"] = "idle"
@@ -265,6 +286,8 @@ class Health(_Msg, frozen=True, kw_only=True):
     processes: dict[str, ProcessHealth] = {}
     failsafes: int = 0
     human_requests: int = 0
+    # What a process reports stuck ("allocate: task p1-… no progress for 60 sim s"), one line each.
+    stuck: list[str] = []
 
 
 Message = (
@@ -276,6 +299,7 @@ Message = (
     | TaskFailed
     | FailSafe
     | AllocationPlan
+    | PlanAck
     | RobotState
     | ExecutionProgress
     | RobotFailure

@@ -11,7 +11,7 @@ from mrta.runtime import messages as m
 def _all_messages() -> list[m._Msg]:
     issue = m.IssueData(region="p1", deficits={"water": 5.0}, readings={"water": 3.0}, thresholds={"water": 8.0})
     return [
-        m.ResourceReading(region="p1", resource="water", amount=2.5, unit="L", seq=3),
+        m.ResourceReading(region="p1", resource="water", amount=2.5, unit="L", seq=3, epoch=1765800000000),
         m.Disturbance(region="p1", resource="water", amount=-1.0, mode="add"),
         m.Violation(id="v1", region="p1", issue=issue, state={"p1": {"water": 3.0}}),
         m.VerificationState(verified=False, suffix_cycles=2, violated=["p1"]),
@@ -19,6 +19,7 @@ def _all_messages() -> list[m._Msg]:
         m.TaskFailed(task_id="t1", detail="needs carry_water 5, the fleet has 3"),
         m.FailSafe(violation_id="v1", region="p1", standby="p0", history=["F p1: bypass"]),
         m.AllocationPlan(task_id="t1", region="p1", visits=["p7", "p1"], robots=["r1"], issue=issue),
+        m.PlanAck(task_id="t1", revision=1, status="ended", executing=1),
         m.RobotState(robot="r1", status="moving", position=(1.0, 2.0)),
         m.ExecutionProgress(
             task_id="t1", status="completed", readings=[m.ResourceReading(region="p1", resource="water", amount=8.0)]
@@ -27,7 +28,7 @@ def _all_messages() -> list[m._Msg]:
         m.SupervisorCommand(action="standby", region="p0"),
         m.HumanInterventionRequest(region="p1", message="help"),
         m.Heartbeat(process="monitor", dropped=2),
-        m.Health(processes={"monitor": m.ProcessHealth(alive=True)}),
+        m.Health(processes={"monitor": m.ProcessHealth(alive=True)}, stuck=["allocate: task t1 made no progress"]),
     ]
 
 

@@ -111,6 +111,15 @@ class KinematicEngine:
     def set_amount(self, region: str, resource: str, amount: float, reason: str = "") -> None:
         self.state.setdefault(region, {})[resource] = amount
 
+    def restore(self, sim_time: float, robots: list[m.RobotState]) -> None:
+        """A restarted simulator's robots stand where the last life left them, on its clock."""
+        self._time = max(self._time, sim_time)
+        for s in robots:
+            robot = self.robots.get(s.robot)
+            if robot is not None:
+                robot.position = (float(s.position[0]), float(s.position[1]))
+                robot.status = "failed" if s.status == "failed" else "idle"
+
     # --- time ---------------------------------------------------------------------------
     def pump(self, dt: float) -> Outgoing:
         self._time += dt

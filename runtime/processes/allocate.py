@@ -10,17 +10,39 @@ the unfinished part of the task — the visits its team had not made yet — is 
 again over the surviving team plus the free robots, and published as the next
 ``revision`` of the same task's plan.
 
-After a restart the process asks the simulator which plans are running and the
-inference process which tasks are open, so no task is lost or served twice.
+After a restart the process resumes its journal (``--state-dir``), then asks the
+simulator which plans are running and the inference process which tasks are open, so no
+task is lost or served twice. It answers ``plan/*``, ``task/*`` and ``robot/*/state``
+with what it holds, so a restarted simulator or inference process without a journal
+gets them back.
+
+Never silently stuck:
+
+* every plan must be acknowledged by the executor (``PlanAck``) within ``--ack-timeout``
+  seconds, or it is sent again (with backoff); one unacknowledged after ``STUCK_RESENDS``
+  sends is reported stuck;
+* a running plan whose robots the executor reports free (idle, no task) for
+  ``RECONCILE_AFTER`` seconds is sent again: the executor resumes it, or answers that it
+  is over and repeats its final progress;
+* a task with no progress for ``STUCK_FACTOR`` × its makespan + ``STUCK_SLACK`` simulated
+  seconds is reported stuck and sent back as ``TaskFailed(reason="stuck")`` (inference
+  then engages the fail-safe); its robots stay reserved, since the executor may hold them;
+* when no robot at all has been heard for the silence timeout, the executor is down,
+  not the robots: nobody is declared failed until it is back.
+
+Stuck things show in the heartbeat's status (``stuck: …``), hence in health, in
+``mrta run``'s progress line and as the supervisor's alarm.
 """
 
 from __future__ import annotations
 
 import argparse
+import threading
 import time
 from collections import deque
 from dataclasses import dataclass, field
 
+import msgspec
 import numpy as np
 
 from mrta.core import registry
@@ -30,6 +52,15 @@ from mrta.core.world import World
 from mrta.runtime import messages as m
 from mrta.runtime.bus.base import Bus
 from mrta.runtime.process import Process
+from mrta.runtime.processes.journal import Journal, add_state_argument, state_dir_from
+
+ACK_TIMEOUT = 1.5  # wall seconds to wait for the executor's ack before a plan is sent again
+MAX_RESEND_INTERVAL = 8.0
+STUCK_RESENDS = 5
+RECONCILE_AFTER = 3.0  # wall seconds a plan's robots may be reported free before it is sent again
+STUCK_FACTOR = 3.0  # a task is stuck after this many makespans without progress ...
+STUCK_SLACK = 120.0  # ... plus this many simulated seconds
+FINISHED_KEPT = 1000  # finished jobs remembered, so a redelivered task is not served again
 
 
 @dataclass
@@ -39,6 +70,27 @@ class Job:
     done: list[str] = field(default_factory=list)
     finished: bool = False
     waiting_since: float = 0.0
+    acked: int = -1  # the highest revision the executor acknowledged
+    sent_at: float = 0.0  # wall monotonic of the last send of the plan
+    resends: int = 0
+    progress_sim: float | None = None  # executor clock at the last progress (or the assignment)
+    free_since: float = 0.0  # the executor reports every robot of the plan free since then
+    stuck: str = ""
+
+
+class JobEntry(msgspec.Struct, kw_only=True):
+    task: m.VerifiedTask
+    plan: m.AllocationPlan | None = None
+    done: list[str] = []
+    finished: bool = False
+    acked: int = -1
+    queued: bool = False
+
+
+class AllocateJournal(msgspec.Struct, kw_only=True):
+    jobs: list[JobEntry] = []
+    failed: list[str] = []
+    robots: list[m.RobotState] = []
 
 
 @dataclass
@@ -69,11 +121,22 @@ class AllocateProcess(Process):
         *,
         allocator: str = "ortools",
         silence_timeout: float = 3.0,
+        ack_timeout: float = ACK_TIMEOUT,
+        state_dir: object = None,
     ) -> None:
         super().__init__(world, bus, process_id)
         self.allocator = registry.create("allocator", allocator)
         self.fleet = fleet_of(world)
         self.silence_timeout = silence_timeout
+        self.ack_timeout = ack_timeout
+        self.journal = Journal(state_dir, self.keys.site, self.id)  # type: ignore[arg-type]
+        self.sim_clock = 0.0  # the executor's clock: the latest sim_time it reported
+        self.last_heard = 0.0  # wall monotonic of the executor's latest robot state
+        self.resent = 0
+        self._last_tick_at = time.monotonic()
+        self._regrace_until = 0.0
+        self._answers: dict[str, list[tuple[str, bytes]]] = {"plan": [], "task": [], "robot": []}
+        self._answers_lock = threading.Lock()
         self.jobs: dict[str, Job] = {}
         self.queue: deque[str] = deque()
         now = time.monotonic()
@@ -89,7 +152,90 @@ class AllocateProcess(Process):
         self.listen(k.robot_state(), {m.RobotState: self.on_robot_state})
         self.listen(k.robot_failure(), {m.RobotFailure: self.on_robot_failure})
         self.listen(k.progress(), {m.ExecutionProgress: self.on_progress})
+        self.listen(k.plan_ack(), {m.PlanAck: self.on_ack})
+        self._resume()
         self._recover()
+        self._changed()
+        self.declare(self.bus.queryable(k.plan(), lambda _s: self._answer("plan")))
+        self.declare(self.bus.queryable(k.task(), lambda _s: self._answer("task")))
+        self.declare(self.bus.queryable(k.robot_state(), lambda _s: self._answer("robot")))
+
+    def on_shutdown(self) -> None:
+        self.journal.save(self._journal_state(), force=True)
+
+    # --- what others may ask, and the journal ---------------------------------------------
+    def _answer(self, what: str) -> list[tuple[str, bytes]]:
+        with self._answers_lock:
+            return list(self._answers[what])
+
+    def _changed(self) -> None:
+        """Jobs changed: refresh the queryables' answers and journal soon."""
+        k = self.keys
+        running = [j for j in self.jobs.values() if not j.finished]
+        plans = [
+            (k.plan(j.task.id), m.encode(msgspec.structs.replace(j.plan, done=list(j.done))))
+            for j in running
+            if j.plan is not None
+        ]
+        tasks = [(k.task(j.task.id), m.encode(j.task)) for j in running if j.task.violation_id]
+        with self._answers_lock:
+            self._answers["plan"], self._answers["task"] = plans, tasks
+        self.journal.touch()
+
+    def _refresh_robots(self) -> None:
+        states = [(self.keys.robot_state(r), m.encode(self._robot_state(r))) for r in self.robots]
+        with self._answers_lock:
+            self._answers["robot"] = states
+
+    def _robot_state(self, rid: str) -> m.RobotState:
+        v = self.robots[rid]
+        status = v.status if v.status in {"idle", "moving", "working", "failed", "standby"} else "idle"
+        return m.RobotState(robot=rid, status=status, position=v.position, task_id=v.task_id, sim_time=self.sim_clock)  # type: ignore[arg-type]
+
+    def _journal_state(self) -> AllocateJournal:
+        finished = [j for j in self.jobs.values() if j.finished][-FINISHED_KEPT:]
+        kept = [j for j in self.jobs.values() if not j.finished] + finished
+        return AllocateJournal(
+            jobs=[
+                JobEntry(
+                    task=j.task,
+                    plan=j.plan,
+                    done=list(j.done),
+                    finished=j.finished,
+                    acked=j.acked,
+                    queued=j.task.id in self.queue,
+                )
+                for j in kept
+            ],
+            failed=sorted(self.failed),
+            robots=[self._robot_state(r) for r in self.robots],
+        )
+
+    def _resume(self) -> None:
+        saved = self.journal.load(AllocateJournal)
+        if saved is None:
+            return
+        now = time.monotonic()
+        for e in saved.jobs:
+            self.jobs[e.task.id] = Job(
+                task=e.task,
+                plan=e.plan,
+                done=list(e.done),
+                finished=e.finished,
+                waiting_since=now,
+                acked=e.acked,
+                sent_at=now,
+            )
+            if e.queued:
+                self.queue.append(e.task.id)
+        self.failed = {r for r in saved.failed if r in self.robots}
+        for s in saved.robots:
+            view = self.robots.get(s.robot)
+            if view is not None:
+                view.position, view.status, view.task_id = s.position, s.status, s.task_id
+                self.sim_clock = max(self.sim_clock, s.sim_time)
+        running = sorted(t for t, j in self.jobs.items() if not j.finished)
+        self.log.info("resumed from the journal: %d job(s) running or waiting: %s", len(running), ", ".join(running))
 
     def _recover(self) -> None:
         """Pick up running plans and open tasks (after a restart; harmless on a fresh start).
@@ -100,7 +246,13 @@ class AllocateProcess(Process):
         """
         for sample in self.bus.query(self.keys.plan(), timeout=1.0):
             plan = self.decoder.decode(sample.payload, sample.key)
-            if isinstance(plan, m.AllocationPlan) and plan.task_id not in self.jobs:
+            known = self.jobs.get(plan.task_id) if isinstance(plan, m.AllocationPlan) else None
+            if isinstance(plan, m.AllocationPlan) and known is not None and known.plan is not None:
+                # The executor's account of the visits made is the truth.
+                if plan.revision >= known.plan.revision and len(plan.done) > len(known.done):
+                    known.done = list(plan.done)
+                known.acked = max(known.acked, plan.revision)
+            elif isinstance(plan, m.AllocationPlan) and plan.task_id not in self.jobs:
                 task = m.VerifiedTask(
                     id=plan.task_id,
                     violation_id="",
@@ -109,7 +261,9 @@ class AllocateProcess(Process):
                     issue=plan.issue,
                     required=plan.issue.to_issue().required(self.world),
                 )
-                self.jobs[plan.task_id] = Job(task=task, plan=plan, done=list(plan.done))
+                self.jobs[plan.task_id] = Job(
+                    task=task, plan=plan, done=list(plan.done), acked=plan.revision, sent_at=time.monotonic()
+                )
         states = [
             (msg, sample.key)
             for sample in self.bus.query(self.keys.robot_state(), timeout=1.0)
@@ -138,10 +292,13 @@ class AllocateProcess(Process):
     # --- tasks ------------------------------------------------------------------------
     def on_task(self, task: m.VerifiedTask, _key: str) -> None:
         if task.id in self.jobs:
-            return  # a repeat (recovery query and live publication can both deliver it)
+            if not self.jobs[task.id].task.violation_id:
+                self.jobs[task.id].task = task  # recovered from a plan: now with its violation
+            return  # a repeat (recovery query, live publication, redelivery)
         self.jobs[task.id] = Job(task=task, waiting_since=time.monotonic())
         self.queue.append(task.id)
         self._dispatch()
+        self._changed()
 
     def _busy(self) -> set[str]:
         busy = {r for j in self.jobs.values() if j.plan is not None and not j.finished for r in j.plan.robots}
@@ -197,6 +354,7 @@ class AllocateProcess(Process):
                     ),
                 )
             # else: feasible once robots come free; stays queued.
+        self._changed()
 
     def _publish_plan(self, job: Job, plan: RobotPlan, revision: int, done: list[str], reason: str) -> None:
         task = job.task
@@ -223,6 +381,8 @@ class AllocateProcess(Process):
         for rid in out.robots:
             view = self.robots[rid]
             view.last_seen = max(view.last_seen, now)
+        job.sent_at, job.resends, job.progress_sim, job.free_since = now, 0, self.sim_clock, 0.0
+        self._changed()
         self.publish(self.keys.plan(task.id), out)
         self.log.info(
             "plan %s r%d: %s with %s (makespan %.1f)",
@@ -236,19 +396,39 @@ class AllocateProcess(Process):
     # --- execution feedback ------------------------------------------------------------
     def on_progress(self, p: m.ExecutionProgress, _key: str) -> None:
         job = self.jobs.get(p.task_id)
-        if job is None:
-            return
+        if job is None or job.finished:
+            return  # not ours, or a repeat of the end
+        self.sim_clock = max(self.sim_clock, p.sim_time)
+        job.progress_sim, job.free_since, job.stuck = max(self.sim_clock, p.sim_time), 0.0, ""
+        if job.plan is not None and p.revision >= 0:
+            job.acked = max(job.acked, p.revision)  # progress of a revision acknowledges it too
         if p.status == "visited":
             job.done = list(p.visited)
+            self._changed()
         elif p.status in {"completed", "aborted"}:
             job.finished = True
+            self._changed()
             self._dispatch()
+
+    def on_ack(self, a: m.PlanAck, _key: str) -> None:
+        job = self.jobs.get(a.task_id)
+        if job is None or job.plan is None:
+            return
+        if a.status == "rejected":
+            self.log.warning("the executor rejected plan %s r%d", a.task_id, a.revision)
+            return
+        if a.revision > job.acked:
+            job.acked = a.revision
+            self.journal.touch()
 
     def on_robot_state(self, s: m.RobotState, _key: str) -> None:
         view = self.robots.get(s.robot)
         if view is None:
             return
-        view.position, view.status, view.task_id, view.last_seen = s.position, s.status, s.task_id, time.monotonic()
+        now = time.monotonic()
+        view.position, view.status, view.task_id, view.last_seen = s.position, s.status, s.task_id, now
+        self.last_heard, self.sim_clock = now, max(self.sim_clock, s.sim_time)
+        self._reconcile(s, now)
         if s.status == "failed" and s.robot not in self.failed:
             self._robot_lost(s.robot, "reported failed")
         elif s.status != "failed" and s.robot in self.failed:
@@ -287,6 +467,7 @@ class AllocateProcess(Process):
         if plan is None or not plan.feasible:
             # Not coverable now: hand the task back to inference and let the executor stop it.
             job.finished = True
+            self._changed()
             self.publish(
                 self.keys.task_failed(job.task.id),
                 m.TaskFailed(
@@ -301,14 +482,89 @@ class AllocateProcess(Process):
             return
         self._publish_plan(job, plan, revision=job.plan.revision + 1, done=done, reason=f"reallocation: {robot} {why}")
 
+    def _reconcile(self, s: m.RobotState, now: float) -> None:
+        """Robots we hold busy against what the executor says they do."""
+        for job in self.jobs.values():
+            if job.finished or job.plan is None or s.robot not in job.plan.robots:
+                continue
+            if s.task_id == job.task.id:
+                job.free_since = 0.0
+                continue
+            team = [r for r in job.plan.robots if r not in self.failed]
+            free = all(not self.robots[r].task_id and self.robots[r].status in {"idle", "standby"} for r in team)
+            if free and team and job.acked >= job.plan.revision and not job.free_since:
+                job.free_since = now
+            elif not free:
+                job.free_since = 0.0
+
     def on_tick(self, now: float) -> None:
-        # Robots of running plans that stopped reporting are treated as failed.
+        # Robots of running plans that stopped reporting are treated as failed, unless no
+        # robot at all is heard: then the executor is down (restarting), not the robots.
+        if now - self._last_tick_at > 2.0:
+            # We were frozen (SIGSTOP, a stalled machine): what piled up meanwhile is no stall of the task.
+            self._regrace_until = now + 5.0
+        self._last_tick_at = now
+        if now < self._regrace_until:
+            for job in self.jobs.values():
+                job.progress_sim = self.sim_clock
+        executor_up = now - self.last_heard <= self.silence_timeout
         active = {r for j in self.jobs.values() if j.plan is not None and not j.finished for r in j.plan.robots}
         for robot in active - self.failed:
-            if now - self.robots[robot].last_seen > self.silence_timeout:
+            if executor_up and now - self.robots[robot].last_seen > self.silence_timeout:
                 self._robot_lost(robot, f"silent for {self.silence_timeout:g} s")
+        if not executor_up:
+            # Back from the silence, count it from when the executor is heard again.
+            for robot in active:
+                self.robots[robot].last_seen = max(self.robots[robot].last_seen, now - self.silence_timeout / 2)
+        for job in list(self.jobs.values()):
+            if not job.finished and job.plan is not None:
+                self._watch(job, now)
+        if self.journal.due(now):
+            self.journal.save(self._journal_state(), force=True)
+        self._refresh_robots()
+
+    def _watch(self, job: Job, now: float) -> None:
+        """Never silently stuck: resend what was not acknowledged or was forgotten; report a task that stalls."""
+        assert job.plan is not None
+        interval = min(MAX_RESEND_INTERVAL, self.ack_timeout * (2 ** min(job.resends, 4)))
+        unacked = job.acked < job.plan.revision and now - job.sent_at >= interval
+        forgotten = job.free_since and now - job.free_since >= RECONCILE_AFTER
+        if unacked or forgotten:
+            why = "no acknowledgement" if unacked else "the executor reports its robots free"
+            job.resends += 1
+            job.sent_at, job.free_since = now, 0.0
+            self.resent += 1
+            self.log.warning(
+                "plan %s r%d sent again (%s; send %d)", job.task.id, job.plan.revision, why, job.resends + 1
+            )
+            self.publish(self.keys.plan(job.task.id), msgspec.structs.replace(job.plan, done=list(job.done)))
+            if unacked and job.resends >= STUCK_RESENDS:
+                job.stuck = f"plan {job.task.id} not acknowledged after {job.resends + 1} sends"
+        if job.progress_sim is None:
+            job.progress_sim = self.sim_clock
+        bound = STUCK_FACTOR * job.plan.cost + STUCK_SLACK
+        if not job.stuck.startswith("task") and self.sim_clock - job.progress_sim > bound:
+            job.stuck = f"task {job.task.id} made no progress for {self.sim_clock - job.progress_sim:.0f} sim s"
+            self.log.error("%s (bound %.0f); sending it to the fail-safe", job.stuck, bound)
+            self.publish(
+                self.keys.task_failed(job.task.id),
+                m.TaskFailed(
+                    task_id=job.task.id,
+                    violation_id=job.task.violation_id,
+                    region=job.task.region,
+                    reason="stuck",
+                    detail=job.stuck,
+                    formula=job.task.formula,
+                ),
+            )
+
+    def stuck(self) -> list[str]:
+        return [j.stuck for j in self.jobs.values() if j.stuck and not j.finished]
 
     def status(self) -> str:
+        stuck = self.stuck()
+        if stuck:
+            return "stuck: " + "; ".join(stuck)
         running = sum(1 for j in self.jobs.values() if j.plan is not None and not j.finished)
         return f"running {running}, waiting {len(self.queue)}, failed robots {len(self.failed)}"
 
@@ -321,7 +577,22 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         default=3.0,
         help="seconds without a robot state before a working robot counts as failed",
     )
+    parser.add_argument(
+        "--ack-timeout",
+        type=float,
+        default=ACK_TIMEOUT,
+        help=f"seconds to wait for the executor's acknowledgement before a plan is sent again (default {ACK_TIMEOUT:g})",
+    )
+    add_state_argument(parser)
 
 
 def build(world: World, bus: Bus, args: argparse.Namespace) -> Process:
-    return AllocateProcess(world, bus, args.id, allocator=args.allocator, silence_timeout=args.silence_timeout)
+    return AllocateProcess(
+        world,
+        bus,
+        args.id,
+        allocator=args.allocator,
+        silence_timeout=args.silence_timeout,
+        ack_timeout=getattr(args, "ack_timeout", ACK_TIMEOUT),
+        state_dir=state_dir_from(getattr(args, "state_dir", None)),
+    )

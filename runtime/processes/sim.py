@@ -12,7 +12,15 @@ this module is what both share on the bus:
   whose ``completed``/``aborted`` carries the readings of the regions it touched;
 * the queryables answer the latest readings, running plans and robot states
   (what a restarted monitor or allocator asks for), from snapshots kept under a lock
-  because queries are answered on the bus thread.
+  because queries are answered on the bus thread;
+* every plan is acknowledged (``PlanAck``), repeats included, so an allocator that heard
+  no ack sends it again; a plan of a task that is over gets its final progress again.
+
+A restarted simulator never forgets the site: it resumes from its journal (``--state-dir``,
+``mrta.runtime.processes.journal``: amounts, robots, running plans with the visits made,
+tasks ended) or, without one, from the bus (the monitor's readings, the allocator's
+running plans and robot states). A completed repair is journaled before it is announced,
+so a restart can never undo it; its readings carry a new epoch, so the monitor takes them.
 """
 
 from __future__ import annotations
@@ -23,16 +31,31 @@ import time
 
 import msgspec
 
+from mrta.core.issue import describe
 from mrta.core.world import EPSILON, World
 from mrta.runtime import messages as m
 from mrta.runtime.bus.base import Bus
 from mrta.runtime.engine import DEFAULT_ENGINE, ENGINES, Engine, make_engine
 from mrta.runtime.process import Process
+from mrta.runtime.processes.journal import Journal, add_state_argument, new_epoch, state_dir_from
 
 STATE_PERIOD = 0.1  # wall seconds between robot-state publications of a moving robot
 ALL_STATES_PERIOD = 1.0  # wall seconds between publications of every robot's state
 READINGS_PERIOD = 2.0  # wall seconds between full republications of the readings
 MAX_STEP = 0.5  # wall seconds one tick may advance at most (a stalled process does not leap)
+ENDED_KEPT = 1000  # ended tasks remembered (a late or repeated plan of one is answered, not run)
+
+
+class SimJournal(msgspec.Struct, kw_only=True):
+    """What a simulator's next life resumes from."""
+
+    epoch: int = 0
+    seq: int = 0
+    sim_time: float = 0.0
+    amounts: dict[str, dict[str, float]] = {}
+    robots: list[m.RobotState] = []
+    plans: list[m.AllocationPlan] = []  # running, with the visits made so far in ``done``
+    ended: dict[str, m.ExecutionProgress] = {}  # task id -> its final progress
 
 
 class SimProcess(Process):
@@ -46,11 +69,16 @@ class SimProcess(Process):
         *,
         speedup: float = 10.0,
         engine: str | Engine = DEFAULT_ENGINE,
+        state_dir: str | None = None,
     ) -> None:
         super().__init__(world, bus, process_id)
         self.speedup = speedup
         self.engine: Engine = make_engine(engine, world, speedup) if isinstance(engine, str) else engine
+        self.journal = Journal(state_dir, self.keys.site, self.id)
+        self.epoch = new_epoch()
         self.seq = 0
+        self.ended: dict[str, m.ExecutionProgress] = {}
+        self.resumed = ""  # where this life's state came from: "", "journal" or "bus"
         self.completed = 0
         self._last_wall = time.monotonic()
         self._last_readings = 0.0
@@ -67,6 +95,7 @@ class SimProcess(Process):
         self.listen(k.resource(), {m.ResourceReading: self.on_reading})
         self.listen(k.robot_failure(), {m.RobotFailure: self.on_failure})
         self.listen(k.command(), {m.SupervisorCommand: self.on_command})
+        self._resume()
         self.declare(self.bus.queryable(k.resource(), lambda _s: self._snap("resource")))
         self.declare(self.bus.queryable(k.plan(), lambda _s: self._snap("plan")))
         self.declare(self.bus.queryable(k.robot_state(), lambda _s: self._snap("robot")))
@@ -75,7 +104,96 @@ class SimProcess(Process):
         self.log.info("engine %s, speedup %g", self.engine.name, self.speedup)
 
     def on_shutdown(self) -> None:
+        self.journal.save(self._journal_state(), force=True)
         self.engine.close()
+
+    # --- a new life ----------------------------------------------------------------------
+    def _resume(self) -> None:
+        """Take up the site where the last life left it: from the journal, else from the bus."""
+        saved = self.journal.load(SimJournal)
+        if saved is not None:
+            self.epoch = new_epoch(saved.epoch)
+            self.seq, self.ended = saved.seq, dict(saved.ended)
+            amounts, robots, plans, sim_time, self.resumed = (
+                saved.amounts,
+                saved.robots,
+                saved.plans,
+                saved.sim_time,
+                "journal",
+            )
+        else:
+            amounts, robots, plans = self._from_bus()
+            sim_time = max((s.sim_time for s in robots), default=0.0)
+            if not (amounts or plans or any(s.sim_time for s in robots)):
+                return  # nobody knows anything: a first start
+            self.resumed = "bus"
+        for region, held in amounts.items():
+            for resource, amount in held.items():
+                if region in self.world.region_by_id and resource in self.world.resource_by_name:
+                    self.engine.set_amount(region, resource, amount, reason=f"resumed from the {self.resumed}")
+        restore = getattr(self.engine, "restore", None)
+        if restore is not None:
+            restore(sim_time, [s for s in robots if s.robot in {r.robot for r in self.engine.robot_states()}])
+        resumed = [p for p in plans if p.task_id not in self.ended and self._resume_plan(p)]
+        self.log.info(
+            "resumed from the %s: t=%.1f, %d plan(s) running%s, %d task(s) ended",
+            self.resumed,
+            sim_time,
+            len(resumed),
+            f" ({', '.join(p.task_id for p in resumed)})" if resumed else "",
+            len(self.ended),
+        )
+
+    def _from_bus(self) -> tuple[dict[str, dict[str, float]], list[m.RobotState], list[m.AllocationPlan]]:
+        """The monitor's readings, the allocator's running plans and robot states (our queryables are not up yet)."""
+        latest: dict[tuple[str, str], m.ResourceReading] = {}
+        for sample in self.bus.query(self.keys.resource(), timeout=1.0):
+            r = self.decoder.decode(sample.payload, sample.key)
+            if isinstance(r, m.ResourceReading):
+                held = latest.get((r.region, r.resource))
+                if held is None or r.sent >= held.sent:
+                    latest[(r.region, r.resource)] = r
+        amounts: dict[str, dict[str, float]] = {}
+        for (region, resource), r in latest.items():
+            amounts.setdefault(region, {})[resource] = r.amount
+        plans: dict[str, m.AllocationPlan] = {}
+        for sample in self.bus.query(self.keys.plan(), timeout=1.0):
+            p = self.decoder.decode(sample.payload, sample.key)
+            if isinstance(p, m.AllocationPlan) and (p.task_id not in plans or p.revision > plans[p.task_id].revision):
+                plans[p.task_id] = p
+        robots = [
+            s
+            for sample in self.bus.query(self.keys.robot_state(), timeout=1.0)
+            if isinstance(s := self.decoder.decode(sample.payload, sample.key), m.RobotState)
+        ]
+        return amounts, robots, list(plans.values())
+
+    def _resume_plan(self, plan: m.AllocationPlan) -> bool:
+        """Go on with a plan of an earlier life: the visits not made yet, the effects still to come."""
+        if not self._valid(plan) or describe(self.world, self.engine.amounts(), plan.region) is None:
+            return False
+        full, done = list(plan.task_visits or plan.visits), list(plan.done)
+        remaining = full[len(done) :] if full[: len(done)] == done else [v for v in plan.visits if v not in done]
+        # Every visit made but no completion yet: the last one again completes it.
+        remaining = remaining or full[-1:]
+        self.engine.on_plan(msgspec.structs.replace(plan, visits=remaining, done=done))
+        return True
+
+    def _journal_state(self) -> SimJournal:
+        return SimJournal(
+            epoch=self.epoch,
+            seq=self.seq,
+            sim_time=self.engine.sim_time,
+            amounts=self.engine.amounts(),
+            robots=self.engine.robot_states(),
+            plans=self.engine.plans(),
+            ended=self.ended,
+        )
+
+    def _ended(self, p: m.ExecutionProgress) -> None:
+        self.ended[p.task_id] = p
+        while len(self.ended) > ENDED_KEPT:
+            del self.ended[next(iter(self.ended))]
 
     # --- snapshots for the queryables ------------------------------------------------------
     def _snap(self, what: str) -> list[tuple[str, bytes]]:
@@ -92,16 +210,30 @@ class SimProcess(Process):
 
     # --- publishing what the engine says ---------------------------------------------------
     def _send(self, out: list[tuple[str, m.Message]]) -> None:
-        """Publish an engine's output in order: readings, robot states, progress."""
+        """Publish an engine's output in order: readings, robot states, progress.
+
+        A task's end is journaled before anything of it goes out: once the site has heard
+        of a repair, no restart can undo it.
+        """
+        readings = [s for _, msg in out if isinstance(msg, m.ResourceReading) if (s := self._sequence(msg))]
+        ends = {
+            id(msg): self._with_readings(msg)
+            for _, msg in out
+            if isinstance(msg, m.ExecutionProgress) and msg.status in {"completed", "aborted"}
+        }
+        if ends:
+            for p in ends.values():
+                self._ended(p)
+            self.journal.save(self._journal_state(), force=True)
+        for reading in readings:
+            self._publish_reading(reading)
         progressed = False
         for key, msg in out:
-            if isinstance(msg, m.ResourceReading):
-                self._send_reading(msg)
-            elif isinstance(msg, m.RobotState):
+            if isinstance(msg, m.RobotState):
                 self._send_state(msg, time.monotonic())
             elif isinstance(msg, m.ExecutionProgress):
                 progressed = True
-                self.publish(key, self._with_readings(msg))
+                self.publish(key, ends.get(id(msg), msg))
                 if msg.status in {"completed", "aborted"}:
                     self.completed += 1
                     self.log.info(
@@ -112,7 +244,7 @@ class SimProcess(Process):
                         msg.delivered or "-",
                         msg.removed or "-",
                     )
-            else:
+            elif not isinstance(msg, m.ResourceReading):
                 self.publish(key, msg)
         if progressed:
             self._refresh_plans()
@@ -122,13 +254,22 @@ class SimProcess(Process):
         self._refresh("robot", [(self.keys.robot_state(rid), s) for rid, (s, _) in self._states.items()])
 
     def _send_reading(self, reading: m.ResourceReading, force: bool = False) -> None:
+        sent = self._sequence(reading, force)
+        if sent is not None:
+            self._publish_reading(sent)
+
+    def _sequence(self, reading: m.ResourceReading, force: bool = False) -> m.ResourceReading | None:
+        """The reading numbered (epoch, seq) and held as the latest, or None when nothing changed."""
         last = self._readings.get((reading.region, reading.resource))
         if not force and last is not None and abs(last.amount - reading.amount) <= EPSILON:
-            return  # both engines and the disturbance path may report one change
+            return None  # both engines and the disturbance path may report one change
         self.seq += 1
-        sent = m.stamp(msgspec.structs.replace(reading, seq=self.seq), self.id)
+        sent = m.stamp(msgspec.structs.replace(reading, seq=self.seq, epoch=self.epoch), self.id)
         assert isinstance(sent, m.ResourceReading)
         self._readings[(sent.region, sent.resource)] = sent
+        return sent
+
+    def _publish_reading(self, sent: m.ResourceReading) -> None:
         self.bus.publish(self.keys.resource(sent.region), m.encode(sent))
         self.published += 1
         with self._lock:
@@ -174,15 +315,55 @@ class SimProcess(Process):
         self._refresh_robots()
 
     # --- inputs ----------------------------------------------------------------------------
-    def on_plan(self, plan: m.AllocationPlan, _key: str) -> None:
+    def _valid(self, plan: m.AllocationPlan) -> bool:
         robots = {s.robot for s in self.engine.robot_states()}
-        if any(r not in robots for r in plan.robots) or any(
-            v not in self.world.region_by_id for v in (plan.region, *plan.visits, *plan.task_visits)
-        ):
+        return all(r in robots for r in plan.robots) and all(
+            v in self.world.region_by_id for v in (plan.region, *plan.visits, *plan.task_visits)
+        )
+
+    def on_plan(self, plan: m.AllocationPlan, _key: str) -> None:
+        # Idempotent: a repeat (resent, redelivered, recovered) is acknowledged again, never run twice.
+        ended = self.ended.get(plan.task_id)
+        if ended is not None:
+            self.publish(self.keys.progress(plan.task_id), ended)  # over already: say so again
+            self._ack(plan, "ended", ended.revision)
+            return
+        if not self._valid(plan):
             self.log.warning("plan %s names unknown robots or regions; ignored", plan.task_id)
+            self._ack(plan, "rejected", -1)
+            return
+        running = {p.task_id: p.revision for p in self.engine.plans()}
+        if plan.task_id not in running and describe(self.world, self.engine.amounts(), plan.region) is None:
+            # A task we do not run for a region that is fine (a plan of an earlier life
+            # redelivered, or overtaken by a sensor): judged by the site, it is over.
+            over = self._with_readings(
+                m.ExecutionProgress(
+                    task_id=plan.task_id,
+                    revision=plan.revision,
+                    region=plan.region,
+                    status="completed",
+                    robots=list(plan.robots),
+                    sim_time=self.engine.sim_time,
+                    detail=f"{plan.region} already meets its thresholds",
+                )
+            )
+            self._ended(over)
+            self.journal.save(self._journal_state(), force=True)
+            self.publish(self.keys.progress(plan.task_id), over)
+            self._ack(plan, "ended", plan.revision)
+            self.log.info("plan %s: %s already meets its thresholds; nothing to do", plan.task_id, plan.region)
             return
         self.engine.on_plan(plan)  # its "started" goes out with the next tick
+        self.journal.touch()
         self._refresh_plans()
+        running = {p.task_id: p.revision for p in self.engine.plans()}
+        self._ack(plan, "running", running.get(plan.task_id, plan.revision))
+
+    def _ack(self, plan: m.AllocationPlan, status: str, executing: int) -> None:
+        self.publish(
+            self.keys.plan_ack(plan.task_id),
+            m.PlanAck(task_id=plan.task_id, revision=plan.revision, status=status, executing=executing),  # type: ignore[arg-type]
+        )
 
     def on_disturbance(self, d: m.Disturbance, _key: str) -> None:
         if d.region not in self.world.region_by_id or d.resource not in self.world.resource_by_name:
@@ -191,6 +372,7 @@ class SimProcess(Process):
         held = self.engine.amounts().get(d.region, {}).get(d.resource, 0.0)
         amount = d.amount if d.mode == "set" else held + d.amount
         self.engine.set_amount(d.region, d.resource, amount, reason=f"disturbance ({d.mode})")
+        self.journal.touch()
         self.log.info("disturbance at %s: %s %s %g", d.region, d.resource, d.mode, d.amount)
         self._sync_readings()
 
@@ -247,6 +429,9 @@ class SimProcess(Process):
         dt = min(now - self._last_wall, MAX_STEP) * self.speedup
         self._last_wall = now
         self._send(self.engine.pump(dt))
+        self.journal.touch()  # the robots moved
+        if self.journal.due(now):
+            self.journal.save(self._journal_state(), force=True)
         if now - self._last_all_states >= ALL_STATES_PERIOD:
             self._publish_robot_states(everyone=True)
         if now - self._last_readings >= READINGS_PERIOD:
@@ -254,7 +439,8 @@ class SimProcess(Process):
 
     def status(self) -> str:
         running = len(self.engine.plans())
-        return f"{self.engine.name} t={self.engine.sim_time:.1f}, running {running}, ended {self.completed}"
+        resumed = f", resumed from the {self.resumed}" if self.resumed else ""
+        return f"{self.engine.name} t={self.engine.sim_time:.1f}, running {running}, ended {self.completed}{resumed}"
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -266,7 +452,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help=f"pybullet: physics, walls, A* paths, effects per robot; kinematic: straight moves, "
         f"effects at completion (default {DEFAULT_ENGINE})",
     )
+    add_state_argument(parser)
 
 
 def build(world: World, bus: Bus, args: argparse.Namespace) -> Process:
-    return SimProcess(world, bus, args.id, speedup=args.speedup, engine=args.engine)
+    return SimProcess(
+        world,
+        bus,
+        args.id,
+        speedup=args.speedup,
+        engine=args.engine,
+        state_dir=state_dir_from(getattr(args, "state_dir", None)),
+    )

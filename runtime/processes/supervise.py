@@ -8,15 +8,29 @@
   with exit code 1.
 * Turns an inference ``FailSafe`` into a ``standby`` command for the fleet and a
   ``HumanInterventionRequest``.
-* Publishes a ``Health`` summary every second.
+* Publishes a ``Health`` summary every second, with what processes report stuck (their
+  heartbeat status ``stuck: …``); a process becoming stuck raises an alarm: an error in
+  the log and a ``HumanInterventionRequest``.
+
+Its children keep their journals in one state directory (``--state-dir``,
+``$MRTA_STATE_DIR``, or one derived per launcher: ``journal.default_state_dir``), so when
+the supervisor itself dies and its children with it, the next supervisor's children
+resume where they stopped. Its own journal keeps the fail-safes it acted on (each is
+acted on once, by violation id) and the counts; on start it also asks inference for the
+engaged fail-safes (``failsafe/*``) and acts on any it has not seen. A derived state
+directory is removed when the site is shut down in order.
 """
 
 from __future__ import annotations
 
 import argparse
+import shutil
 import sys
 import time
 from dataclasses import dataclass
+from pathlib import Path
+
+import msgspec
 
 from mrta.core.world import World
 from mrta.runtime import messages as m
@@ -24,8 +38,15 @@ from mrta.runtime.bus.base import Bus
 from mrta.runtime.launcher import ProcessGroup, process_argv
 from mrta.runtime.launchfile import LaunchFile, load_launch_file
 from mrta.runtime.process import Process
+from mrta.runtime.processes.journal import ENV, Journal, add_state_argument, default_state_dir, state_dir_from
 
 HEALTH_PERIOD = 1.0
+
+
+class SuperviseJournal(msgspec.Struct, kw_only=True):
+    failsafes: int = 0
+    human_requests: int = 0
+    handled: list[str] = []  # violation ids whose fail-safe was acted on
 
 
 @dataclass
@@ -50,6 +71,7 @@ class SuperviseProcess(Process):
         launch: LaunchFile | None = None,
         connect: str = "",
         world_path: str = "",
+        state_dir: Path | None = None,
     ) -> None:
         super().__init__(world, bus, process_id)
         self.seen: dict[str, Seen] = {}
@@ -57,20 +79,50 @@ class SuperviseProcess(Process):
         self.exit_code = 0
         self.failsafes = 0
         self.human_requests = 0
+        self.handled: set[str] = set()
+        self.stuck: dict[str, str] = {}  # process -> what it reports stuck
         self._last_health = 0.0
+        self._derived_state_dir: Path | None = None
+        if launch is not None and state_dir is None:
+            # One directory for every life of this launcher's processes (ours included).
+            state_dir = self._derived_state_dir = default_state_dir(self.keys.site)
+        self.state_dir = state_dir
+        self.journal = Journal(state_dir, self.keys.site, self.id)
         if launch is not None:
             self.group = ProcessGroup(out=sys.stdout, grace=launch.launch.grace)
+            env = {ENV: str(state_dir)} if state_dir is not None else {}
             for spec in launch.process:
                 if spec.kind and spec.kind != "supervise":
-                    self.group.add(spec, process_argv(spec, world_path or launch.launch.world, connect))
+                    self.group.add(spec, process_argv(spec, world_path or launch.launch.world, connect), env=env)
 
     def on_setup(self) -> None:
         k = self.keys
         self.declare(self.bus.subscribe_liveliness(k.alive(), self._on_alive, history=True))
         self.listen(k.heartbeat(), {m.Heartbeat: self.on_heartbeat})
         self.listen(k.failsafe(), {m.FailSafe: self.on_failsafe})
+        self._resume()
         if self.group is not None:
             self.group.start()
+        # Fail-safes engaged while no supervisor was there (inference answers them).
+        for sample in self.bus.query(k.failsafe(), timeout=1.0):
+            f = self.decoder.decode(sample.payload, sample.key)
+            if isinstance(f, m.FailSafe):
+                self.on_failsafe(f, sample.key)
+
+    def _resume(self) -> None:
+        saved = self.journal.load(SuperviseJournal)
+        if saved is not None:
+            self.failsafes, self.human_requests, self.handled = (
+                saved.failsafes,
+                saved.human_requests,
+                set(saved.handled),
+            )
+            self.log.info("resumed from the journal: %d fail-safe(s) handled", len(self.handled))
+
+    def _journal_state(self) -> SuperviseJournal:
+        return SuperviseJournal(
+            failsafes=self.failsafes, human_requests=self.human_requests, handled=sorted(self.handled)
+        )
 
     def _on_alive(self, key: str, alive: bool) -> None:
         # Bus thread: hand over to the process thread.
@@ -88,8 +140,31 @@ class SuperviseProcess(Process):
     def on_heartbeat(self, hb: m.Heartbeat, _key: str) -> None:
         seen = self.seen.setdefault(hb.process, Seen())
         seen.last_heartbeat, seen.pid, seen.dropped, seen.status = time.monotonic(), hb.pid, hb.dropped, hb.status
+        self._check_stuck(hb.process, hb.status)
+
+    def _check_stuck(self, process: str, status: str) -> None:
+        if status.startswith("stuck"):
+            what = status.partition(":")[2].strip() or status
+            if process not in self.stuck:
+                # Raised once per episode: a stuck process is a human's business.
+                self.log.error("ALARM: %s is stuck: %s", process, what)
+                self.human_requests += 1
+                self.journal.touch()
+                self.publish(
+                    self.keys.human(),
+                    m.HumanInterventionRequest(region="", message=f"{process} is stuck: {what}"),
+                )
+            self.stuck[process] = what
+        elif process in self.stuck:
+            del self.stuck[process]
+            self.log.warning("%s is no longer stuck", process)
 
     def on_failsafe(self, f: m.FailSafe, _key: str) -> None:
+        if f.violation_id and f.violation_id in self.handled:
+            return  # acted on already (a repeat, a redelivery, the recovery query)
+        if f.violation_id:
+            self.handled.add(f.violation_id)
+        self.journal.touch()
         self.failsafes += 1
         region = f.standby or self.world.site.standby
         self.log.warning("fail-safe for %s: %s; fleet to standby %s, asking for a human", f.region, f.message, region)
@@ -116,6 +191,8 @@ class SuperviseProcess(Process):
         if now - self._last_health >= HEALTH_PERIOD:
             self._last_health = now
             self._publish_health()
+        if self.journal.due(now):
+            self.journal.save(self._journal_state(), force=True)
 
     def _check_health(self, now: float) -> None:
         assert self.group is not None
@@ -149,7 +226,12 @@ class SuperviseProcess(Process):
         }
         self.publish(
             self.keys.health(),
-            m.Health(processes=processes, failsafes=self.failsafes, human_requests=self.human_requests),
+            m.Health(
+                processes=processes,
+                failsafes=self.failsafes,
+                human_requests=self.human_requests,
+                stuck=[f"{p}: {what}" for p, what in sorted(self.stuck.items())],
+            ),
         )
 
     def status(self) -> str:
@@ -158,14 +240,27 @@ class SuperviseProcess(Process):
     def on_shutdown(self) -> None:
         if self.group is not None:
             self.group.stop()
+        self.journal.save(self._journal_state(), force=True)
+        if self._derived_state_dir is not None and self.exit_code == 0 and self.stopping:
+            # The site was shut down in order: nothing is left to resume.
+            shutil.rmtree(self._derived_state_dir, ignore_errors=True)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--launch", metavar="FILE", help="start and supervise the mrta processes of this launch file")
     parser.add_argument("--launch-world", metavar="WORLD", help=argparse.SUPPRESS)
+    add_state_argument(parser)
 
 
 def build(world: World, bus: Bus, args: argparse.Namespace) -> Process:
     launch = load_launch_file(args.launch, world=args.launch_world or args.world) if args.launch else None
     connect = args.connect[0] if args.connect else ""
-    return SuperviseProcess(world, bus, args.id, launch=launch, connect=connect, world_path=args.world)
+    return SuperviseProcess(
+        world,
+        bus,
+        args.id,
+        launch=launch,
+        connect=connect,
+        world_path=args.world,
+        state_dir=state_dir_from(getattr(args, "state_dir", None)),
+    )

@@ -121,6 +121,14 @@ class BusBridge:
         self._standby.add(task.id)
         self._parked.update(free)
 
+    def restore(self, sim_time: float, robots: list[m.RobotState]) -> None:
+        """A restarted simulator: robots where the last life left them, failed ones failed, its clock."""
+        self.sim.time = max(self.sim.time, sim_time)
+        for s in robots:
+            self.sim.place(s.robot, (float(s.position[0]), float(s.position[1])))
+            if s.status == "failed":
+                self.fail_robot(s.robot, "failed before the restart")
+
     def set_amount(self, region: str, resource: str, amount: float, reason: str = "") -> None:
         held = self.sim.readings().get(region, {}).get(resource, 0.0)
         self.sim.disturb(region, resource, amount - held, reason=reason)

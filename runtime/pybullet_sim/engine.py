@@ -223,6 +223,16 @@ class PyBulletSimulator:
             detail=f"{reason + '; ' if reason else ''}{where} carrying {cargo}; left undone {todo}",
         )
 
+    def place(self, robot_id: str, position: Point) -> None:
+        """Put an idle robot at ``position`` (a restarted simulator resuming a site)."""
+        robot = self._robot(robot_id)
+        z = robot.kind.radius if robot.kind.shape == "sphere" else robot.kind.height / 2
+        p.resetBasePositionAndOrientation(
+            robot.body, (position[0], position[1], z + 0.002), (0, 0, 0, 1), physicsClientId=self.client
+        )
+        robot.position = (float(position[0]), float(position[1]))
+        robot.trace.append((self.time, *robot.position))
+
     def disturb(self, region: str, resource: str, delta: float, reason: str = "") -> float:
         """An outside change: ``region`` gains (delta > 0) or loses (< 0) ``resource``; returns the new amount."""
         self._check_region_resource(region, resource)
