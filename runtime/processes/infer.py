@@ -12,8 +12,9 @@ the monitor stops reporting it.
 
 **Bounded.** Regions are inferred concurrently, at most ``--workers`` at a time and one
 per region, each on a daemon thread (a hung model call never holds up the process or its
-exit). Each run of the loop — generation and every regeneration — has ``--deadline``
-seconds; past it the region goes to the fail-safe and the late answer is ignored. The
+exit). Each run of the loop — waiting for a worker, generation and every regeneration —
+has ``--deadline`` seconds; past it the region goes to the fail-safe, no further model
+call is made for that run and its late answer is ignored. The
 inference core (Spot, the verifier) runs under one lock, which the model call lets go,
 so only the model calls overlap.
 
@@ -93,6 +94,7 @@ class Handling:
     retries: int = 0
     failsafe: m.FailSafe | None = None
     running: bool = False
+    launched: bool = False  # its run has a worker (else it waits for one)
     run: int = 0  # which inference run is current: a late answer of an abandoned one is ignored
     deadline: float = 0.0
     aliases: set[str] = field(default_factory=set)  # other violation ids for this region meanwhile
@@ -296,11 +298,15 @@ class InferProcess(Process):
         self._changed()
         self._start(h)
 
+    def _busy_workers(self) -> int:
+        return sum(1 for x in self.handling.values() if x.running and x.launched)
+
     def _start(self, h: Handling) -> None:
-        h.running, h.deadline = True, 0.0
+        # The deadline counts from now, waiting for a worker included: the fail-safe of every
+        # region comes within the deadline of its violation, however many are broken at once.
+        h.running, h.launched, h.deadline = True, False, time.monotonic() + self.deadline
         h.run += 1
-        if sum(1 for x in self.handling.values() if x.running and x.deadline) >= self.workers:
-            h.deadline = 0.0
+        if self._busy_workers() >= self.workers:
             self.waiting.append(h.violation.region)  # every worker busy: its turn comes
             return
         self._launch(h)
@@ -309,11 +315,11 @@ class InferProcess(Process):
         v, run = h.violation, h.run
         state = {r: dict(a) for r, a in v.state.items()} or self.world.initial_state()
         feedback, rejected = tuple(h.feedback), tuple(h.rejected)
-        started = time.monotonic()
-        h.deadline = started + self.deadline
+        started, deadline = time.monotonic(), h.deadline
+        h.launched = True
 
         def work() -> None:
-            self._bounded.local.deadline = h.deadline
+            self._bounded.local.deadline = deadline
             try:
                 with self._core:
                     result = self.inference.infer(state, v.region, feedback=feedback, rejected=rejected)
@@ -327,15 +333,15 @@ class InferProcess(Process):
         threading.Thread(target=work, name=f"infer-{v.region}", daemon=True).start()
 
     def _next_waiting(self) -> None:
-        while self.waiting and sum(1 for x in self.handling.values() if x.running and x.deadline) < self.workers:
+        while self.waiting and self._busy_workers() < self.workers:
             h = self.handling.get(self.waiting.popleft())
-            if h is not None and h.running and not h.deadline:
+            if h is not None and h.running and not h.launched:
                 self._launch(h)
 
     def _inferred(self, h: Handling, run: int, result: Any, error: Exception | None, seconds: float) -> None:
         if run != h.run or not h.running or self.handling.get(h.violation.region) is not h:
             return  # abandoned at its deadline, or the region was resolved while the model was thinking
-        h.running, h.deadline = False, 0.0
+        h.running, h.launched, h.deadline = False, False, 0.0
         self._next_waiting()
         v = h.violation
         if error is not None or not result.ok:
@@ -427,9 +433,9 @@ class InferProcess(Process):
     # --- time ----------------------------------------------------------------------------------
     def on_tick(self, now: float) -> None:
         for h in list(self.handling.values()):
-            if h.running and h.deadline and now >= h.deadline:
+            if h.running and now >= h.deadline:
                 # Abandon the run (its thread ends with the call; its answer will be ignored).
-                h.running, h.deadline = False, 0.0
+                h.running, h.launched, h.deadline = False, False, 0.0
                 self._failsafe(h, None, f"no verified task within the {self.deadline:g} s inference deadline")
                 self._next_waiting()
         for region, (v, since) in list(self.deferred.items()):

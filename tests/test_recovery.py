@@ -1,0 +1,311 @@
+"""Recovery on the in-memory bus: restarts reconcile, one repair per region, nothing silently stuck, bounded inference."""
+
+from __future__ import annotations
+
+import threading
+import time
+
+import pytest
+
+from mrta.core.issue import describe
+from mrta.runtime import messages as m
+from mrta.runtime.bus import MemoryHub
+from mrta.runtime.processes.journal import Journal, new_epoch
+from tests.test_processes import Tap, _task, _until, build, running
+
+THRESHOLDS = {"p1": {"water": 8.0}, "p5": {"instruments": 4.0}}
+
+
+def _violation(world, region: str, vid: str, state=None) -> m.Violation:
+    state = state or world.initial_state()
+    return m.Violation(id=vid, region=region, issue=m.IssueData.of(describe(world, state, region)), state=state)
+
+
+# --- the journal and epochs -------------------------------------------------------------------
+def test_journal_round_trips_atomically_and_sets_a_bad_file_aside(tmp_path):
+    from mrta.runtime.processes.sim import SimJournal
+
+    j = Journal(tmp_path, "site", "sim", min_interval=0.0)
+    assert j.load(SimJournal) is None and not j.save(SimJournal(epoch=3))  # nothing changed yet
+    j.touch()
+    assert j.save(SimJournal(epoch=3, amounts={"p1": {"water": 2.0}}))
+    assert Journal(tmp_path, "site", "sim").load(SimJournal).amounts == {"p1": {"water": 2.0}}
+    assert [p.name for p in (tmp_path / "site").iterdir()] == ["sim.journal"]  # no temporary file left
+    (tmp_path / "site" / "sim.journal").write_bytes(b"\xc1garbage")
+    assert Journal(tmp_path, "site", "sim").load(SimJournal) is None
+    assert (tmp_path / "site" / "sim.bad").exists()
+    assert not Journal(None, "site", "sim").enabled
+    assert new_epoch(new_epoch()) > new_epoch() - 1 and new_epoch(10**15) == 10**15 + 1
+
+
+def test_monitor_orders_readings_by_epoch_then_seq(chemlab):
+    hub = MemoryHub()
+    monitor = build("monitor", chemlab, hub)
+    cell = ("p1", "water")
+
+    def reading(amount: float, epoch: int, seq: int) -> m.ResourceReading:
+        return m.ResourceReading(region="p1", resource="water", amount=amount, epoch=epoch, seq=seq, source="sim")
+
+    monitor.on_reading(reading(8.0, 1, 100), "")
+    monitor.on_reading(reading(5.0, 1, 50), "")  # older, same life: ignored
+    assert monitor.readings["p1"]["water"] == 8.0
+    monitor.on_reading(reading(2.0, 2, 1), "")  # a restarted simulator: seq starts again, epoch is newer
+    assert monitor.readings["p1"]["water"] == 2.0 and monitor.latest[cell].epoch == 2
+    monitor.bus.close()
+
+
+# --- the simulator never forgets -----------------------------------------------------------------
+def test_a_restarted_sim_resumes_the_site_and_the_plan_from_its_journal(chemlab, tmp_path):
+    hub = MemoryHub()
+    tap = Tap(hub, "chemlab")
+    task = _task(chemlab, "p1", "F(p6 & F(p7 & F p1))")
+    first = build("sim", chemlab, hub, speedup=2.0, state_dir=tmp_path)
+    with running(first):
+        tap.publish(tap.keys.disturbance("p4"), m.Disturbance(region="p4", resource="reagent", amount=7.0))
+        plan = m.AllocationPlan(
+            task_id="t1", region="p1", visits=["p6", "p7", "p1"], robots=["r7"], issue=task.issue, formula=task.formula
+        )
+        tap.publish(tap.keys.plan("t1"), plan)
+        tap.wait(lambda x: isinstance(x, m.PlanAck) and x.task_id == "t1" and x.status == "running")
+        tap.wait(lambda x: isinstance(x, m.ExecutionProgress) and x.status == "visited", timeout=30)
+        epoch = first.epoch
+    # A new life with the same journal: the disturbance and the visit made are not forgotten.
+    second = build("sim", chemlab, hub, speedup=20.0, state_dir=tmp_path)
+    with running(second):
+        assert second.resumed == "journal" and second.epoch > epoch
+        assert second.engine.amounts()["p4"]["reagent"] == 7.0
+        done = tap.wait(lambda x: isinstance(x, m.ExecutionProgress) and x.status == "completed", timeout=30)
+        assert done.delivered == {"water": 5.0} and done.visited[0] == "p6"
+        fresh = [r for r in done.readings if r.region == "p1"]
+        assert fresh and all(r.epoch == second.epoch for r in fresh)
+        # The plan again (a resend, a redelivery): acknowledged as over, its end repeated, never run twice.
+        n = len(tap.of(m.ExecutionProgress))
+        tap.publish(tap.keys.plan("t1"), plan)
+        tap.wait(lambda x: isinstance(x, m.PlanAck) and x.status == "ended")
+        tap.drain(0.5)
+        again = [p for p in tap.of(m.ExecutionProgress)[n:] if p.task_id == "t1"]
+        assert [p.status for p in again] == ["completed"] and second.engine.amounts()["p1"]["water"] == 8.0
+
+
+def test_a_restarted_sim_without_a_journal_recovers_from_the_bus(chemlab):
+    hub = MemoryHub()
+    tap = Tap(hub, "chemlab")
+    monitor, allocate = build("monitor", chemlab, hub), build("allocate", chemlab, hub)
+    with running(monitor, allocate):
+        with running(build("sim", chemlab, hub, speedup=2.0)):
+            tap.publish(tap.keys.disturbance("p4"), m.Disturbance(region="p4", resource="reagent", amount=7.0))
+            assert _until(lambda: monitor.readings["p4"]["reagent"] == 7.0)
+            tap.publish(tap.keys.task("t1"), _task(chemlab, "p1", "F(p6 & F(p7 & F p1))"))
+            tap.wait(lambda x: isinstance(x, m.ExecutionProgress) and x.status == "visited", timeout=30)
+        sim = build("sim", chemlab, hub, speedup=20.0)
+        with running(sim):
+            assert sim.resumed == "bus" and sim.engine.amounts()["p4"]["reagent"] == 7.0
+            done = tap.wait(lambda x: isinstance(x, m.ExecutionProgress) and x.status == "completed", timeout=30)
+            assert done.task_id == "t1" and done.delivered == {"water": 5.0}
+
+
+# --- one repair per region --------------------------------------------------------------------
+def test_infer_starts_one_task_per_region_whatever_the_violation_ids(chemlab):
+    hub = MemoryHub()
+    tap = Tap(hub, "chemlab")
+    infer = build("infer", chemlab, hub)
+    with running(infer):
+        tap.publish(tap.keys.violation("p1"), _violation(chemlab, "p1", "v1"))
+        task = tap.wait(lambda x: isinstance(x, m.VerifiedTask))
+        # A restarted monitor's new id, and a repeat: the region has its task already.
+        tap.publish(tap.keys.violation("p1"), _violation(chemlab, "p1", "v2"))
+        tap.publish(tap.keys.violation("p1"), _violation(chemlab, "p1", "v1"))
+        tap.drain(0.5)
+        assert len(tap.of(m.VerifiedTask)) == 1 and infer.handling["p1"].aliases == {"v2"}
+        # The task completes with p1 restored; the old violation redelivered is judged by the readings.
+        restored = m.ResourceReading(region="p1", resource="water", amount=8.0, source="sim", seq=5, epoch=1)
+        tap.publish(
+            tap.keys.progress(task.id),
+            m.ExecutionProgress(task_id=task.id, region="p1", status="completed", readings=[restored]),
+        )
+        assert _until(lambda: "p1" not in infer.handling)
+        tap.publish(tap.keys.violation("p1"), _violation(chemlab, "p1", "v1"))
+        tap.publish(tap.keys.violation("p1"), _violation(chemlab, "p1", "v3"))  # or forged
+        assert _until(lambda: infer.dropped_violations == 1, timeout=10)
+        assert len(tap.of(m.VerifiedTask)) == 1 and "p1" not in infer.handling
+
+
+def test_a_violation_that_overtakes_its_reading_waits_for_it(chemlab):
+    hub = MemoryHub()
+    tap = Tap(hub, "chemlab")
+    infer = build("infer", chemlab, hub)
+    fine = {**chemlab.initial_state(), "p1": {"water": 8.0}}
+    infer.readings = {r: dict(a) for r, a in fine.items()}
+    with running(infer):
+        broken = {**chemlab.initial_state(), "p1": {"water": 1.0}}
+        tap.publish(tap.keys.violation("p1"), _violation(chemlab, "p1", "v1", broken))
+        tap.drain(0.3)
+        assert not tap.of(m.VerifiedTask) and "p1" in infer.deferred
+        tap.publish(tap.keys.resource("p1"), m.ResourceReading(region="p1", resource="water", amount=1.0))
+        task = tap.wait(lambda x: isinstance(x, m.VerifiedTask))
+        assert task.violation_id == "v1"
+
+
+def test_a_restarted_monitor_keeps_the_violations_under_way(chemlab):
+    hub = MemoryHub()
+    tap = Tap(hub, "chemlab")
+    with running(build("infer", chemlab, hub)):
+        with running(build("monitor", chemlab, hub, republish=60.0)):
+            tasks = {
+                tap.wait(lambda x, r=r: isinstance(x, m.VerifiedTask) and x.region == r).region for r in THRESHOLDS
+            }
+            first = {v.region: v.id for v in tap.of(m.Violation)}
+        n = len(tap.seen)
+        monitor = build("monitor", chemlab, hub, republish=60.0)  # no journal: recovers from inference
+        with running(monitor):
+            tap.wait(lambda x: isinstance(x, m.VerificationState))
+            tap.drain(0.5)
+            assert not [v for _, v in tap.seen[n:] if isinstance(v, m.Violation)]
+            assert {r: o.violation.id for r, o in monitor.outstanding.items()} == first
+            assert all(monitor.outstanding[r].task_id for r in tasks)
+
+
+# --- never silently stuck -----------------------------------------------------------------------
+def test_an_unacknowledged_plan_is_sent_again_until_acknowledged(chemlab):
+    hub = MemoryHub()
+    tap = Tap(hub, "chemlab")
+    allocate = build("allocate", chemlab, hub, ack_timeout=0.2, silence_timeout=60.0)
+    with running(allocate):
+        tap.publish(tap.keys.task("t1"), _task(chemlab, "p1", "F(p6 & F(p7 & F p1))"))
+        deadline = time.monotonic() + 20
+        while len(tap.of(m.AllocationPlan)) < 3 and time.monotonic() < deadline:
+            tap.drain(0.1)
+        plans = tap.of(m.AllocationPlan)
+        assert {(p.task_id, p.revision) for p in plans} == {("t1", 0)}
+        tap.publish(tap.keys.plan_ack("t1"), m.PlanAck(task_id="t1", revision=0))
+        assert _until(lambda: allocate.jobs["t1"].acked == 0)
+        tap.drain(0.3)
+        n = len(tap.of(m.AllocationPlan))
+        tap.drain(1.0)
+        assert len(tap.of(m.AllocationPlan)) == n
+
+
+def test_a_plan_the_executor_forgot_is_sent_again(chemlab, monkeypatch):
+    from mrta.runtime.processes import allocate as alloc
+
+    monkeypatch.setattr(alloc, "RECONCILE_AFTER", 0.3)
+    hub = MemoryHub()
+    tap = Tap(hub, "chemlab")
+    allocate = build("allocate", chemlab, hub, silence_timeout=60.0)
+    with running(allocate):
+        tap.publish(tap.keys.task("t1"), _task(chemlab, "p1", "F(p6 & F(p7 & F p1))"))
+        plan = tap.wait(lambda x: isinstance(x, m.AllocationPlan))
+        tap.publish(tap.keys.plan_ack("t1"), m.PlanAck(task_id="t1", revision=0))
+        assert _until(lambda: allocate.jobs["t1"].acked == 0)
+        # The executor says the plan's robots are free, with no task: it lost the plan.
+        for rid in plan.robots:
+            tap.publish(tap.keys.robot_state(rid), m.RobotState(robot=rid, status="idle", position=(0.0, 0.0)))
+        assert _until(lambda: allocate.resent >= 1)
+        assert len([p for p in tap.of(m.AllocationPlan) if p.task_id == "t1"]) >= 1
+
+
+def test_a_stalled_task_is_stuck_sent_to_the_failsafe_and_raised_as_an_alarm(chemlab, monkeypatch):
+    from mrta.runtime.processes import allocate as alloc
+
+    monkeypatch.setattr(alloc, "STUCK_SLACK", 5.0)
+    hub = MemoryHub()
+    tap = Tap(hub, "chemlab")
+    allocate = build("allocate", chemlab, hub, silence_timeout=60.0)
+    with running(allocate, build("supervise", chemlab, hub)):
+        tap.publish(tap.keys.task("t1"), _task(chemlab, "p1", "F(p6 & F(p7 & F p1))"))
+        plan = tap.wait(lambda x: isinstance(x, m.AllocationPlan))
+        tap.publish(tap.keys.plan_ack("t1"), m.PlanAck(task_id="t1", revision=0))
+        bound = 3 * plan.cost + 5.0
+        # The executor's clock runs on, its robots on the task, and no progress ever comes.
+        for i in range(4):
+            for rid in plan.robots:
+                t = (i + 1) * bound / 2
+                tap.publish(
+                    tap.keys.robot_state(rid),
+                    m.RobotState(robot=rid, status="moving", position=(1.0, 1.0), task_id="t1", sim_time=t),
+                )
+            time.sleep(0.1)
+        failed = tap.wait(lambda x: isinstance(x, m.TaskFailed))
+        assert failed.reason == "stuck" and "no progress" in failed.detail
+        assert allocate.status().startswith("stuck: ")
+        tap.wait(lambda x: isinstance(x, m.HumanInterventionRequest) and "allocate is stuck" in x.message)
+        health = tap.wait(lambda x: isinstance(x, m.Health) and x.stuck)
+        assert health.stuck[0].startswith("allocate: task t1")
+
+
+def test_a_stuck_task_goes_to_the_failsafe_not_to_a_second_task(chemlab):
+    hub = MemoryHub()
+    tap = Tap(hub, "chemlab")
+    infer = build("infer", chemlab, hub)
+    with running(infer):
+        tap.publish(tap.keys.violation("p1"), _violation(chemlab, "p1", "v1"))
+        task = tap.wait(lambda x: isinstance(x, m.VerifiedTask))
+        tap.publish(tap.keys.task_failed(task.id), m.TaskFailed(task_id=task.id, region="p1", reason="stuck"))
+        fs = tap.wait(lambda x: isinstance(x, m.FailSafe))
+        assert fs.region == "p1" and "stuck" in fs.message
+        tap.drain(0.3)
+        assert len(tap.of(m.VerifiedTask)) == 1
+
+
+def test_the_supervisor_acts_on_each_failsafe_once_across_restarts(chemlab, tmp_path):
+    hub = MemoryHub()
+    tap = Tap(hub, "chemlab")
+    fs = m.FailSafe(violation_id="v1", region="p1", standby="p0", message="gave up")
+    with running(build("supervise", chemlab, hub, state_dir=tmp_path)):
+        tap.publish(tap.keys.failsafe("p1"), fs)
+        tap.publish(tap.keys.failsafe("p1"), fs)
+        tap.wait(lambda x: isinstance(x, m.Health) and x.failsafes == 1)
+    with running(build("supervise", chemlab, hub, state_dir=tmp_path)):
+        tap.publish(tap.keys.failsafe("p1"), fs)
+        tap.wait(lambda x: isinstance(x, m.Health) and x.failsafes == 1 and x.source == "supervise")
+        tap.drain(0.3)
+    assert len(tap.of(m.SupervisorCommand)) == 1 and len(tap.of(m.HumanInterventionRequest)) == 1
+
+
+# --- bounded inference -----------------------------------------------------------------------
+class HangingBackend:
+    """A model that never answers (until released), counting calls in flight."""
+
+    def __init__(self) -> None:
+        self.release = threading.Event()
+        self.lock = threading.Lock()
+        self.in_flight = 0
+        self.most = 0
+        self.calls = 0
+
+    def generate(self, request) -> str:
+        with self.lock:
+            self.calls += 1
+            self.in_flight += 1
+            self.most = max(self.most, self.in_flight)
+        try:
+            self.release.wait(60.0)
+            return "F p1"
+        finally:
+            with self.lock:
+                self.in_flight -= 1
+
+
+@pytest.mark.parametrize("workers", [4])
+def test_a_hung_model_gives_each_region_its_failsafe_by_the_deadline(chemlab, workers):
+    hub = MemoryHub()
+    tap = Tap(hub, "chemlab")
+    backend = HangingBackend()
+    infer = build("infer", chemlab, hub, backend=backend, deadline=1.0, workers=workers)
+    try:
+        with running(infer):
+            regions = ["p1", "p2", "p3", "p4", "p5"]
+            for i, region in enumerate(regions):
+                tap.publish(tap.keys.violation(region), _violation(chemlab, region, f"v{i}"))
+            for region in regions:
+                fs = tap.wait(lambda x, r=region: isinstance(x, m.FailSafe) and x.region == r, timeout=30)
+                assert "deadline" in fs.message
+            # Concurrent, one call per region, and nobody answered: the fail-safes came from the deadline.
+            assert backend.most == workers and backend.calls <= len(regions) and backend.in_flight > 0
+            assert not tap.of(m.VerifiedTask)
+            hung = [t for t in threading.enumerate() if t.name.startswith("infer-")]
+            assert hung and all(t.daemon for t in hung)  # they cannot hold up the exit
+        # Shutdown returned with the calls still hanging.
+        assert backend.in_flight > 0
+    finally:
+        backend.release.set()
