@@ -16,10 +16,12 @@ from __future__ import annotations
 
 import contextlib
 import os
+import shutil
 import signal
 import socket
 import subprocess
 import sys
+import tempfile
 import threading
 import time
 from collections.abc import Callable, Sequence
@@ -220,6 +222,10 @@ class Launcher:
         settings = launch.launch
         self.group = ProcessGroup(out=out, grace=settings.grace)
         self.router: Child | None = None
+        # Where every life of this launch's processes keeps its journal (docs/recovery.md):
+        # $MRTA_STATE_DIR if set (kept), else a directory of this launcher's own (removed at stop).
+        self.state_dir = os.environ.get("MRTA_STATE_DIR") or ""
+        self._own_state_dir = False
         if settings.connect:
             self.connect = settings.connect
         elif settings.router:
@@ -231,6 +237,9 @@ class Launcher:
 
     def start(self) -> None:
         settings = self.launch.launch
+        if not self.state_dir:
+            self.state_dir, self._own_state_dir = tempfile.mkdtemp(prefix="mrta-state-"), True
+        state = {"MRTA_STATE_DIR": self.state_dir}
         if settings.router and not settings.connect:
             spec = ProcessSpec(id="router", command=["x"], restart="on-failure", max_restarts=3)
             self.router = self.group.add(spec, [*MRTA, "router", "--listen", self.connect])
@@ -253,13 +262,13 @@ class Launcher:
             if world:
                 argv += ["--launch-world", world]
             # The supervisor prefixes its children's lines itself; its own lines carry its id.
-            self.group.add(spec, argv, env={"MRTA_LOG_PREFIX": "supervise"}, prefix=False)
+            self.group.add(spec, argv, env={"MRTA_LOG_PREFIX": "supervise", **state}, prefix=False)
             for spec in self.launch.process:
                 if not spec.kind:  # plain commands stay with the launcher
                     self.group.add(spec, process_argv(spec, world, self.connect))
         else:
             for spec in self.launch.process:
-                self.group.add(spec, process_argv(spec, world, self.connect))
+                self.group.add(spec, process_argv(spec, world, self.connect), env=state)
         self.group.start()
 
     def step(self) -> int | None:
@@ -278,6 +287,8 @@ class Launcher:
         if self.router is not None:
             order.append("router")
         self.group.stop(order)
+        if self._own_state_dir:
+            shutil.rmtree(self.state_dir, ignore_errors=True)
 
     def run(self, stop: threading.Event) -> int:
         self.start()

@@ -10,8 +10,9 @@ before a message whose effect must survive (the simulator saves a completed repa
 before announcing it). There is no fsync: the journal survives the process, not the
 machine losing power.
 
-The state directory comes from ``--state-dir`` or ``MRTA_STATE_DIR``; ``mrta run`` puts it
-in the run's temporary directory and a supervisor without one derives one per launcher
+The state directory comes from ``--state-dir`` or ``MRTA_STATE_DIR``; a launcher (``mrta
+run``, ``mrta launch``) sets the latter to a directory of its own, shared by every life of
+its processes and removed when it stops, and a supervisor started alone makes one
 (``default_state_dir``). Without a state directory the journal is off and a restarted
 process recovers from the bus alone (the queryables of the others).
 
@@ -44,9 +45,8 @@ def new_epoch(previous: int = 0) -> int:
 
 
 def default_state_dir(site: str) -> Path:
-    """A state directory for one launcher's life (its pid), shared by every life of its processes."""
-    owner = os.environ.get("MRTA_PARENT_PID") or str(os.getpid())
-    return Path(tempfile.gettempdir()) / f"mrta-state-{os.getuid()}" / f"{site}-{owner}"
+    """A fresh state directory for a supervisor started without one (and without a launcher)."""
+    return Path(tempfile.mkdtemp(prefix=f"mrta-state-{site}-"))
 
 
 def state_dir_from(value: str | None) -> Path | None:

@@ -12,13 +12,13 @@
   heartbeat status ``stuck: …``); a process becoming stuck raises an alarm: an error in
   the log and a ``HumanInterventionRequest``.
 
-Its children keep their journals in one state directory (``--state-dir``,
-``$MRTA_STATE_DIR``, or one derived per launcher: ``journal.default_state_dir``), so when
+Its children keep their journals in one state directory (``--state-dir``, or
+``$MRTA_STATE_DIR``, which the launcher sets for every life of its processes), so when
 the supervisor itself dies and its children with it, the next supervisor's children
-resume where they stopped. Its own journal keeps the fail-safes it acted on (each is
+resume where they stopped. A supervisor started alone makes one of its own. Its own journal keeps the fail-safes it acted on (each is
 acted on once, by violation id) and the counts; on start it also asks inference for the
-engaged fail-safes (``failsafe/*``) and acts on any it has not seen. A derived state
-directory is removed when the site is shut down in order.
+engaged fail-safes (``failsafe/*``) and acts on any it has not seen. A state directory
+it made is removed when it is shut down in order.
 """
 
 from __future__ import annotations
@@ -84,7 +84,7 @@ class SuperviseProcess(Process):
         self._last_health = 0.0
         self._derived_state_dir: Path | None = None
         if launch is not None and state_dir is None:
-            # One directory for every life of this launcher's processes (ours included).
+            # Started alone (no launcher gave one): a directory for this supervisor's children.
             state_dir = self._derived_state_dir = default_state_dir(self.keys.site)
         self.state_dir = state_dir
         self.journal = Journal(state_dir, self.keys.site, self.id)
