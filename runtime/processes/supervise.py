@@ -15,10 +15,11 @@
 Its children keep their journals in one state directory (``--state-dir``, or
 ``$MRTA_STATE_DIR``, which the launcher sets for every life of its processes), so when
 the supervisor itself dies and its children with it, the next supervisor's children
-resume where they stopped. A supervisor started alone makes one of its own. Its own journal keeps the fail-safes it acted on (each is
-acted on once, by violation id) and the counts; on start it also asks inference for the
-engaged fail-safes (``failsafe/*``) and acts on any it has not seen. A state directory
-it made is removed when it is shut down in order.
+resume where they stopped. A supervisor started alone makes one of its own. Its own
+journal keeps the fail-safes it acted on (each is acted on once, by violation id) and the
+counts; on start it also asks inference for the engaged fail-safes (``failsafe/*``) and
+acts on any it has not seen. A state directory it made is removed when it is shut down
+in order.
 """
 
 from __future__ import annotations
