@@ -368,6 +368,8 @@ class InferProcess(Process):
         assert isinstance(stamped, m.VerifiedTask)
         self._hold(h, stamped)
         self._changed()
+        # Journaled before it goes out: a restart must not infer a second task for the region.
+        self.journal.save(self._journal_state(), force=True)
         self.bus.publish(self.keys.task(h.task_id), m.encode(stamped))
         self.published += 1
         self.log.info("task %s for %s: %s (%.3f s)", h.task_id, v.region, result.formula, seconds)

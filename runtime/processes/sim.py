@@ -354,7 +354,8 @@ class SimProcess(Process):
             self.log.info("plan %s: %s already meets its thresholds; nothing to do", plan.task_id, plan.region)
             return
         self.engine.on_plan(plan)  # its "started" goes out with the next tick
-        self.journal.touch()
+        # Journaled before the ack: a plan acknowledged is a plan a restart goes on with.
+        self.journal.save(self._journal_state(), force=True)
         self._refresh_plans()
         running = {p.task_id: p.revision for p in self.engine.plans()}
         self._ack(plan, "running", running.get(plan.task_id, plan.revision))

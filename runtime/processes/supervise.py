@@ -165,15 +165,15 @@ class SuperviseProcess(Process):
             return  # acted on already (a repeat, a redelivery, the recovery query)
         if f.violation_id:
             self.handled.add(f.violation_id)
-        self.journal.touch()
         self.failsafes += 1
+        self.human_requests += 1
+        self.journal.save(self._journal_state(), force=True)  # before acting: acted on once, restart or not
         region = f.standby or self.world.site.standby
         self.log.warning("fail-safe for %s: %s; fleet to standby %s, asking for a human", f.region, f.message, region)
         self.publish(
             self.keys.command("fleet"),
             m.SupervisorCommand(action="standby", target="fleet", region=region, reason=f.message),
         )
-        self.human_requests += 1
         self.publish(
             self.keys.human(),
             m.HumanInterventionRequest(
