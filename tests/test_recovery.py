@@ -309,3 +309,21 @@ def test_a_hung_model_gives_each_region_its_failsafe_by_the_deadline(chemlab, wo
         assert backend.in_flight > 0
     finally:
         backend.release.set()
+
+
+def test_the_run_progress_line_says_what_is_stuck(chemlab):
+    from mrta.runtime.bus import MemoryBus
+    from mrta.runtime.run import RunWatcher
+
+    hub = MemoryHub()
+    watcher, sender = RunWatcher(chemlab, MemoryBus(hub)), MemoryBus(hub)
+    keys = Tap(hub, "chemlab").keys
+    sender.publish(keys.verification(), m.encode(m.VerificationState(verified=False, suffix_cycles=2, pending=["p1"])))
+    sender.publish(keys.health(), m.encode(m.Health(stuck=["allocate: task t1 made no progress for 200 sim s"])))
+    hub.flush()
+    watcher.pump(0.5)
+    assert "STUCK: allocate: task t1 made no progress" in watcher.progress()
+    sender.publish(keys.health(), m.encode(m.Health()))
+    hub.flush()
+    watcher.pump(0.5)
+    assert "STUCK" not in watcher.progress()
