@@ -301,7 +301,8 @@ def test_a_hung_model_gives_each_region_its_failsafe_by_the_deadline(chemlab, wo
                 fs = tap.wait(lambda x, r=region: isinstance(x, m.FailSafe) and x.region == r, timeout=30)
                 assert "deadline" in fs.message
             # Concurrent, one call per region, and nobody answered: the fail-safes came from the deadline.
-            assert backend.most == workers and backend.calls <= len(regions) and backend.in_flight > 0
+            # (An abandoned call hangs on beside the next region's: only live runs are capped.)
+            assert backend.most >= 2 and backend.calls <= len(regions) and backend.in_flight > 0
             assert not tap.of(m.VerifiedTask)
             hung = [t for t in threading.enumerate() if t.name.startswith("infer-")]
             assert hung and all(t.daemon for t in hung)  # they cannot hold up the exit
@@ -327,3 +328,24 @@ def test_the_run_progress_line_says_what_is_stuck(chemlab):
     hub.flush()
     watcher.pump(0.5)
     assert "STUCK" not in watcher.progress()
+
+
+def test_a_task_no_plan_was_heard_for_is_published_again(chemlab, monkeypatch):
+    from mrta.runtime.processes import infer as inf
+
+    monkeypatch.setattr(inf, "TASK_RESEND", 0.2)
+    hub = MemoryHub()
+    tap = Tap(hub, "chemlab")
+    with running(build("infer", chemlab, hub)):
+        tap.publish(tap.keys.violation("p1"), _violation(chemlab, "p1", "v1"))
+        task = tap.wait(lambda x: isinstance(x, m.VerifiedTask))
+        deadline = time.monotonic() + 20
+        while len(tap.of(m.VerifiedTask)) < 2 and time.monotonic() < deadline:
+            tap.drain(0.1)
+        assert {t.id for t in tap.of(m.VerifiedTask)} == {task.id} and len(tap.of(m.VerifiedTask)) >= 2
+        plan = m.AllocationPlan(task_id=task.id, region="p1", visits=["p1"], robots=["r7"], issue=task.issue)
+        tap.publish(tap.keys.plan(task.id), plan)
+        tap.drain(0.3)
+        n = len(tap.of(m.VerifiedTask))
+        tap.drain(1.0)
+        assert len(tap.of(m.VerifiedTask)) == n

@@ -57,7 +57,7 @@ from mrta.runtime.processes.journal import Journal, add_state_argument, state_di
 ACK_TIMEOUT = 1.5  # wall seconds to wait for the executor's ack before a plan is sent again
 MAX_RESEND_INTERVAL = 8.0
 STUCK_RESENDS = 5
-RECONCILE_AFTER = 3.0  # wall seconds a plan's robots may be reported free before it is sent again
+RECONCILE_AFTER = 2.0  # wall seconds a plan's robots may be reported free before it is sent again
 STUCK_FACTOR = 3.0  # a task is stuck after this many makespans without progress ...
 STUCK_SLACK = 120.0  # ... plus this many simulated seconds
 FINISHED_KEPT = 1000  # finished jobs remembered, so a redelivered task is not served again

@@ -52,6 +52,7 @@ from mrta.runtime.processes.journal import Journal, add_state_argument, state_di
 DEFAULT_DEADLINE = 30.0  # seconds per region and inference run, regenerations included
 DEFAULT_WORKERS = 4
 DEFER = 2.5  # seconds a violation the readings do not (yet) show waits for one that does
+TASK_RESEND = 2.0  # seconds before a task no plan was heard for is published again (then doubling, up to 16)
 IN_PROCESS_BACKENDS = {"symbolic", "replay"}  # fast, and may use Spot: they keep the core lock
 
 
@@ -98,6 +99,9 @@ class Handling:
     run: int = 0  # which inference run is current: a late answer of an abandoned one is ignored
     deadline: float = 0.0
     aliases: set[str] = field(default_factory=set)  # other violation ids for this region meanwhile
+    planned: bool = False  # the allocator has published a plan for its task
+    sent_at: float = 0.0  # when its task was last published
+    sends: int = 0
 
 
 class HandlingEntry(msgspec.Struct, kw_only=True):
@@ -171,6 +175,7 @@ class InferProcess(Process):
         self.listen(k.task_failed(), {m.TaskFailed: self.on_task_failed})
         self.listen(k.verification(), {m.VerificationState: self.on_verification})
         self.listen(k.resource(), {m.ResourceReading: self.on_reading})
+        self.listen(k.plan(), {m.AllocationPlan: self.on_plan})
         self._resume()
         self.declare(self.bus.queryable(k.task(), lambda _s: self._answer("task")))
         self.declare(self.bus.queryable(k.violation(), lambda _s: self._answer("violation")))
@@ -235,6 +240,7 @@ class InferProcess(Process):
 
     def _hold(self, h: Handling, task: m.VerifiedTask) -> None:
         h.task_id, h.formula = task.id, task.formula
+        h.planned, h.sent_at, h.sends = False, time.monotonic(), 1
         self.tasks[task.id] = h
         self._tasks_open[task.id] = task
 
@@ -412,7 +418,15 @@ class InferProcess(Process):
         self._changed()
         self._start(h)
 
+    def on_plan(self, p: m.AllocationPlan, _key: str) -> None:
+        h = self.tasks.get(p.task_id)
+        if h is not None:
+            h.planned = True
+
     def on_progress(self, p: m.ExecutionProgress, _key: str) -> None:
+        h = self.tasks.get(p.task_id)
+        if h is not None:
+            h.planned = True  # executing: it was planned
         if p.status not in {"completed", "aborted"}:
             return
         for reading in p.readings:
@@ -440,6 +454,16 @@ class InferProcess(Process):
                 h.running, h.launched, h.deadline = False, False, 0.0
                 self._failsafe(h, None, f"no verified task within the {self.deadline:g} s inference deadline")
                 self._next_waiting()
+        for h in self.tasks.values():
+            # Never silently stuck: a task the allocator never planned (lost on the way, the
+            # allocator down or frozen) goes out again; the allocator takes each id once.
+            if not h.planned and now - h.sent_at >= TASK_RESEND * 2 ** min(h.sends - 1, 3):
+                task = self._tasks_open.get(h.task_id)
+                if task is not None:
+                    h.sent_at, h.sends = now, h.sends + 1
+                    self.log.info("task %s published again (no plan heard; send %d)", h.task_id, h.sends)
+                    self.bus.publish(self.keys.task(h.task_id), m.encode(task))
+                    self.published += 1
         for region, (v, since) in list(self.deferred.items()):
             if now - since >= DEFER:
                 del self.deferred[region]

@@ -130,13 +130,13 @@ class MonitorProcess(Process):
             self.outstanding[e.violation.region] = Outstanding(e.violation, now, e.task_id, e.failsafe, since=now)
         self.log.info("resumed from the journal: %d outstanding violation(s)", len(self.outstanding))
 
-    def _recover_repairs(self) -> None:
+    def _recover_repairs(self, quiet: bool = False) -> None:
         """What is under way, from the processes doing it: their ids, so no region is reported twice."""
         now = time.monotonic()
         for v in self._ask(self.keys.violation(), m.Violation):
             o = self.outstanding.get(v.region)
             if o is None or (not o.task_id and o.violation.id != v.id):
-                self.outstanding[v.region] = Outstanding(v, now, since=now)
+                self.outstanding[v.region] = Outstanding(v, now, since=o.since if o is not None else now)
         open_tasks = {t.id: t for t in self._ask(self.keys.task(), m.VerifiedTask)}
         for t in open_tasks.values():
             o = self.outstanding.get(t.region)
@@ -150,6 +150,9 @@ class MonitorProcess(Process):
             if o is not None and o.violation.id == f.violation_id:
                 o.failsafe = True
         self._forget_finished(open_tasks)
+        self.journal.touch()
+        if quiet:
+            return
         self.recovered = len(self.outstanding)
         if self.outstanding:
             self.log.info(
@@ -297,11 +300,13 @@ class MonitorProcess(Process):
             if not o.task_id and not o.failsafe and now - o.published >= self.republish:
                 o.published = now
                 self.publish(self.keys.violation(o.violation.region), o.violation)
-        waiting = any(o.task_id and now - o.since >= RECONCILE_PERIOD for o in self.outstanding.values())
+        waiting = any(not o.failsafe and now - o.since >= RECONCILE_PERIOD for o in self.outstanding.values())
         if waiting and now - self._last_reconcile >= RECONCILE_PERIOD:
-            # A completion can be lost (a link down at the wrong moment): ask who still holds the task.
+            # A completion can be lost (a link down at the wrong moment), a task can be under
+            # way for an id we did not issue (we restarted while inference could not answer):
+            # ask who holds what, take their ids, forget what no one holds.
             self._last_reconcile = now
-            self._forget_finished({t.id: t for t in self._ask(self.keys.task(), m.VerifiedTask)})
+            self._recover_repairs(quiet=True)
         if self.journal.due(now):
             self.journal.save(self._journal_state(), force=True)
 

@@ -43,6 +43,7 @@ STATE_PERIOD = 0.1  # wall seconds between robot-state publications of a moving 
 ALL_STATES_PERIOD = 1.0  # wall seconds between publications of every robot's state
 READINGS_PERIOD = 2.0  # wall seconds between full republications of the readings
 MAX_STEP = 0.5  # wall seconds one tick may advance at most (a stalled process does not leap)
+REPEAT_END_EVERY = 2.0  # wall seconds between repeats of one ended task's final progress
 ENDED_KEPT = 1000  # ended tasks remembered (a late or repeated plan of one is answered, not run)
 
 
@@ -78,6 +79,7 @@ class SimProcess(Process):
         self.epoch = new_epoch()
         self.seq = 0
         self.ended: dict[str, m.ExecutionProgress] = {}
+        self._repeated: dict[str, float] = {}  # task id -> when its end was last said again
         self.resumed = ""  # where this life's state came from: "", "journal" or "bus"
         self.completed = 0
         self._last_wall = time.monotonic()
@@ -325,7 +327,11 @@ class SimProcess(Process):
         # Idempotent: a repeat (resent, redelivered, recovered) is acknowledged again, never run twice.
         ended = self.ended.get(plan.task_id)
         if ended is not None:
-            self.publish(self.keys.progress(plan.task_id), ended)  # over already: say so again
+            now = time.monotonic()
+            if now - self._repeated.get(plan.task_id, -REPEAT_END_EVERY) >= REPEAT_END_EVERY:
+                # Over already: say so again (the end was lost), but not for every copy of the plan.
+                self._repeated[plan.task_id] = now
+                self.publish(self.keys.progress(plan.task_id), ended)
             self._ack(plan, "ended", ended.revision)
             return
         if not self._valid(plan):
