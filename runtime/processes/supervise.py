@@ -3,8 +3,9 @@
 * Watches every process's liveliness token (``alive/*``, with history) and heartbeat.
 * With ``--launch FILE`` it starts the file's mrta processes itself (``ProcessGroup``),
   restarts them by their policy when they exit, and kills and restarts one that does
-  not show its token within ``health_timeout`` of starting or stops heartbeating for
-  that long (hung). A required process that gives up for good ends the supervisor
+  not show its token within ``health_timeout`` of starting, stops heartbeating for
+  that long (hung), or keeps beating without its token for that long (its session
+  half-restored after a freeze). A required process that gives up for good ends the supervisor
   with exit code 1.
 * Turns an inference ``FailSafe`` into a ``standby`` command for the fleet and a
   ``HumanInterventionRequest``.
@@ -54,6 +55,7 @@ class SuperviseJournal(msgspec.Struct, kw_only=True):
 class Seen:
     alive: bool = False
     alive_since: float = 0.0
+    lost_since: float = 0.0  # when its token went away (0: it has it, or never had one)
     last_heartbeat: float = 0.0
     pid: int = 0
     dropped: int = 0
@@ -134,7 +136,11 @@ class SuperviseProcess(Process):
         seen = self.seen.setdefault(name, Seen())
         if alive and not seen.alive:
             seen.alive_since = time.monotonic()
+        if not alive and seen.alive:
+            seen.lost_since = time.monotonic()
         seen.alive = alive
+        if alive:
+            seen.lost_since = 0.0
         if not alive and name != self.id:
             self.log.warning("%s lost its liveliness token", name)
 
@@ -210,6 +216,10 @@ class SuperviseProcess(Process):
                 self.group.kill(child_id, f"no liveliness token {timeout:g} s after start")
             elif not beating:
                 self.group.kill(child_id, f"no heartbeat for {timeout:g} s")
+            elif seen.lost_since and not seen.alive and now - seen.lost_since > timeout:
+                # Heartbeats come, but the router lost its token and it never came back
+                # (a session half-restored after a freeze): a new life, from its journal.
+                self.group.kill(child_id, f"liveliness token gone for {timeout:g} s")
 
     def _publish_health(self) -> None:
         now = time.monotonic()
