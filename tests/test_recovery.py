@@ -349,3 +349,33 @@ def test_a_task_no_plan_was_heard_for_is_published_again(chemlab, monkeypatch):
         n = len(tap.of(m.VerifiedTask))
         tap.drain(1.0)
         assert len(tap.of(m.VerifiedTask)) == n
+
+
+def test_a_process_beating_without_its_token_is_restarted(chemlab):
+    import io
+
+    from mrta.runtime.launcher import ProcessGroup
+    from mrta.runtime.launchfile import ProcessSpec
+    from mrta.runtime.processes.supervise import Seen
+
+    hub = MemoryHub()
+    supervise = build("supervise", chemlab, hub)
+    group = supervise.group = ProcessGroup(out=io.StringIO(), grace=0.5)
+    spec = ProcessSpec(id="allocate", command=["x"], restart="never", health_timeout=5.0)
+    child = group.add(spec, ["sleep", "60"])
+    try:
+        group.start()
+        now = time.monotonic()
+        child.started_at = now - 30
+        # Heartbeats arrive, the token is there: healthy.
+        supervise.seen["allocate"] = Seen(alive=True, alive_since=now - 29, pid=child.pid, last_heartbeat=now)
+        supervise._check_health(now)
+        assert child.running
+        # The token went away 10 s ago and never came back, though it still beats.
+        supervise._liveliness("allocate", False)
+        supervise.seen["allocate"].lost_since = now - 10
+        supervise._check_health(now)
+        assert not child.running and "liveliness token gone" in group.out.getvalue()
+    finally:
+        group.stop()
+        supervise.bus.close()
