@@ -22,6 +22,7 @@ DEFAULT_PORT = 7447
 DEFAULT_ENDPOINT = f"tcp/127.0.0.1:{DEFAULT_PORT}"
 # ``MRTA_CONNECT`` lets an operator point every process at a remote router without flags.
 ENV_CONNECT = "MRTA_CONNECT"
+LEASE_MS = 4000
 
 
 def free_port(host: str = "127.0.0.1") -> int:
@@ -52,6 +53,13 @@ def _base(mode: str) -> dict[str, Any]:
         "scouting/gossip/multihop": False,
         # Shared memory is an optimisation we do not need; keep the transport plain TCP.
         "transport/shared_memory/enabled": False,
+        # A link silent for LEASE_MS is closed: a frozen (SIGSTOPped) process loses its
+        # session, hence its liveliness token, within that time instead of Zenoh's 10 s, so
+        # health stops calling it alive; on resume it reconnects and recovers (see zenoh_bus).
+        "transport/link/tx/lease": LEASE_MS,
+        "transport/link/tx/keep_alive": 4,
+        # Advanced publishers timestamp what they cache (history by age needs it).
+        "timestamping/enabled": True,
     }
 
 

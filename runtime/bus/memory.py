@@ -4,6 +4,12 @@ Several ``MemoryBus`` objects attached to one ``MemoryHub`` see each other, like
 sessions connected to one router. Deliveries happen on the hub's dispatcher thread,
 not the publisher's, so a test catches a process that blocks or re-enters in a
 callback just as it would on Zenoh.
+
+Like Zenoh's advanced publishers, each bus keeps the last samples it published on each
+recovered key (``mrta.runtime.bus.qos``) until it closes, and a subscription with
+history starts with them, so a process restarted in a unit test hears the same past
+as it would on a real site (a memory hub never loses a sample, so there is nothing to
+recover).
 """
 
 from __future__ import annotations
@@ -11,11 +17,13 @@ from __future__ import annotations
 import itertools
 import queue
 import threading
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
 from mrta.core.errors import BusError
 from mrta.runtime.bus.base import Bus, Handle, LivelinessCallback, QueryHandler, Sample, SampleCallback
+from mrta.runtime.bus.qos import qos_for, recovered_pattern
 from mrta.runtime.keys import matches
 
 
@@ -35,6 +43,8 @@ class MemoryHub:
     queryables: dict[int, _Entry] = field(default_factory=dict)
     watchers: dict[int, _Entry] = field(default_factory=dict)
     tokens: dict[int, tuple[MemoryBus, str]] = field(default_factory=dict)
+    # (publishing bus id, key) -> its last samples: the publishers' caches.
+    caches: dict[tuple[int, str], deque[Sample]] = field(default_factory=dict)
     lock: threading.RLock = field(default_factory=threading.RLock)
     _ids: itertools.count[int] = field(default_factory=itertools.count)
     _jobs: queue.Queue[Callable[[], None] | None] = field(default_factory=queue.Queue)
@@ -81,6 +91,7 @@ class MemoryBus(Bus):
         self.hub = hub if hub is not None else MemoryHub()
         self.closed = False
         self._handles: list[Handle] = []
+        self._id = self.hub.next_id()
 
     def _check(self) -> None:
         if self.closed:
@@ -89,13 +100,25 @@ class MemoryBus(Bus):
     def publish(self, key: str, payload: bytes) -> None:
         self._check()
         sample = Sample(key, bytes(payload))
+        qos = qos_for(key)
         with self.hub.lock:
+            if qos.recovered:
+                cache = self.hub.caches.setdefault((self._id, key), deque(maxlen=qos.cache))
+                cache.append(sample)
             targets = [e for e in self.hub.subscribers.values() if matches(e.key_expr, key)]
         for entry in targets:
             self.hub.dispatch(lambda e=entry: e.callback(sample))
 
-    def subscribe(self, key_expr: str, callback: SampleCallback) -> Handle:
-        return self._declare(self.hub.subscribers, key_expr, callback)
+    def subscribe(self, key_expr: str, callback: SampleCallback, *, history: bool | None = None) -> Handle:
+        if not (recovered_pattern(key_expr) if history is None else history):
+            return self._declare(self.hub.subscribers, key_expr, callback)
+        # Declared and handed the caches under one lock: no sample is missed or doubled in between.
+        with self.hub.lock:
+            handle = self._declare(self.hub.subscribers, key_expr, callback)
+            past = [s for (_, key), cache in self.hub.caches.items() if matches(key_expr, key) for s in cache]
+        for sample in past:
+            self.hub.dispatch(lambda s=sample: callback(s))
+        return handle
 
     def queryable(self, key_expr: str, handler: QueryHandler) -> Handle:
         return self._declare(self.hub.queryables, key_expr, handler)
@@ -160,6 +183,9 @@ class MemoryBus(Bus):
         for handle in reversed(self._handles):
             handle.undeclare()
         self._handles.clear()
+        with self.hub.lock:
+            for cache_key in [c for c in self.hub.caches if c[0] == self._id]:
+                del self.hub.caches[cache_key]
 
 
 def _intersects(a: str, b: str) -> bool:

@@ -3,13 +3,25 @@
 Zenoh pitfalls handled here, once, so no process has to remember them:
 
 * ``zenoh.open`` returns before any link exists; ``ZenohBus.open`` retries until the
-  router is reachable and then waits until the session lists it (``routers_zid``).
+  router is reachable and then waits until the session lists it (``routers_zid``); if it
+  never is, ``BusUnavailable`` after a bounded wait.
 * Callbacks run on Zenoh's threads; this module only hands the sample to the callback,
   which in mrta processes just enqueues it.
 * Sessions do not survive ``fork``: open them in the process that uses them (the
   launcher starts children with ``subprocess``, never ``multiprocessing``'s fork).
 * Exit can hang on open queries or sessions: ``query`` drains its reply channel with
   a timeout, and ``close`` undeclares everything and closes the session explicitly.
+
+Nothing that matters is lost (``mrta.runtime.bus.qos`` says which keys matter): each
+such key is published through one ``zenoh.ext`` advanced publisher, reused for every
+``publish`` on that key, that caches its last samples, numbers them and sends a
+heartbeat with the last number; subscriptions are advanced subscribers that ask new or
+reappearing publishers for their cache (history, late-publisher detection) and recover
+a gap the heartbeat reveals. A client whose router went away (restart, dropped link, or
+this process frozen past the lease) reconnects by itself and redeclares everything; the
+caches on both sides then fill the hole. Publishing while no router is linked is not an
+error — the sample waits in the cache — but ``close`` of such a sender waits (bounded)
+for the router to come back and raises ``BusUnavailable`` if it does not.
 """
 
 from __future__ import annotations
@@ -18,36 +30,73 @@ import contextlib
 import logging
 import threading
 import time
+from collections import OrderedDict
 from collections.abc import Sequence
 from typing import Any
 
 from mrta.core.errors import BusError
 from mrta.runtime.bus import config as zconfig
-from mrta.runtime.bus.base import Bus, Handle, LivelinessCallback, QueryHandler, Sample, SampleCallback
+from mrta.runtime.bus.base import (
+    Bus,
+    BusUnavailable,
+    Handle,
+    LivelinessCallback,
+    QueryHandler,
+    Sample,
+    SampleCallback,
+)
+from mrta.runtime.bus.qos import QoS, qos_for, recovered_pattern
 
 log = logging.getLogger("mrta.bus")
 
+# Period of the advanced publishers' sequence heartbeat: a subscriber that lost a key's
+# last sample learns of it (and fetches it from the cache) within about this long.
+HEARTBEAT = 0.5
+# One advanced publisher per key, the least recently used ones undeclared beyond this
+# (``plan/<task>`` makes a key per task; old tasks' caches are not worth keeping).
+MAX_PUBLISHERS = 512
+# How long ``close`` waits for the router to return when samples were published without it.
+LINGER = 10.0
+# After the link is back, time for subscribers to notice this publisher and query its cache.
+SETTLE = 3 * HEARTBEAT
+
 
 class _ZenohHandle(Handle):
-    def __init__(self, obj: Any) -> None:
-        self._obj: Any = obj
+    def __init__(self, *objs: Any) -> None:
+        self._objs: tuple[Any, ...] = objs
         self._lock = threading.Lock()
 
     def undeclare(self) -> None:
         with self._lock:
-            obj, self._obj = self._obj, None
-        if obj is not None:
+            objs, self._objs = self._objs, ()
+        for obj in reversed(objs):
             # Already gone with its session: nothing left to undeclare.
             with contextlib.suppress(Exception):
                 obj.undeclare()
 
 
 class ZenohBus(Bus):
-    def __init__(self, session: Any) -> None:
+    def __init__(self, session: Any, endpoints: Sequence[str] = ()) -> None:
         self.session = session
+        self.endpoints = list(endpoints)
         self._handles: list[_ZenohHandle] = []
         self._lock = threading.Lock()
         self._closed = False
+        self._publishers: OrderedDict[str, Any] = OrderedDict()
+        self._pub_lock = threading.Lock()
+        # Keys published while no router was linked: ``flush`` makes sure they got out.
+        self._unsent: set[str] = set()
+        self.missed = 0  # samples reported lost for good by sample-miss detection
+        self.link_losses = 0
+        self._linked = threading.Event()
+        self._routers: set[str] = set()
+        self._events: Any = None
+        try:
+            self._events = session.info.declare_transport_events_listener(self._on_transport, history=True)
+        except Exception:  # an older Zenoh without transport events: fall back to polling routers_zid
+            log.debug("no transport events listener", exc_info=True)
+        if self.session.info.routers_zid():
+            self._linked.set()
 
     # --- opening -----------------------------------------------------------------
     @classmethod
@@ -61,7 +110,8 @@ class ZenohBus(Bus):
         """A client session linked to a router on ``connect`` (default ``MRTA_CONNECT`` or loopback 7447).
 
         Retries while the router is not up yet (a launcher starts everything at once) and
-        returns only once the link exists, so the first publication is not lost.
+        returns only once the link exists, so the first publication is not lost; raises
+        ``BusUnavailable`` when no router answers within ``timeout`` seconds.
         """
         import zenoh
 
@@ -76,23 +126,53 @@ class ZenohBus(Bus):
                 last = exc
                 time.sleep(0.1)
                 continue
-            bus = cls(session)
+            bus = cls(session, endpoints)
             if bus.wait_for_router(max(0.0, deadline - time.monotonic())):
                 return bus
             bus.close()
-        raise BusError(f"no Zenoh router reachable at {', '.join(endpoints)} within {timeout:g} s ({last})")
+        why = f" ({last})" if last else ""
+        raise BusUnavailable(
+            f"no Zenoh router reachable at {', '.join(endpoints)} within {timeout:g} s{why}; "
+            "start the site (mrta run / mrta launch / mrta router) or pass --connect"
+        )
 
     def wait_for_router(self, timeout: float) -> bool:
         deadline = time.monotonic() + timeout
         while time.monotonic() < deadline:
             if self.session.info.routers_zid():
+                self._linked.set()
                 return True
             time.sleep(0.02)
         return False
 
+    @property
+    def linked(self) -> bool:
+        """Is a router linked now? (False while it restarts or after a dropped link.)"""
+        return self._linked.is_set()
+
+    def _on_transport(self, event: Any) -> None:
+        # On a Zenoh thread: bookkeeping and a log line, nothing else.
+        import zenoh
+
+        if str(event.transport.whatami).lower().find("router") < 0:
+            return
+        zid = str(event.transport.zid)
+        if event.kind == zenoh.SampleKind.PUT:
+            back = not self._linked.is_set() and self.link_losses > 0
+            self._routers.add(zid)
+            self._linked.set()
+            if back:
+                log.warning("router link back; recovering what was missed from the publishers' caches")
+        else:
+            self._routers.discard(zid)
+            if not self._routers and not self._closed:
+                self._linked.clear()
+                self.link_losses += 1
+                log.warning("lost the router link (%s); reconnecting", ", ".join(self.endpoints) or "router")
+
     # --- the interface -----------------------------------------------------------
-    def _keep(self, obj: Any) -> Handle:
-        handle = _ZenohHandle(obj)
+    def _keep(self, *objs: Any) -> Handle:
+        handle = _ZenohHandle(*objs)
         with self._lock:
             if self._closed:
                 handle.undeclare()
@@ -100,16 +180,79 @@ class ZenohBus(Bus):
             self._handles.append(handle)
         return handle
 
+    def _publisher(self, key: str, qos: QoS) -> Any:
+        with self._pub_lock:
+            pub = self._publishers.get(key)
+            if pub is not None:
+                self._publishers.move_to_end(key)
+                return pub
+            pub = self._declare_publisher(key, qos)
+            self._publishers[key] = pub
+            old = self._publishers.popitem(last=False)[1] if len(self._publishers) > MAX_PUBLISHERS else None
+        if old is not None:
+            with contextlib.suppress(Exception):
+                old.undeclare()
+        return pub
+
+    def _declare_publisher(self, key: str, qos: QoS) -> Any:
+        import zenoh
+        import zenoh.ext as zext
+
+        congestion = zenoh.CongestionControl.BLOCK if qos.block else zenoh.CongestionControl.DROP
+        priority = getattr(zenoh.Priority, qos.priority)
+        if not qos.recovered:
+            return self.session.declare_publisher(key, congestion_control=congestion, priority=priority)
+        return zext.declare_advanced_publisher(
+            self.session,
+            key,
+            congestion_control=congestion,
+            priority=priority,
+            express=qos.express,
+            cache=zext.CacheConfig(
+                qos.cache,
+                # Replies from the cache (a recovery) get the same treatment as the original.
+                replies_config=zext.RepliesConfig(congestion_control=congestion, priority=priority),
+            ),
+            sample_miss_detection=zext.MissDetectionConfig(heartbeat=HEARTBEAT, sporadic_heartbeat=None),
+            publisher_detection=True,
+        )
+
     def publish(self, key: str, payload: bytes) -> None:
         if self._closed:
             raise BusError("the bus is closed")
-        self.session.put(key, payload)
+        qos = qos_for(key)
+        pub = self._publisher(key, qos)
+        if qos.recovered and not self._linked.is_set():
+            self._unsent.add(key)
+        pub.put(payload)
 
-    def subscribe(self, key_expr: str, callback: SampleCallback) -> Handle:
+    def subscribe(self, key_expr: str, callback: SampleCallback, *, history: bool | None = None) -> Handle:
         def on_sample(sample: Any) -> None:
             callback(Sample(str(sample.key_expr), sample.payload.to_bytes()))
 
-        return self._keep(self.session.declare_subscriber(key_expr, on_sample))
+        if not (recovered_pattern(key_expr) if history is None else history):
+            return self._keep(self.session.declare_subscriber(key_expr, on_sample))
+        import zenoh.ext as zext
+
+        sub = zext.declare_advanced_subscriber(
+            self.session,
+            key_expr,
+            on_sample,
+            # The cache of every publisher alive now, and of each one that appears (or
+            # reappears after a router restart) later.
+            history=zext.HistoryConfig(detect_late_publishers=True),
+            # Gaps in a publisher's sequence (and a lost last sample, via its heartbeat)
+            # are fetched from its cache.
+            recovery=zext.RecoveryConfig(periodic_queries=None, heartbeat=True),
+        )
+
+        def on_miss(miss: Any) -> None:
+            # Gone for good (older than the publisher's cache): say so, once per gap.
+            self.missed += miss.nb
+            log.warning("%d sample(s) on %s lost beyond recovery (publisher cache exceeded)", miss.nb, key_expr)
+
+        listener = sub.sample_miss_listener(on_miss)
+        return self._keep(sub, listener)
 
     def queryable(self, key_expr: str, handler: QueryHandler) -> Handle:
         def on_query(query: Any) -> None:
@@ -126,14 +269,10 @@ class ZenohBus(Bus):
 
     def query(self, selector: str, timeout: float = 1.0) -> list[Sample]:
         replies: list[Sample] = []
-        handler = self.session.get(selector, timeout=timeout)
-        try:
-            for reply in handler:
-                if reply.ok is not None:
-                    replies.append(Sample(str(reply.ok.key_expr), reply.ok.payload.to_bytes()))
-        finally:
-            # Iterating ends when the query is finalised (every replier done or timeout).
-            pass
+        # Iterating ends when the query is finalised (every replier done or timeout).
+        for reply in self.session.get(selector, timeout=timeout):
+            if reply.ok is not None:
+                replies.append(Sample(str(reply.ok.key_expr), reply.ok.payload.to_bytes()))
         return replies
 
     def declare_token(self, key: str) -> Handle:
@@ -147,18 +286,63 @@ class ZenohBus(Bus):
 
         return self._keep(self.session.liveliness().declare_subscriber(key_expr, on_sample, history=history))
 
+    def flush(self, timeout: float = LINGER) -> None:
+        """Make sure samples published while no router was linked got out, or raise ``BusUnavailable``.
+
+        Waits (at most ``timeout``) for the router link, then for a subscriber on each such
+        key, then long enough for it to fetch them from this publisher's cache.
+        """
+        if not self._unsent:
+            return
+        deadline = time.monotonic() + timeout
+        if not self._linked.wait(timeout) and not self.wait_for_router(0.05):
+            n = len(self._unsent)
+            raise BusUnavailable(
+                f"messages on {n} key(s) were published while no router was reachable at "
+                f"{', '.join(self.endpoints) or 'the site'} and could not be delivered within {timeout:g} s"
+            )
+        keys, self._unsent = sorted(self._unsent), set()
+        for key in keys:
+            with contextlib.suppress(Exception):
+                probe = self.session.declare_publisher(key)
+                try:
+                    while not probe.matching_status and time.monotonic() < deadline:
+                        time.sleep(0.05)
+                finally:
+                    probe.undeclare()
+        time.sleep(SETTLE)
+
     def close(self) -> None:
+        with self._lock:
+            if self._closed:
+                return
+        error: BusUnavailable | None = None
+        try:
+            self.flush()
+        except BusUnavailable as exc:
+            error = exc
         with self._lock:
             if self._closed:
                 return
             self._closed = True
             handles, self._handles = self._handles, []
+        with self._pub_lock:
+            publishers = list(self._publishers.values())
+            self._publishers.clear()
         for handle in reversed(handles):
             handle.undeclare()
+        for pub in publishers:
+            with contextlib.suppress(Exception):
+                pub.undeclare()
+        if self._events is not None:
+            with contextlib.suppress(Exception):
+                self._events.undeclare()
         try:
             self.session.close()
         except Exception:
             log.debug("closing the Zenoh session failed", exc_info=True)
+        if error is not None:
+            raise error
 
 
 class Router:
