@@ -191,6 +191,9 @@ class AllocationPlan(_Msg, frozen=True, kw_only=True):
     task_visits: list[str] = []
     reason: str = "initial"
     detected: float = 0.0
+    # How often the allocator has sent this revision: above 1 it heard neither an ack nor
+    # an end, so an executor for which the task is over repeats its final progress.
+    sends: int = 1
 
 
 class PlanAck(_Msg, frozen=True, kw_only=True):

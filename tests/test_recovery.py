@@ -5,6 +5,7 @@ from __future__ import annotations
 import threading
 import time
 
+import msgspec
 import pytest
 
 from mrta.core.issue import describe
@@ -78,10 +79,14 @@ def test_a_restarted_sim_resumes_the_site_and_the_plan_from_its_journal(chemlab,
         assert done.delivered == {"water": 5.0} and done.visited[0] == "p6"
         fresh = [r for r in done.readings if r.region == "p1"]
         assert fresh and all(r.epoch == second.epoch for r in fresh)
-        # The plan again (a resend, a redelivery): acknowledged as over, its end repeated, never run twice.
+        # The plan again, redelivered: acknowledged as over, never run twice.
         n = len(tap.of(m.ExecutionProgress))
         tap.publish(tap.keys.plan("t1"), plan)
         tap.wait(lambda x: isinstance(x, m.PlanAck) and x.status == "ended")
+        tap.drain(0.3)
+        assert not [p for p in tap.of(m.ExecutionProgress)[n:] if p.task_id == "t1"]
+        # Sent again by an allocator that missed the end: the end is repeated for it.
+        tap.publish(tap.keys.plan("t1"), msgspec.structs.replace(plan, sends=2))
         tap.drain(0.5)
         again = [p for p in tap.of(m.ExecutionProgress)[n:] if p.task_id == "t1"]
         assert [p.status for p in again] == ["completed"] and second.engine.amounts()["p1"]["water"] == 8.0

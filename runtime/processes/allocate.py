@@ -537,7 +537,8 @@ class AllocateProcess(Process):
             self.log.warning(
                 "plan %s r%d sent again (%s; send %d)", job.task.id, job.plan.revision, why, job.resends + 1
             )
-            self.publish(self.keys.plan(job.task.id), msgspec.structs.replace(job.plan, done=list(job.done)))
+            again = msgspec.structs.replace(job.plan, done=list(job.done), sends=job.resends + 1)
+            self.publish(self.keys.plan(job.task.id), again)
             if unacked and job.resends >= STUCK_RESENDS:
                 job.stuck = f"plan {job.task.id} not acknowledged after {job.resends + 1} sends"
         if job.progress_sim is None:

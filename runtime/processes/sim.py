@@ -328,8 +328,9 @@ class SimProcess(Process):
         ended = self.ended.get(plan.task_id)
         if ended is not None:
             now = time.monotonic()
-            if now - self._repeated.get(plan.task_id, -REPEAT_END_EVERY) >= REPEAT_END_EVERY:
-                # Over already: say so again (the end was lost), but not for every copy of the plan.
+            if plan.sends > 1 and now - self._repeated.get(plan.task_id, -REPEAT_END_EVERY) >= REPEAT_END_EVERY:
+                # Over already, and the allocator missed the end (it sent the plan again): say
+                # it again — not for a copy redelivered from history, nor for every resend.
                 self._repeated[plan.task_id] = now
                 self.publish(self.keys.progress(plan.task_id), ended)
             self._ack(plan, "ended", ended.revision)
