@@ -90,9 +90,6 @@ class ResourceReading(_Msg, frozen=True, kw_only=True):
     # Readings are ordered by (epoch, seq) per source.
     epoch: int = 0
 
-    def order(self) -> tuple[int, int]:
-        return (self.epoch, self.seq)
-
 
 class Disturbance(_Msg, frozen=True, kw_only=True):
     """Something changed a region from outside (a spill, a consumer): ``set`` or ``add`` ``amount``."""
@@ -216,6 +213,10 @@ class RobotState(_Msg, frozen=True, kw_only=True):
     position: tuple[float, float] = (0.0, 0.0)
     task_id: str = ""
     sim_time: float = 0.0
+    # Numbered like readings (per source, (epoch, seq)), so a state redelivered from a
+    # publisher's history never overrides a later one.
+    seq: int = 0
+    epoch: int = 0
 
 
 class ExecutionProgress(_Msg, frozen=True, kw_only=True):
@@ -313,6 +314,22 @@ Message = (
 )
 
 _encoder = msgspec.msgpack.Encoder()
+
+
+def newer(msg: ResourceReading | RobotState, last: ResourceReading | RobotState | None) -> bool:
+    """Is ``msg`` newer than ``last`` (the one applied for the same cell or robot)?
+
+    From one sequenced source: by (epoch, seq), so a restarted source (a new epoch, seq
+    from 1) is newer and a repeat is not. Otherwise by ``sent``: a sample redelivered
+    from a publisher's history (Zenoh's recovery) is older than what was applied since.
+    """
+    if last is None:
+        return True
+    if msg.source == last.source and msg.seq and last.seq:
+        return (msg.epoch, msg.seq) > (last.epoch, last.seq)
+    if msg.sent and last.sent:
+        return msg.sent >= last.sent
+    return True
 
 
 def encode(message: _Msg) -> bytes:

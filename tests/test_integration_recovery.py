@@ -50,7 +50,7 @@ def test_a_process_killed_at_the_first_plan_is_resumed_and_nothing_is_repaired_t
         state = site.verified(timeout=90)
         for region, held in FINAL.items():
             assert {r: state.readings[region][r] for r in held} == held, (region, state.readings[region])
-        tasks = Counter(x.region for x in site.after(0, m.VerifiedTask))
+        tasks = Counter(region for region, _ in {(x.region, x.id) for x in site.after(0, m.VerifiedTask)})
         assert set(tasks) == set(FINAL) and all(n == 1 for n in tasks.values()), tasks
         assert "resumed from the journal" in site.out.getvalue()
     finally:

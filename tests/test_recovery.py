@@ -384,3 +384,50 @@ def test_a_process_beating_without_its_token_is_restarted(chemlab):
     finally:
         group.stop()
         supervise.bus.close()
+
+
+# --- copies from a publisher's history (Zenoh recovery) change nothing --------------------------
+def test_a_redelivered_old_state_or_failure_does_not_fail_a_robot_again(chemlab):
+    hub = MemoryHub()
+    allocate = build("allocate", chemlab, hub)
+    old_failure = m.RobotFailure(robot="r1", reason="battery", sent=100.0, source="test")
+    failed = m.RobotState(robot="r1", status="failed", sent=101.0, source="sim", seq=7, epoch=1)
+    repaired = m.RobotState(robot="r1", status="idle", sent=150.0, source="sim", seq=40, epoch=1)
+    allocate.on_robot_state(repaired, "")
+    allocate.on_robot_state(failed, "")  # from history, after the newer one
+    allocate.on_robot_failure(old_failure, "")  # likewise
+    assert not allocate.failed and allocate.robots["r1"].status == "idle"
+    allocate.on_robot_failure(m.RobotFailure(robot="r1", reason="battery", sent=200.0, source="test"), "")
+    assert allocate.failed == {"r1"}
+    allocate.bus.close()
+
+
+def test_the_sim_applies_each_event_once_across_restarts(chemlab, tmp_path):
+    hub = MemoryHub()
+    key = "mrta/chemlab/disturbance/p4"
+    add = m.Disturbance(region="p4", resource="reagent", amount=2.0, mode="add", sent=time.time(), source="test")
+    sim = build("sim", chemlab, hub, state_dir=tmp_path)
+    sim.on_disturbance(add, key)
+    sim.on_disturbance(add, key)  # the same sample again (recovery)
+    assert sim.engine.amounts()["p4"]["reagent"] == 12.0
+    sim.journal.save(sim._journal_state(), force=True)
+    sim.bus.close()
+    again = build("sim", chemlab, hub, state_dir=tmp_path)
+    again._resume()
+    again.on_disturbance(add, key)  # history replayed to the new life
+    assert again.engine.amounts()["p4"]["reagent"] == 12.0
+    later = msgspec.structs.replace(add, sent=add.sent + 1)
+    again.on_disturbance(later, key)
+    assert again.engine.amounts()["p4"]["reagent"] == 14.0
+    again.bus.close()
+
+
+def test_monitor_keeps_the_newer_of_two_unsequenced_readings(chemlab):
+    hub = MemoryHub()
+    monitor = build("monitor", chemlab, hub)
+    new = m.ResourceReading(region="p1", resource="water", amount=9.0, source="sensor", sent=200.0)
+    old = m.ResourceReading(region="p1", resource="water", amount=2.0, source="sensor", sent=100.0)
+    monitor.on_reading(new, "")
+    monitor.on_reading(old, "")  # redelivered from the sensor's history
+    assert monitor.readings["p1"]["water"] == 9.0
+    monitor.bus.close()

@@ -99,6 +99,7 @@ class RobotView:
     status: str = "idle"
     task_id: str = ""
     last_seen: float = 0.0
+    last: m.RobotState | None = None  # the state applied last (orders redelivered ones out)
 
 
 def sequence_formula(visits: list[str]) -> str:
@@ -402,7 +403,7 @@ class AllocateProcess(Process):
         job.progress_sim, job.free_since, job.stuck = max(self.sim_clock, p.sim_time), 0.0, ""
         if job.plan is not None and p.revision >= 0:
             job.acked = max(job.acked, p.revision)  # progress of a revision acknowledges it too
-        if p.status == "visited":
+        if p.status == "visited" and len(p.visited) >= len(job.done):  # never back to an older account
             job.done = list(p.visited)
             self._changed()
         elif p.status in {"completed", "aborted"}:
@@ -423,9 +424,10 @@ class AllocateProcess(Process):
 
     def on_robot_state(self, s: m.RobotState, _key: str) -> None:
         view = self.robots.get(s.robot)
-        if view is None:
-            return
+        if view is None or not m.newer(s, view.last):
+            return  # unknown, or older than what we have (a copy from a publisher's history)
         now = time.monotonic()
+        view.last = s
         view.position, view.status, view.task_id, view.last_seen = s.position, s.status, s.task_id, now
         self.last_heard, self.sim_clock = now, max(self.sim_clock, s.sim_time)
         self._reconcile(s, now)
@@ -441,6 +443,9 @@ class AllocateProcess(Process):
             self._dispatch()
 
     def on_robot_failure(self, f: m.RobotFailure, _key: str) -> None:
+        view = self.robots.get(f.robot)
+        if view is not None and view.last is not None and f.sent and view.last.sent and f.sent <= view.last.sent:
+            return  # the executor has reported on the robot since: its state says what holds
         if f.robot in self.robots and f.robot not in self.failed:
             self._robot_lost(f.robot, f.reason or "failure reported")
 

@@ -268,7 +268,7 @@ class InferProcess(Process):
         if held is None or r.resource not in self.world.resource_by_name:
             return
         last = self.latest.get((r.region, r.resource))
-        if r.seq and last is not None and last.source == r.source and last.seq and last.order() >= r.order():
+        if not m.newer(r, last):
             return
         self.latest[(r.region, r.resource)] = r
         held[r.resource] = r.amount

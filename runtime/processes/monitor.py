@@ -202,8 +202,8 @@ class MonitorProcess(Process):
             return
         cell = (r.region, r.resource)
         last = self.latest.get(cell)
-        if r.seq and last is not None and last.source == r.source and last.seq and last.order() >= r.order():
-            return  # older than what we already have from this source (or a repeat)
+        if not m.newer(r, last):
+            return  # older than what we applied (a repeat, a late or redelivered sample)
         with self._latest_lock:
             self.latest[cell] = r
         self.journal.touch()

@@ -57,6 +57,7 @@ class SimJournal(msgspec.Struct, kw_only=True):
     robots: list[m.RobotState] = []
     plans: list[m.AllocationPlan] = []  # running, with the visits made so far in ``done``
     ended: dict[str, m.ExecutionProgress] = {}  # task id -> its final progress
+    applied: dict[str, float] = {}  # "kind source" -> ``sent`` of the latest event applied from it
 
 
 class SimProcess(Process):
@@ -79,6 +80,10 @@ class SimProcess(Process):
         self.epoch = new_epoch()
         self.seq = 0
         self.ended: dict[str, m.ExecutionProgress] = {}
+        # Events (disturbances, failures, commands, sensors' readings) applied, per kind and
+        # source: a copy redelivered from a publisher's history is not applied twice.
+        self.applied: dict[str, float] = {}
+        self._floor = 0.0  # events sent before this are in the state we resumed from the bus
         self._repeated: dict[str, float] = {}  # task id -> when its end was last said again
         self.resumed = ""  # where this life's state came from: "", "journal" or "bus"
         self.completed = 0
@@ -115,7 +120,7 @@ class SimProcess(Process):
         saved = self.journal.load(SimJournal)
         if saved is not None:
             self.epoch = new_epoch(saved.epoch)
-            self.seq, self.ended = saved.seq, dict(saved.ended)
+            self.seq, self.ended, self.applied = saved.seq, dict(saved.ended), dict(saved.applied)
             amounts, robots, plans, sim_time, self.resumed = (
                 saved.amounts,
                 saved.robots,
@@ -124,9 +129,10 @@ class SimProcess(Process):
                 "journal",
             )
         else:
-            amounts, robots, plans = self._from_bus()
+            amounts, robots, plans, self._floor = self._from_bus()
             sim_time = max((s.sim_time for s in robots), default=0.0)
             if not (amounts or plans or any(s.sim_time for s in robots)):
+                self._floor = 0.0
                 return  # nobody knows anything: a first start
             self.resumed = "bus"
         for region, held in amounts.items():
@@ -146,7 +152,7 @@ class SimProcess(Process):
             len(self.ended),
         )
 
-    def _from_bus(self) -> tuple[dict[str, dict[str, float]], list[m.RobotState], list[m.AllocationPlan]]:
+    def _from_bus(self) -> tuple[dict[str, dict[str, float]], list[m.RobotState], list[m.AllocationPlan], float]:
         """The monitor's readings, the allocator's running plans and robot states (our queryables are not up yet)."""
         latest: dict[tuple[str, str], m.ResourceReading] = {}
         for sample in self.bus.query(self.keys.resource(), timeout=1.0):
@@ -168,7 +174,9 @@ class SimProcess(Process):
             for sample in self.bus.query(self.keys.robot_state(), timeout=1.0)
             if isinstance(s := self.decoder.decode(sample.payload, sample.key), m.RobotState)
         ]
-        return amounts, robots, list(plans.values())
+        # The readings' own time: events sent before it are in these amounts already.
+        floor = max((r.sent for r in latest.values()), default=0.0)
+        return amounts, robots, list(plans.values()), floor
 
     def _resume_plan(self, plan: m.AllocationPlan) -> bool:
         """Go on with a plan of an earlier life: the visits not made yet, the effects still to come."""
@@ -190,7 +198,25 @@ class SimProcess(Process):
             robots=self.engine.robot_states(),
             plans=self.engine.plans(),
             ended=self.ended,
+            applied=self.applied,
         )
+
+    def _fresh(self, msg: m.Message, bus_key: str) -> bool:
+        """Apply this event? Not if it was (a copy from history, or older than what we resumed).
+
+        Per key and source: one publisher's samples on one key come in order, history first.
+        """
+        sent = getattr(msg, "sent", 0.0)
+        if not sent:
+            return True
+        if sent < self._floor:
+            return False
+        key = f"{bus_key} {getattr(msg, 'source', '')}"
+        if sent <= self.applied.get(key, 0.0):
+            return False
+        self.applied[key] = sent
+        self.journal.touch()
+        return True
 
     def _ended(self, p: m.ExecutionProgress) -> None:
         self.ended[p.task_id] = p
@@ -293,8 +319,11 @@ class SimProcess(Process):
             changed = (before.status, before.task_id) != (state.status, state.task_id)
             moved = before.position != state.position
             if not changed and not (moved and now - when >= STATE_PERIOD):
-                self._states[state.robot] = (state, when)  # the snapshot still gets the latest
+                # The snapshot still gets the latest, numbered as the last one sent.
+                self._states[state.robot] = (msgspec.structs.replace(state, seq=before.seq, epoch=self.epoch), when)
                 return
+        self.seq += 1
+        state = msgspec.structs.replace(state, seq=self.seq, epoch=self.epoch)
         self._states[state.robot] = (state, now)
         self.publish(self.keys.robot_state(state.robot), state)
 
@@ -373,7 +402,9 @@ class SimProcess(Process):
             m.PlanAck(task_id=plan.task_id, revision=plan.revision, status=status, executing=executing),  # type: ignore[arg-type]
         )
 
-    def on_disturbance(self, d: m.Disturbance, _key: str) -> None:
+    def on_disturbance(self, d: m.Disturbance, key: str) -> None:
+        if not self._fresh(d, key):
+            return
         if d.region not in self.world.region_by_id or d.resource not in self.world.resource_by_name:
             self.log.warning("disturbance names unknown %s/%s; ignored", d.region, d.resource)
             return
@@ -384,11 +415,11 @@ class SimProcess(Process):
         self.log.info("disturbance at %s: %s %s %g", d.region, d.resource, d.mode, d.amount)
         self._sync_readings()
 
-    def on_reading(self, r: m.ResourceReading, _key: str) -> None:
+    def on_reading(self, r: m.ResourceReading, key: str) -> None:
         # Readings from sensors are the truth about the site; our own come back to us too.
         if r.source == self.id or r.region not in self.world.region_by_id:
             return
-        if r.resource not in self.world.resource_by_name:
+        if r.resource not in self.world.resource_by_name or not self._fresh(r, key):
             return
         if abs(self.engine.amounts().get(r.region, {}).get(r.resource, float("nan")) - r.amount) > EPSILON:
             self.engine.set_amount(r.region, r.resource, r.amount, reason=f"reading from {r.source or 'a sensor'}")
@@ -409,8 +440,8 @@ class SimProcess(Process):
         known = self.world.resource_by_name.get(resource)
         return known.unit if known else ""
 
-    def on_failure(self, f: m.RobotFailure, _key: str) -> None:
-        if f.source != self.id:
+    def on_failure(self, f: m.RobotFailure, key: str) -> None:
+        if f.source != self.id and self._fresh(f, key):
             self._fail(f.robot, f.reason or "injected")
 
     def _fail(self, robot_id: str, reason: str) -> None:
@@ -420,7 +451,9 @@ class SimProcess(Process):
         self.log.warning("robot %s failed (%s) on %s", robot_id, reason, task or "no task")
         self._publish_robot_states()
 
-    def on_command(self, c: m.SupervisorCommand, _key: str) -> None:
+    def on_command(self, c: m.SupervisorCommand, key: str) -> None:
+        if not self._fresh(c, key):
+            return
         if c.action == "fail_robot" and c.robot:
             self._fail(c.robot, c.reason or "commanded")
         elif c.action == "repair_robot" and c.robot:
