@@ -60,7 +60,8 @@ STUCK_RESENDS = 5
 RECONCILE_AFTER = 2.0  # wall seconds a plan's robots may be reported free before it is sent again
 STUCK_FACTOR = 3.0  # a task is stuck after this many makespans without progress ...
 STUCK_SLACK = 120.0  # ... plus this many simulated seconds
-FINISHED_KEPT = 1000  # finished jobs remembered, so a redelivered task is not served again
+FINISHED_KEPT = 1000
+SETTLE = 0.5  # seconds after a start before recovered tasks are planned (their history comes in first)  # finished jobs remembered, so a redelivered task is not served again
 
 
 @dataclass
@@ -136,6 +137,7 @@ class AllocateProcess(Process):
         self.resent = 0
         self._last_tick_at = time.monotonic()
         self._regrace_until = 0.0
+        self._settling_until = 0.0
         self._answers: dict[str, list[tuple[str, bytes]]] = {"plan": [], "task": [], "robot": []}
         self._answers_lock = threading.Lock()
         self.jobs: dict[str, Job] = {}
@@ -155,6 +157,9 @@ class AllocateProcess(Process):
         self.listen(k.progress(), {m.ExecutionProgress: self.on_progress})
         self.listen(k.plan_ack(), {m.PlanAck: self.on_ack})
         self._resume()
+        # Tasks recovered now are planned only once the history of progress has come in,
+        # so a task that ended while we were down is not planned again.
+        self._settling_until = time.monotonic() + SETTLE
         self._recover()
         self._changed()
         self.declare(self.bus.queryable(k.plan(), lambda _s: self._answer("plan")))
@@ -328,8 +333,13 @@ class AllocateProcess(Process):
 
     def _dispatch(self) -> None:
         """Serve waiting tasks in arrival order with the robots free now."""
+        if time.monotonic() < self._settling_until:
+            return  # just restarted: first hear what ended meanwhile (history), then plan
         for task_id in list(self.queue):
             job = self.jobs[task_id]
+            if job.finished:  # it ended before we planned it (we heard of it late)
+                self.queue.remove(task_id)
+                continue
             working = [r for r in self.fleet.ids if r not in self.failed]
             free = [r for r in working if r not in self._busy()]
             plan = self._plan(job.task.formula, job.task.required, free) if free else None
@@ -505,6 +515,9 @@ class AllocateProcess(Process):
     def on_tick(self, now: float) -> None:
         # Robots of running plans that stopped reporting are treated as failed, unless no
         # robot at all is heard: then the executor is down (restarting), not the robots.
+        if self._settling_until and now >= self._settling_until:
+            self._settling_until = 0.0
+            self._dispatch()
         if now - self._last_tick_at > 2.0:
             # We were frozen (SIGSTOP, a stalled machine): what piled up meanwhile is no stall of the task.
             self._regrace_until = now + 5.0
