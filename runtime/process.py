@@ -109,10 +109,16 @@ class Process:
         # On the bus thread: enqueue and return, nothing else.
         self._inbox.put(sample)
 
-    def stop(self) -> None:
-        """Ask ``run`` to end; safe from signal handlers and any thread."""
+    def stop(self, wake: bool = True) -> None:
+        """Ask ``run`` to end, from any thread.
+
+        A signal handler passes ``wake=False``: it runs on the main thread between two
+        bytecodes, maybe inside ``Queue.get`` holding the inbox's lock, and putting on the
+        inbox then deadlocks (the process never exits). ``run`` sees the flag within a tick.
+        """
         self._stopping.set()
-        self._inbox.put(_STOP)
+        if wake:
+            self._inbox.put(_STOP)
 
     @property
     def stopping(self) -> bool:
@@ -200,7 +206,7 @@ def install_signal_handlers(process: Process) -> None:
     """SIGINT and SIGTERM end ``run`` cleanly (then ``shutdown`` and close follow)."""
 
     def handler(signum: int, _frame: object) -> None:
-        process.stop()
+        process.stop(wake=False)  # never the inbox's lock: see ``Process.stop``
 
     signal.signal(signal.SIGINT, handler)
     signal.signal(signal.SIGTERM, handler)

@@ -431,3 +431,30 @@ def test_monitor_keeps_the_newer_of_two_unsequenced_readings(chemlab):
     monitor.on_reading(old, "")  # redelivered from the sensor's history
     assert monitor.readings["p1"]["water"] == 9.0
     monitor.bus.close()
+
+
+def test_a_signal_arriving_inside_the_inbox_lock_still_stops_the_process(chemlab):
+    """SIGINT landing while the main thread holds the inbox's lock (inside ``Queue.get``) must not deadlock."""
+    import signal
+
+    from mrta.runtime.process import install_signal_handlers
+
+    hub = MemoryHub()
+    monitor = build("monitor", chemlab, hub)
+    before = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        install_signal_handlers(monitor)
+        handler = signal.getsignal(signal.SIGINT)
+        done = threading.Event()
+
+        def land() -> None:
+            with monitor._inbox.mutex:  # as if the signal interrupted Queue.get
+                handler(signal.SIGINT, None)
+            done.set()
+
+        threading.Thread(target=land, daemon=True).start()
+        assert done.wait(10.0) and monitor.stopping
+    finally:
+        for s, h in before.items():
+            signal.signal(s, h)
+        monitor.bus.close()
