@@ -458,3 +458,21 @@ def test_a_signal_arriving_inside_the_inbox_lock_still_stops_the_process(chemlab
         for s, h in before.items():
             signal.signal(s, h)
         monitor.bus.close()
+
+
+def test_a_restarted_allocator_does_not_serve_a_task_finished_in_its_last_life(chemlab, tmp_path):
+    hub = MemoryHub()
+    tap = Tap(hub, "chemlab")
+    task = _task(chemlab, "p1", "F(p6 & F(p7 & F p1))")
+    first = build("allocate", chemlab, hub, state_dir=tmp_path, silence_timeout=60.0)
+    with running(first):
+        tap.publish(tap.keys.task("t1"), task)
+        tap.wait(lambda x: isinstance(x, m.AllocationPlan))
+        tap.publish(tap.keys.progress("t1"), m.ExecutionProgress(task_id="t1", region="p1", status="completed"))
+        assert _until(lambda: first.jobs["t1"].finished)
+    second = build("allocate", chemlab, hub, state_dir=tmp_path, silence_timeout=60.0)
+    with running(second):
+        n = len(tap.of(m.AllocationPlan))
+        tap.publish(tap.keys.task("t1"), task)  # redelivered
+        tap.drain(1.0)
+        assert "t1" in second.ended_ids and len(tap.of(m.AllocationPlan)) == n

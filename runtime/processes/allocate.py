@@ -89,7 +89,8 @@ class JobEntry(msgspec.Struct, kw_only=True):
 
 
 class AllocateJournal(msgspec.Struct, kw_only=True):
-    jobs: list[JobEntry] = []
+    jobs: list[JobEntry] = []  # running or waiting
+    finished: list[str] = []  # ids of the latest finished tasks (a redelivered one is not served again)
     failed: list[str] = []
     robots: list[m.RobotState] = []
 
@@ -148,6 +149,7 @@ class AllocateProcess(Process):
             for rid, p in zip(self.fleet.ids, self.fleet.positions, strict=True)
         }
         self.failed: set[str] = set()
+        self.ended_ids: dict[str, None] = {}  # finished in an earlier life (from the journal), in order
 
     def on_setup(self) -> None:
         k = self.keys
@@ -199,9 +201,10 @@ class AllocateProcess(Process):
         return m.RobotState(robot=rid, status=status, position=v.position, task_id=v.task_id, sim_time=self.sim_clock)  # type: ignore[arg-type]
 
     def _journal_state(self) -> AllocateJournal:
-        finished = [j for j in self.jobs.values() if j.finished][-FINISHED_KEPT:]
-        kept = [j for j in self.jobs.values() if not j.finished] + finished
+        kept = [j for j in self.jobs.values() if not j.finished]
+        finished = [t for t, j in self.jobs.items() if j.finished][-FINISHED_KEPT:]
         return AllocateJournal(
+            finished=list(dict.fromkeys([*self.ended_ids, *finished]))[-FINISHED_KEPT:],
             jobs=[
                 JobEntry(
                     task=j.task,
@@ -234,6 +237,7 @@ class AllocateProcess(Process):
             )
             if e.queued:
                 self.queue.append(e.task.id)
+        self.ended_ids = dict.fromkeys(saved.finished)
         self.failed = {r for r in saved.failed if r in self.robots}
         for s in saved.robots:
             view = self.robots.get(s.robot)
@@ -297,6 +301,8 @@ class AllocateProcess(Process):
 
     # --- tasks ------------------------------------------------------------------------
     def on_task(self, task: m.VerifiedTask, _key: str) -> None:
+        if task.id in self.ended_ids:
+            return  # finished in an earlier life: a copy from history or a late answer
         if task.id in self.jobs:
             if not self.jobs[task.id].task.violation_id:
                 self.jobs[task.id].task = task  # recovered from a plan: now with its violation

@@ -44,7 +44,7 @@ ALL_STATES_PERIOD = 1.0  # wall seconds between publications of every robot's st
 READINGS_PERIOD = 2.0  # wall seconds between full republications of the readings
 MAX_STEP = 0.5  # wall seconds one tick may advance at most (a stalled process does not leap)
 REPEAT_END_EVERY = 2.0  # wall seconds between repeats of one ended task's final progress
-ENDED_KEPT = 1000  # ended tasks remembered (a late or repeated plan of one is answered, not run)
+ENDED_KEPT = 200  # ended tasks remembered (a late or repeated plan of one is answered, not run)
 
 
 class SimJournal(msgspec.Struct, kw_only=True):
