@@ -60,8 +60,12 @@ class Sensor:
         self.bus.publish(self.keys.robot_failure(robot), m.encode(m.stamp(f, self.name)))
 
     def close(self) -> None:
+        """Close the sensor's own session once what it published got out (``BusUnavailable`` if not)."""
         if self._own:
-            self.bus.close()
+            try:
+                self.bus.flush()
+            finally:
+                self.bus.close()
 
     def __enter__(self) -> Sensor:
         return self

@@ -82,7 +82,9 @@ class ZenohBus(Bus):
         self._handles: list[_ZenohHandle] = []
         self._lock = threading.Lock()
         self._closed = False
-        self._publishers: OrderedDict[str, Any] = OrderedDict()
+        # key -> (publisher, its QoS, last publication): one publisher reused per key.
+        self._publishers: OrderedDict[str, tuple[Any, QoS, float]] = OrderedDict()
+        self._flushed_at = 0.0
         self._pub_lock = threading.Lock()
         # Keys published while no router was linked: ``flush`` makes sure they got out.
         self._unsent: set[str] = set()
@@ -168,7 +170,15 @@ class ZenohBus(Bus):
             if not self._routers and not self._closed:
                 self._linked.clear()
                 self.link_losses += 1
-                log.warning("lost the router link (%s); reconnecting", ", ".join(self.endpoints) or "router")
+                # Said only if the link stays down a moment: a site shutting down stops its
+                # router while the last processes close, which is no news.
+                timer = threading.Timer(1.0, self._still_unlinked)
+                timer.daemon = True
+                timer.start()
+
+    def _still_unlinked(self) -> None:
+        if not self._linked.is_set() and not self._closed:
+            log.warning("lost the router link (%s); reconnecting", ", ".join(self.endpoints) or "router")
 
     # --- the interface -----------------------------------------------------------
     def _keep(self, *objs: Any) -> Handle:
@@ -181,14 +191,16 @@ class ZenohBus(Bus):
         return handle
 
     def _publisher(self, key: str, qos: QoS) -> Any:
+        now = time.monotonic()
         with self._pub_lock:
-            pub = self._publishers.get(key)
-            if pub is not None:
+            entry = self._publishers.get(key)
+            if entry is not None:
+                self._publishers[key] = (entry[0], qos, now)
                 self._publishers.move_to_end(key)
-                return pub
+                return entry[0]
             pub = self._declare_publisher(key, qos)
-            self._publishers[key] = pub
-            old = self._publishers.popitem(last=False)[1] if len(self._publishers) > MAX_PUBLISHERS else None
+            self._publishers[key] = (pub, qos, now)
+            old = self._publishers.popitem(last=False)[1][0] if len(self._publishers) > MAX_PUBLISHERS else None
         if old is not None:
             with contextlib.suppress(Exception):
                 old.undeclare()
@@ -287,47 +299,62 @@ class ZenohBus(Bus):
         return self._keep(self.session.liveliness().declare_subscriber(key_expr, on_sample, history=history))
 
     def flush(self, timeout: float = LINGER) -> None:
-        """Make sure samples published while no router was linked got out, or raise ``BusUnavailable``.
+        """Make sure what this bus published got to a subscriber, or raise ``BusUnavailable``.
 
-        Waits (at most ``timeout``) for the router link, then for a subscriber on each such
-        key, then long enough for it to fetch them from this publisher's cache.
+        For a short-lived sender (a sensor, ``mrta publish``) before it closes: for each key
+        it published on since the last flush, waits (at most ``timeout`` in all) for the
+        router link and for a subscriber on the key, and if it had to wait, long enough for
+        the subscriber to fetch the samples from this publisher's cache.
         """
-        if not self._unsent:
+        with self._pub_lock:
+            keys = {k for k, (_, qos, t) in self._publishers.items() if qos.recovered and t >= self._flushed_at}
+        self._flushed_at = time.monotonic()
+        self._deliver(keys | self._unsent, timeout)
+
+    def _deliver(self, keys: set[str], timeout: float) -> None:
+        if not keys:
             return
         deadline = time.monotonic() + timeout
+        waited = bool(self._unsent)
         if not self._linked.wait(timeout) and not self.wait_for_router(0.05):
-            n = len(self._unsent)
             raise BusUnavailable(
-                f"messages on {n} key(s) were published while no router was reachable at "
-                f"{', '.join(self.endpoints) or 'the site'} and could not be delivered within {timeout:g} s"
+                f"{len(keys)} key(s) published while no router was reachable at "
+                f"{', '.join(self.endpoints) or 'the site'}; not delivered within {timeout:g} s"
             )
-        keys, self._unsent = sorted(self._unsent), set()
-        for key in keys:
-            with contextlib.suppress(Exception):
-                probe = self.session.declare_publisher(key)
-                try:
-                    while not probe.matching_status and time.monotonic() < deadline:
-                        time.sleep(0.05)
-                finally:
-                    probe.undeclare()
-        time.sleep(SETTLE)
+        self._unsent = set()
+        lonely = []
+        for key in sorted(keys):
+            probe = self.session.declare_publisher(key)
+            try:
+                while not probe.matching_status and time.monotonic() < deadline:
+                    waited = True
+                    time.sleep(0.05)
+                if not probe.matching_status:
+                    lonely.append(key)
+            finally:
+                probe.undeclare()
+        if lonely:
+            raise BusUnavailable(f"no subscriber on {', '.join(lonely)} within {timeout:g} s; not delivered")
+        if waited:
+            time.sleep(SETTLE)
 
     def close(self) -> None:
         with self._lock:
             if self._closed:
                 return
-        error: BusUnavailable | None = None
-        try:
-            self.flush()
-        except BusUnavailable as exc:
-            error = exc
+        if self._unsent:
+            # A process stopping during an outage: give the router a moment, then let go.
+            try:
+                self._deliver(set(self._unsent), 2.0)
+            except BusUnavailable as exc:
+                log.warning("%s", exc)
         with self._lock:
             if self._closed:
                 return
             self._closed = True
             handles, self._handles = self._handles, []
         with self._pub_lock:
-            publishers = list(self._publishers.values())
+            publishers = [pub for pub, _, _ in self._publishers.values()]
             self._publishers.clear()
         for handle in reversed(handles):
             handle.undeclare()
@@ -341,8 +368,6 @@ class ZenohBus(Bus):
             self.session.close()
         except Exception:
             log.debug("closing the Zenoh session failed", exc_info=True)
-        if error is not None:
-            raise error
 
 
 class Router:

@@ -21,7 +21,7 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
             "figure. 'inference' times the Inference Module instead."
         ),
     )
-    parser.add_argument("sweep", nargs="?", default="all", choices=[*SWEEPS, "inference", "latency", "all"])
+    parser.add_argument("sweep", nargs="?", default="all", choices=[*SWEEPS, "inference", "latency", "faults", "all"])
     parser.add_argument("--repeat", type=int, default=3, metavar="N", help="runs per point; the median is shown")
     parser.add_argument("--points", default="", metavar="N,N,...", help="only these sizes (e.g. 6,60)")
     parser.add_argument("--allocator", default="ortools", help="allocator plugin (default: ortools)")
@@ -35,6 +35,9 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     )
     parser.add_argument(
         "--disturbances", type=int, default=200, metavar="N", help="disturbances for 'latency' (default: 200)"
+    )
+    parser.add_argument(
+        "--only", default="", metavar="FAULT,...", help="'faults': only these (see mrta.runtime.fault_bench)"
     )
     parser.add_argument("--json", action="store_true", help="print results as JSON")
     parser.set_defaults(handler=run)
@@ -83,6 +86,11 @@ def run(args: argparse.Namespace) -> int:
                 f"excluded): median {latency['median_ms']:.1f} ms, p99 {latency['p99_ms']:.1f} ms "
                 f"(target p99 < 50 ms), max {latency['max_ms']:.1f} ms"
             )
+    if args.sweep == "faults":
+        # Not part of "all" either: each try is a whole `mrta run` with a fault injected.
+        from mrta.runtime import fault_bench
+
+        return fault_bench.main(args, doc)
     if args.json:
         print_json(doc)
     return 0
