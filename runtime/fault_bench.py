@@ -221,18 +221,18 @@ def _sensor_during_outage(run: Run, outcome: Outcome) -> None:
     router = run.child("router")
     router.kill()
     psutil.wait_procs([router], timeout=5.0)
-    # p6 has no thresholds and no repair touches its wastewater: the reading changes nothing
-    # but itself, so it shows whether it arrived.
-    sensor.publish("p6", "wastewater", 41.0, "L")
+    # No threshold and no repair concerns p5's reagent: the reading changes nothing but
+    # itself, so it shows whether it arrived.
+    sensor.publish("p5", "reagent", 7.0, "g")
     try:
         bus.flush(15.0)
     except Exception as exc:  # the honest alternative to delivery: the sender is told
         outcome.check = f"sensor told: {exc}"
 
     def verdict() -> None:
-        last = states[-1].readings.get("p6", {}).get("wastewater") if states else None
-        if last != 41.0 and not outcome.check.startswith("sensor told"):
-            outcome.check = f"reading published during the router outage lost (p6 wastewater {last})"
+        last = states[-1].readings.get("p5", {}).get("reagent") if states else None
+        if last != 7.0 and not outcome.check.startswith("sensor told"):
+            outcome.check = f"reading published during the router outage lost (p5 reagent {last})"
         bus.close()
 
     outcome_hooks[id(outcome)] = verdict
@@ -293,7 +293,7 @@ FAULTS: dict[str, Fault] = {
 }
 
 
-def run_once(fault: Fault | None, world: Path = CHEMLAB, timeout: float = 90.0) -> Outcome:
+def run_once(fault: Fault | None, world: Path = CHEMLAB, timeout: float = 45.0) -> Outcome:
     """One ``mrta run --until-verified`` with ``fault`` injected at its first plan line."""
     run = Run(world, timeout)
     outcome = Outcome(fault.name if fault else "none", None, False, False)

@@ -164,7 +164,7 @@ class ZenohBus(Bus):
             self._routers.add(zid)
             self._linked.set()
             if back:
-                log.warning("router link back; recovering what was missed from the publishers' caches")
+                log.info("router link back; recovering what was missed from the publishers' caches")
         else:
             self._routers.discard(zid)
             if not self._routers and not self._closed:
