@@ -33,6 +33,8 @@ from mrta.runtime.bus.base import Bus, Handle, Sample
 from mrta.runtime.keys import Keys
 
 HEARTBEAT_PERIOD = 1.0
+# A loop turn this late means the process was stopped, not busy (a tick is 50 ms).
+FROZEN_AFTER = 3.0
 _STOP = object()
 
 
@@ -119,8 +121,15 @@ class Process:
         return self._stopping.is_set()
 
     def run(self) -> None:
+        last = time.monotonic()
         while not self._stopping.is_set():
             now = time.monotonic()
+            if now - last > FROZEN_AFTER:
+                # SIGSTOP, a suspended VM, a debugger: the router has dropped our session by
+                # now; the bus reconnects and recovers what we missed, and handlers take the
+                # repeats. Worth a line in the log, since health saw us as gone meanwhile.
+                self.log.warning("%s was frozen for %.1f s; catching up from the bus", self.name, now - last)
+            last = now
             if now - self._last_heartbeat >= HEARTBEAT_PERIOD:
                 self._last_heartbeat = now
                 self._heartbeat(now)
