@@ -21,6 +21,7 @@ are found with psutil by their command line (``-m mrta.runtime process sim …``
 from __future__ import annotations
 
 import contextlib
+import logging
 import math
 import os
 import queue
@@ -450,6 +451,8 @@ def main(args: Any, doc: dict[str, Any]) -> int:
     if unknown:
         raise InputError(f"unknown fault {', '.join(unknown)}; faults: {', '.join(FAULTS)}")
     world = resolve_world_path(args.world).parent
+    # The harness's own session sees the router faults it injects; that is no news.
+    logging.getLogger("mrta.bus").setLevel(logging.ERROR)
     if not args.json:
         print(
             f"fault injection at the first plan of `mrta run {args.world} --until-verified`, {args.repeat} tries each"

@@ -128,7 +128,9 @@ class Process:
                 # SIGSTOP, a suspended VM, a debugger: the router has dropped our session by
                 # now; the bus reconnects and recovers what we missed, and handlers take the
                 # repeats. Worth a line in the log, since health saw us as gone meanwhile.
-                self.log.warning("%s was frozen for %.1f s; catching up from the bus", self.name, now - last)
+                self.log.warning(
+                    "%s was frozen (or blocked) for %.1f s; catching up from the bus", self.name, now - last
+                )
             last = now
             if now - self._last_heartbeat >= HEARTBEAT_PERIOD:
                 self._last_heartbeat = now
