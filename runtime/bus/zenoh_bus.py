@@ -15,9 +15,9 @@ Zenoh pitfalls handled here, once, so no process has to remember them:
 Nothing that matters is lost (``mrta.runtime.bus.qos`` says which keys matter): each
 such key is published through one ``zenoh.ext`` advanced publisher, reused for every
 ``publish`` on that key, that caches its last samples, numbers them and sends a
-heartbeat with the last number; subscriptions are advanced subscribers that ask new or
-reappearing publishers for their cache (history, late-publisher detection) and recover
-a gap the heartbeat reveals. A client whose router went away (restart, dropped link, or
+heartbeat with the last number; subscriptions are advanced subscribers that ask the
+publishers' caches for the recent past when declared (history) and recover any gap the
+sequence numbers or a heartbeat reveal (recovery). A client whose router went away (restart, dropped link, or
 this process frozen past the lease) reconnects by itself and redeclares everything; the
 caches on both sides then fill the hole. Publishing while no router is linked is not an
 error — the sample waits in the cache — but ``close`` of such a sender waits (bounded)
@@ -250,9 +250,11 @@ class ZenohBus(Bus):
             self.session,
             key_expr,
             on_sample,
-            # The cache of every publisher alive now, and of each one that appears (or
-            # reappears after a router restart) later.
-            history=zext.HistoryConfig(detect_late_publishers=True),
+            # The cache of every publisher alive now. Publishers that appear later need no
+            # history query (late-publisher detection put one on the critical path of every
+            # new key, +2-3 ms on `mrta bench latency`): whatever of theirs we miss, their
+            # heartbeat reveals and recovery fetches.
+            history=zext.HistoryConfig(detect_late_publishers=False),
             # Gaps in a publisher's sequence (and a lost last sample, via its heartbeat)
             # are fetched from its cache.
             recovery=zext.RecoveryConfig(periodic_queries=None, heartbeat=True),
