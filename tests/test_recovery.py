@@ -5,6 +5,7 @@ from __future__ import annotations
 import threading
 import time
 
+import msgspec
 import pytest
 
 from mrta.core.issue import describe
@@ -78,10 +79,14 @@ def test_a_restarted_sim_resumes_the_site_and_the_plan_from_its_journal(chemlab,
         assert done.delivered == {"water": 5.0} and done.visited[0] == "p6"
         fresh = [r for r in done.readings if r.region == "p1"]
         assert fresh and all(r.epoch == second.epoch for r in fresh)
-        # The plan again (a resend, a redelivery): acknowledged as over, its end repeated, never run twice.
+        # The plan again, redelivered: acknowledged as over, never run twice.
         n = len(tap.of(m.ExecutionProgress))
         tap.publish(tap.keys.plan("t1"), plan)
         tap.wait(lambda x: isinstance(x, m.PlanAck) and x.status == "ended")
+        tap.drain(0.3)
+        assert not [p for p in tap.of(m.ExecutionProgress)[n:] if p.task_id == "t1"]
+        # Sent again by an allocator that missed the end: the end is repeated for it.
+        tap.publish(tap.keys.plan("t1"), msgspec.structs.replace(plan, sends=2))
         tap.drain(0.5)
         again = [p for p in tap.of(m.ExecutionProgress)[n:] if p.task_id == "t1"]
         assert [p.status for p in again] == ["completed"] and second.engine.amounts()["p1"]["water"] == 8.0
@@ -349,3 +354,80 @@ def test_a_task_no_plan_was_heard_for_is_published_again(chemlab, monkeypatch):
         n = len(tap.of(m.VerifiedTask))
         tap.drain(1.0)
         assert len(tap.of(m.VerifiedTask)) == n
+
+
+def test_a_process_beating_without_its_token_is_restarted(chemlab):
+    import io
+
+    from mrta.runtime.launcher import ProcessGroup
+    from mrta.runtime.launchfile import ProcessSpec
+    from mrta.runtime.processes.supervise import Seen
+
+    hub = MemoryHub()
+    supervise = build("supervise", chemlab, hub)
+    group = supervise.group = ProcessGroup(out=io.StringIO(), grace=0.5)
+    spec = ProcessSpec(id="allocate", command=["x"], restart="never", health_timeout=5.0)
+    child = group.add(spec, ["sleep", "60"])
+    try:
+        group.start()
+        now = time.monotonic()
+        child.started_at = now - 30
+        # Heartbeats arrive, the token is there: healthy.
+        supervise.seen["allocate"] = Seen(alive=True, alive_since=now - 29, pid=child.pid, last_heartbeat=now)
+        supervise._check_health(now)
+        assert child.running
+        # The token went away 10 s ago and never came back, though it still beats.
+        supervise._liveliness("allocate", False)
+        supervise.seen["allocate"].lost_since = now - 10
+        supervise._check_health(now)
+        assert not child.running and "liveliness token gone" in group.out.getvalue()
+    finally:
+        group.stop()
+        supervise.bus.close()
+
+
+# --- copies from a publisher's history (Zenoh recovery) change nothing --------------------------
+def test_a_redelivered_old_state_or_failure_does_not_fail_a_robot_again(chemlab):
+    hub = MemoryHub()
+    allocate = build("allocate", chemlab, hub)
+    old_failure = m.RobotFailure(robot="r1", reason="battery", sent=100.0, source="test")
+    failed = m.RobotState(robot="r1", status="failed", sent=101.0, source="sim", seq=7, epoch=1)
+    repaired = m.RobotState(robot="r1", status="idle", sent=150.0, source="sim", seq=40, epoch=1)
+    allocate.on_robot_state(repaired, "")
+    allocate.on_robot_state(failed, "")  # from history, after the newer one
+    allocate.on_robot_failure(old_failure, "")  # likewise
+    assert not allocate.failed and allocate.robots["r1"].status == "idle"
+    allocate.on_robot_failure(m.RobotFailure(robot="r1", reason="battery", sent=200.0, source="test"), "")
+    assert allocate.failed == {"r1"}
+    allocate.bus.close()
+
+
+def test_the_sim_applies_each_event_once_across_restarts(chemlab, tmp_path):
+    hub = MemoryHub()
+    key = "mrta/chemlab/disturbance/p4"
+    add = m.Disturbance(region="p4", resource="reagent", amount=2.0, mode="add", sent=time.time(), source="test")
+    sim = build("sim", chemlab, hub, state_dir=tmp_path)
+    sim.on_disturbance(add, key)
+    sim.on_disturbance(add, key)  # the same sample again (recovery)
+    assert sim.engine.amounts()["p4"]["reagent"] == 12.0
+    sim.journal.save(sim._journal_state(), force=True)
+    sim.bus.close()
+    again = build("sim", chemlab, hub, state_dir=tmp_path)
+    again._resume()
+    again.on_disturbance(add, key)  # history replayed to the new life
+    assert again.engine.amounts()["p4"]["reagent"] == 12.0
+    later = msgspec.structs.replace(add, sent=add.sent + 1)
+    again.on_disturbance(later, key)
+    assert again.engine.amounts()["p4"]["reagent"] == 14.0
+    again.bus.close()
+
+
+def test_monitor_keeps_the_newer_of_two_unsequenced_readings(chemlab):
+    hub = MemoryHub()
+    monitor = build("monitor", chemlab, hub)
+    new = m.ResourceReading(region="p1", resource="water", amount=9.0, source="sensor", sent=200.0)
+    old = m.ResourceReading(region="p1", resource="water", amount=2.0, source="sensor", sent=100.0)
+    monitor.on_reading(new, "")
+    monitor.on_reading(old, "")  # redelivered from the sensor's history
+    assert monitor.readings["p1"]["water"] == 9.0
+    monitor.bus.close()

@@ -60,7 +60,8 @@ STUCK_RESENDS = 5
 RECONCILE_AFTER = 2.0  # wall seconds a plan's robots may be reported free before it is sent again
 STUCK_FACTOR = 3.0  # a task is stuck after this many makespans without progress ...
 STUCK_SLACK = 120.0  # ... plus this many simulated seconds
-FINISHED_KEPT = 1000  # finished jobs remembered, so a redelivered task is not served again
+FINISHED_KEPT = 1000
+SETTLE = 0.5  # seconds after a start before recovered tasks are planned (their history comes in first)  # finished jobs remembered, so a redelivered task is not served again
 
 
 @dataclass
@@ -99,6 +100,7 @@ class RobotView:
     status: str = "idle"
     task_id: str = ""
     last_seen: float = 0.0
+    last: m.RobotState | None = None  # the state applied last (orders redelivered ones out)
 
 
 def sequence_formula(visits: list[str]) -> str:
@@ -135,6 +137,7 @@ class AllocateProcess(Process):
         self.resent = 0
         self._last_tick_at = time.monotonic()
         self._regrace_until = 0.0
+        self._settling_until = 0.0
         self._answers: dict[str, list[tuple[str, bytes]]] = {"plan": [], "task": [], "robot": []}
         self._answers_lock = threading.Lock()
         self.jobs: dict[str, Job] = {}
@@ -154,6 +157,9 @@ class AllocateProcess(Process):
         self.listen(k.progress(), {m.ExecutionProgress: self.on_progress})
         self.listen(k.plan_ack(), {m.PlanAck: self.on_ack})
         self._resume()
+        # Tasks recovered now are planned only once the history of progress has come in,
+        # so a task that ended while we were down is not planned again.
+        self._settling_until = time.monotonic() + SETTLE
         self._recover()
         self._changed()
         self.declare(self.bus.queryable(k.plan(), lambda _s: self._answer("plan")))
@@ -327,8 +333,13 @@ class AllocateProcess(Process):
 
     def _dispatch(self) -> None:
         """Serve waiting tasks in arrival order with the robots free now."""
+        if time.monotonic() < self._settling_until:
+            return  # just restarted: first hear what ended meanwhile (history), then plan
         for task_id in list(self.queue):
             job = self.jobs[task_id]
+            if job.finished:  # it ended before we planned it (we heard of it late)
+                self.queue.remove(task_id)
+                continue
             working = [r for r in self.fleet.ids if r not in self.failed]
             free = [r for r in working if r not in self._busy()]
             plan = self._plan(job.task.formula, job.task.required, free) if free else None
@@ -402,7 +413,7 @@ class AllocateProcess(Process):
         job.progress_sim, job.free_since, job.stuck = max(self.sim_clock, p.sim_time), 0.0, ""
         if job.plan is not None and p.revision >= 0:
             job.acked = max(job.acked, p.revision)  # progress of a revision acknowledges it too
-        if p.status == "visited":
+        if p.status == "visited" and len(p.visited) >= len(job.done):  # never back to an older account
             job.done = list(p.visited)
             self._changed()
         elif p.status in {"completed", "aborted"}:
@@ -423,9 +434,10 @@ class AllocateProcess(Process):
 
     def on_robot_state(self, s: m.RobotState, _key: str) -> None:
         view = self.robots.get(s.robot)
-        if view is None:
-            return
+        if view is None or not m.newer(s, view.last):
+            return  # unknown, or older than what we have (a copy from a publisher's history)
         now = time.monotonic()
+        view.last = s
         view.position, view.status, view.task_id, view.last_seen = s.position, s.status, s.task_id, now
         self.last_heard, self.sim_clock = now, max(self.sim_clock, s.sim_time)
         self._reconcile(s, now)
@@ -441,6 +453,9 @@ class AllocateProcess(Process):
             self._dispatch()
 
     def on_robot_failure(self, f: m.RobotFailure, _key: str) -> None:
+        view = self.robots.get(f.robot)
+        if view is not None and view.last is not None and f.sent and view.last.sent and f.sent <= view.last.sent:
+            return  # the executor has reported on the robot since: its state says what holds
         if f.robot in self.robots and f.robot not in self.failed:
             self._robot_lost(f.robot, f.reason or "failure reported")
 
@@ -500,6 +515,9 @@ class AllocateProcess(Process):
     def on_tick(self, now: float) -> None:
         # Robots of running plans that stopped reporting are treated as failed, unless no
         # robot at all is heard: then the executor is down (restarting), not the robots.
+        if self._settling_until and now >= self._settling_until:
+            self._settling_until = 0.0
+            self._dispatch()
         if now - self._last_tick_at > 2.0:
             # We were frozen (SIGSTOP, a stalled machine): what piled up meanwhile is no stall of the task.
             self._regrace_until = now + 5.0
@@ -537,7 +555,8 @@ class AllocateProcess(Process):
             self.log.warning(
                 "plan %s r%d sent again (%s; send %d)", job.task.id, job.plan.revision, why, job.resends + 1
             )
-            self.publish(self.keys.plan(job.task.id), msgspec.structs.replace(job.plan, done=list(job.done)))
+            again = msgspec.structs.replace(job.plan, done=list(job.done), sends=job.resends + 1)
+            self.publish(self.keys.plan(job.task.id), again)
             if unacked and job.resends >= STUCK_RESENDS:
                 job.stuck = f"plan {job.task.id} not acknowledged after {job.resends + 1} sends"
         if job.progress_sim is None:
