@@ -59,7 +59,7 @@ class RunWatcher:
         self.state_sample: Sample | None = None  # as heard, for the recorder
         self.verified_at: float | None = None
         self.failsafes: list[m.FailSafe] = []
-        self.stuck: list[str] = []  # what the supervisor's health reports stuck
+        self.stuck_reports: list[str] = []  # what the supervisor's health says is stuck
         k = self.keys
         for key in (k.verification(), k.task(), k.plan(), k.progress(), k.failsafe(), k.health()):
             bus.subscribe(key, self.inbox.put)
@@ -105,7 +105,7 @@ class RunWatcher:
         elif isinstance(msg, m.FailSafe):
             self.failsafes.append(msg)
         elif isinstance(msg, m.Health):
-            self.stuck = list(msg.stuck)
+            self.stuck_reports = list(msg.stuck)
 
     @property
     def verified(self) -> bool:
@@ -132,8 +132,8 @@ class RunWatcher:
         else:
             broken = sorted(set(self.state.violated) | set(self.state.pending))
             state = f"broken: {', '.join(broken)}" if broken else "checking"
-        if self.stuck:
-            state += f"  |  STUCK: {'; '.join(self.stuck)}"
+        if self.stuck_reports:
+            state += f"  |  STUCK: {'; '.join(self.stuck_reports)}"
         return (
             f"[run] {time.monotonic() - self.started:5.1f} s  repairs done {counts.get('completed', 0)}, "
             f"running {running}, failed {counts.get('aborted', 0) + len(self.failsafes)}  |  {state}"
