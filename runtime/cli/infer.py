@@ -16,12 +16,13 @@ from typing import Any
 import msgspec
 
 from mrta.core.errors import InputError
-from mrta.core.inference import Inference, InferenceResult
+from mrta.core.inference import Inference, InferenceResult, check_backend
 from mrta.core.issue import Issue, describe
 from mrta.core.verify import verify
 from mrta.core.world import World
 from mrta.runtime.cli.common import add_override_arguments, add_world_argument, print_json, world_from_args
 from mrta.runtime.cli.processes import add_process_arguments
+from mrta.runtime.launchfile import LaunchFile
 
 
 def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
@@ -72,16 +73,28 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
         description=(
             "Check a robot LTL formula against the issue at a region: it parses and names only this "
             "site's regions; it is satisfiable one region at a time and can finish; and it cannot be "
-            "bypassed (sources before the region, acceptors after it, ordering rules). Exit 0 accepted, "
-            "1 rejected (with reasons and a bypassing run), 2 bad input."
+            "bypassed (sources before the region, acceptors after it) on any run that also respects the "
+            "site's ordering rules, which the planner enforces on every plan (an accepted formula lists the "
+            "rules its plan will respect). Exit 0 accepted, 1 rejected (with reasons and a bypassing run), "
+            "2 bad input."
         ),
-        epilog='example: mrta verify examples/chemlab --region p1 --ltl "F(p7 & F p1)" --json',
+        epilog=(
+            "examples:\n"
+            '  mrta verify examples/chemlab --region p1 --ltl "F(p6 & F(p7 & F p1))"   accepted: recycled and\n'
+            "      reservoir water (the reservoir alone holds 4 L of the 5 L needed)\n"
+            '  mrta verify examples/greenhouse --region bed --ltl "F(tank & F bed)"   accepted: the planner\n'
+            "      visits the pump first (a site rule)\n"
+            '  mrta verify examples/chemlab --region p1 --ltl "F(p7 & F p1)" --json   rejected, with a bypassing run'
+        ),
+        formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     add_world_argument(check)
     check.add_argument("--region", required=True, metavar="R", help="the region to repair")
     add_override_arguments(check)
-    check.add_argument("--ltl", required=True, metavar="FORMULA", help='e.g. "F(p7 & F p1)" (Spot or LTL2BA syntax)')
-    check.add_argument("--json", action="store_true", help='print {"ok", "reasons", "counterexample"}')
+    check.add_argument(
+        "--ltl", required=True, metavar="FORMULA", help='e.g. "F(p6 & F(p7 & F p1))" (Spot or LTL2BA syntax)'
+    )
+    check.add_argument("--json", action="store_true", help='print {"ok", "reasons", "counterexample", "rules"}')
     check.set_defaults(handler=run_verify)
 
 
@@ -93,6 +106,27 @@ def backend_config(items: list[str]) -> dict[str, str]:
             raise InputError(f"--backend-config {item!r}: expected KEY=VALUE, e.g. --backend-config model=gpt-4o")
         config[key.strip()] = value
     return config
+
+
+def preflight_launch(launch: LaunchFile) -> None:
+    """Check the backend of every inference process of a launch before anything starts (exit 2 on a misconfiguration).
+
+    Without it a missing key or an unreachable server shows up as a process that dies and
+    is restarted, or as one fail-safe per region, long after the command was typed.
+    """
+    import importlib
+
+    module = importlib.import_module("mrta.runtime.processes.infer")
+    parser = argparse.ArgumentParser(add_help=False, exit_on_error=False)
+    module.add_arguments(parser)
+    for spec in launch.process:
+        if spec.kind != "infer":
+            continue
+        try:
+            args, _ = parser.parse_known_args(spec.args)
+        except argparse.ArgumentError as exc:
+            raise InputError(f"{launch.source or 'launch file'}: process {spec.id!r}: {exc}") from None
+        check_backend(args.backend, backend_config(args.backend_config))
 
 
 def _issue(world: World, region: str) -> Issue | None:
@@ -114,7 +148,14 @@ def run_verify(args: argparse.Namespace) -> int:
         return 0
     verdict = verify(world, world.initial_state(), issue, args.ltl)
     if args.json:
-        print_json({"ok": verdict.ok, "reasons": verdict.reasons, "counterexample": verdict.counterexample})
+        print_json(
+            {
+                "ok": verdict.ok,
+                "reasons": verdict.reasons,
+                "counterexample": verdict.counterexample,
+                "rules": verdict.rules,
+            }
+        )
     else:
         print(f"issue     {issue.text(world)}")
         print(f"formula   {args.ltl}")
@@ -123,6 +164,11 @@ def run_verify(args: argparse.Namespace) -> int:
             print(f"  - {reason}")
         if verdict.counterexample:
             print(f"bypassing run  {' → '.join(verdict.counterexample)}")
+        if verdict.ok and world.rules:
+            # The planner enforces the site's ordering rules on every plan of this formula.
+            print("site rules " + ("the plan will respect:" if verdict.rules else "none bind this formula"))
+            for rule in verdict.rules:
+                print(f"  - {rule}")
     return 0 if verdict.ok else 1
 
 
@@ -134,6 +180,7 @@ def run_infer(args: argparse.Namespace) -> int:
         # One command name, two jobs: with --connect this is the site's inference process.
         from mrta.runtime.cli.processes import run_process
 
+        check_backend(args.backend, backend_config(args.backend_config))
         return run_process("mrta.runtime.processes.infer", args)
     if not args.region:
         raise InputError("mrta infer: --region is required offline (or give --connect to run the bus process)")
@@ -143,6 +190,8 @@ def run_infer(args: argparse.Namespace) -> int:
         return 0
     if args.max_regenerations < 0:
         raise InputError(f"--max-regenerations {args.max_regenerations}: must be 0 or more")
+    config = backend_config(args.backend_config)
+    check_backend(args.backend, config)  # a misconfigured backend is one clear error (exit 2), not N fail-safes
     library = None
     if not args.no_cache:
         from mrta.runtime.task_library import SqliteTaskLibrary
@@ -156,16 +205,18 @@ def run_infer(args: argparse.Namespace) -> int:
             max_regenerations=args.max_regenerations,
             library=library,
             model_review=args.model_review,
-            backend_config=backend_config(args.backend_config),
+            backend_config=config,
         )
         result = inference.infer(world.initial_state(), args.region)
     finally:
         if library is not None:
             library.close()
+    # The site rules the planner will add to the accepted formula (the key, the pump).
+    rules = verify(world, world.initial_state(), result.issue, result.formula).rules if result.formula else []
     if args.json:
-        print_json(result_document(result))
+        print_json({**result_document(result), "rules": rules})
     else:
-        print(report(world, result))
+        print(report(world, result, rules))
     return 0 if result.ok else 1
 
 
@@ -175,7 +226,7 @@ def result_document(result: InferenceResult) -> dict[str, Any]:
     return doc
 
 
-def report(world: World, result: InferenceResult) -> str:
+def report(world: World, result: InferenceResult, rules: list[str] | None = None) -> str:
     lines = [f"issue     {result.issue.text(world)}", ""]
     for i, a in enumerate(result.attempts, 1):
         shown = a.formula if a.formula is not None else "(no formula)"
@@ -190,6 +241,9 @@ def report(world: World, result: InferenceResult) -> str:
         lines.append(f"formula   {result.formula}{source}")
         needs = ", ".join(f"{cap} {amount:g}" for cap, amount in sorted(result.required.items()))
         lines.append(f"required  {needs}")
+        if rules:
+            lines.append("site rules the plan will respect:")
+            lines.extend(f"  - {rule}" for rule in rules)
     elif result.fail_safe is not None:
         lines.append(f"FAIL-SAFE {result.fail_safe.message}")
     t = result.timings
