@@ -38,7 +38,11 @@ FINAL = {
 }
 
 
-@pytest.mark.parametrize("victim", ["sim", "monitor", "supervise"])
+@pytest.mark.parametrize(
+    "victim",
+    # The fault matrix (tests/test_faults.py, slow) runs these through `mrta run` as well.
+    ["sim", pytest.param("monitor", marks=pytest.mark.slow), pytest.param("supervise", marks=pytest.mark.slow)],
+)
 def test_a_process_killed_at_the_first_plan_is_resumed_and_nothing_is_repaired_twice(victim):
     site = Site()
     try:
