@@ -476,3 +476,19 @@ def test_a_restarted_allocator_does_not_serve_a_task_finished_in_its_last_life(c
         tap.publish(tap.keys.task("t1"), task)  # redelivered
         tap.drain(1.0)
         assert "t1" in second.ended_ids and len(tap.of(m.AllocationPlan)) == n
+
+
+def test_a_violation_no_task_takes_up_is_reported_stuck(chemlab):
+    hub = MemoryHub()
+    tap = Tap(hub, "chemlab")
+    monitor = build("monitor", chemlab, hub, stuck_after=0.5, republish=60.0)
+    with running(monitor):
+        tap.wait(lambda x: isinstance(x, m.Violation))
+        beat = tap.wait(lambda x: isinstance(x, m.Heartbeat) and x.status.startswith("stuck: "), timeout=20)
+        assert "has had no task" in beat.status
+        # A task for it: no longer stuck.
+        v = next(x for x in tap.of(m.Violation) if x.region == "p1")
+        tap.publish(
+            tap.keys.task("t1"), m.VerifiedTask(id="t1", violation_id=v.id, region="p1", formula="F p1", issue=v.issue)
+        )
+        assert _until(lambda: "p1 has" not in monitor.status())
