@@ -29,7 +29,7 @@ import msgspec
 
 from mrta.core.issue import Issue
 
-SCHEMA = 1
+SCHEMA = 2
 # Larger payloads are dropped before decoding: no message of ours comes near this.
 MAX_SIZE = 1 << 20
 
@@ -192,6 +192,13 @@ class RobotState(_Msg, frozen=True, kw_only=True):
     position: tuple[float, float] = (0.0, 0.0)
     task_id: str = ""
     sim_time: float = 0.0
+    # --- cargo and paths (issue 14; docs/semantics.md "Cargo on a robot that breaks down") ---
+    # Resource -> amount on board. A failed robot's cargo is stranded at ``position`` until
+    # its task's next team recovers it or the task writes it off as lost.
+    cargo: dict[str, float] = {}
+    # A corner of the robot's path, passed at ``sim_time``: the simulator publishes every one,
+    # whatever its rate limit, so a track drawn from the states follows the path.
+    waypoint: bool = False
 
 
 class ExecutionProgress(_Msg, frozen=True, kw_only=True):
@@ -204,7 +211,7 @@ class ExecutionProgress(_Msg, frozen=True, kw_only=True):
     visited: list[str] = []
     remaining: list[str] = []
     robots: list[str] = []
-    # Resource -> amount delivered to / removed from the region at completion.
+    # Resource -> amount delivered to / removed from the region (so far; at completion, in all).
     delivered: dict[str, float] = {}
     removed: dict[str, float] = {}
     sim_time: float = 0.0
@@ -212,6 +219,15 @@ class ExecutionProgress(_Msg, frozen=True, kw_only=True):
     # At completion: the readings the repair changed, so the monitor sees the effect
     # together with the completion whatever order the separate keys arrive in.
     readings: list[ResourceReading] = []
+    # --- cargo accounting (issue 14; docs/semantics.md "Cargo on a robot that breaks down") ---
+    # Resource -> amount, over all revisions of the task so far: taken on board (at suppliers,
+    # converters, or the region's surplus), moved from a broken robot to the new team, written
+    # off with a broken robot, and on board now (stranded cargo included). They balance:
+    # loaded = delivered + removed + lost + carried.
+    loaded: dict[str, float] = {}
+    recovered: dict[str, float] = {}
+    lost: dict[str, float] = {}
+    carried: dict[str, float] = {}
 
 
 class RobotFailure(_Msg, frozen=True, kw_only=True):

@@ -1,18 +1,26 @@
-"""The kinematic engine: robots move straight at their speed along a plan's visits.
+"""The kinematic engine: robots move at their speed along planned paths, no physics.
 
 It holds the resource state (from the world file, then sensors' readings and
-disturbances), moves each robot of a plan straight towards the next region at its own
-speed in simulated time, and counts a visit when the whole team is there. When the last
+disturbances), moves each robot of a plan towards the next region at its own speed in
+simulated time along the path the PyBullet engine's planner finds on the same floor plan
+(``mrta.runtime.pybullet_sim.floor``: grid A* around the walls, shortened by line of
+sight), and counts a visit when the whole team is there. Every corner of a path a robot
+passes goes out as a robot state of its own (``waypoint``), so a track drawn from the
+states follows the path and never cuts through a wall. When the last
 visit is made, the repair's resource effects are applied with ``mrta.core.logistics.apply``
 over the task's full visit sequence — resources are accounted at completion, not in
 transit — so the changed readings go out together with the ``completed`` progress.
 
 Failures: a failed robot stops where it is; its team carries on with the old plan until
-the allocator sends the next revision. ``standby`` sends the free robots to a region.
+the allocator sends the next revision. As nothing moves before completion, a failed robot
+strands no cargo here (the PyBullet engine's robots carry theirs: docs/semantics.md).
+A robot that has no path to its next region fails (``no path``), as in PyBullet.
+``standby`` sends the free robots to a region.
 """
 
 from __future__ import annotations
 
+import logging
 import math
 from dataclasses import dataclass, field
 from typing import Any, Literal
@@ -25,18 +33,29 @@ from mrta.core.world import World
 from mrta.runtime import messages as m
 from mrta.runtime.engine.base import Outgoing, ReadingTracker
 from mrta.runtime.keys import Keys
+from mrta.runtime.pybullet_sim.floor import site_floor
+
+log = logging.getLogger("mrta.sim")
 
 Status = Literal["started", "visited", "completed", "aborted"]
+
+
+Point = tuple[float, float]
 
 
 @dataclass
 class KinematicRobot:
     id: str
-    position: tuple[float, float]
+    position: Point
     speed: float
     status: str = "idle"
     task_id: str = ""
     target: str | None = None
+    # The region the current path leads to, and the waypoints still ahead on it.
+    heading_to: str | None = None
+    path: list[Point] = field(default_factory=list)
+    # Path corners passed since the last pump (published as waypoint states).
+    corners: list[tuple[Point, float]] = field(default_factory=list)
 
 
 @dataclass
@@ -52,6 +71,7 @@ class KinematicEngine:
     def __init__(self, world: World) -> None:
         self.world = world
         self.keys = Keys(world.site.name)
+        self.floor = site_floor(world)
         fleet = fleet_of(world)
         self.robots = {
             rid: KinematicRobot(rid, (float(p[0]), float(p[1])), float(s))
@@ -94,6 +114,7 @@ class KinematicEngine:
         if robot is None or robot.status == "failed":
             return False
         robot.status, robot.target = "failed", None
+        robot.path, robot.heading_to = [], None
         return True
 
     def repair_robot(self, robot_id: str) -> bool:
@@ -101,6 +122,7 @@ class KinematicEngine:
         if robot is None:
             return False
         robot.status, robot.task_id, robot.target = "idle", "", None
+        robot.path, robot.heading_to = [], None
         return True
 
     def standby(self, region: str) -> None:
@@ -121,20 +143,41 @@ class KinematicEngine:
             self._advance(task_id, execution, dt)
         progress, self._progress = self._progress, []
         # Readings first: whoever sees "completed" has already seen what it changed.
-        states: Outgoing = [(self.keys.robot_state(s.robot), s) for s in self.robot_states()]
+        states: Outgoing = self._corner_states()
+        states += [(self.keys.robot_state(s.robot), s) for s in self.robot_states()]
         return self._tracker.changed(self.state) + states + progress
 
     def _move(self, robot: KinematicRobot, region: str, dt: float) -> bool:
-        """Move towards ``region``'s centre; True once there."""
-        tx, ty = self.world.region(region).center
-        x, y = robot.position
-        dist = math.hypot(tx - x, ty - y)
+        """Move along the planned path towards ``region``'s centre; True once there."""
+        goal = self.world.region(region).center
+        if robot.heading_to != region:
+            path = self.floor.grid.plan(robot.position, goal)
+            if path is None:
+                self._no_path(robot, region)
+                return False
+            robot.heading_to, robot.path = region, path[1:]
         step = robot.speed * dt
-        if dist <= step or dist < 1e-9:
-            robot.position = (tx, ty)
-            return True
-        robot.position = (x + (tx - x) * step / dist, y + (ty - y) * step / dist)
-        return False
+        t = self._time - dt
+        while robot.path:
+            wx, wy = robot.path[0]
+            x, y = robot.position
+            dist = math.hypot(wx - x, wy - y)
+            if dist > step:
+                robot.position = (x + (wx - x) * step / dist, y + (wy - y) * step / dist)
+                return False
+            # A corner (or the goal) within this step: stop there, then go on with what is left.
+            robot.position = (wx, wy)
+            step -= dist
+            t += dist / robot.speed if robot.speed > 0 else 0.0
+            robot.path.pop(0)
+            robot.corners.append(((wx, wy), t))
+        return True  # the path ends at the goal (or the free spot nearest to it)
+
+    def _no_path(self, robot: KinematicRobot, region: str) -> None:
+        """No way to ``region`` on the floor plan: the robot fails, and the allocator reallocates."""
+        log.warning("robot %s has no path to %s on the floor plan; it fails", robot.id, region)
+        robot.status, robot.target = "failed", None
+        robot.path, robot.heading_to = [], None
 
     def _advance(self, task_id: str, e: Execution, dt: float) -> None:
         team = [
@@ -196,6 +239,22 @@ class KinematicEngine:
         robot.task_id, robot.target = "", None
         if robot.status != "failed":
             robot.status = "idle"
+
+    def _corner_states(self) -> Outgoing:
+        out: Outgoing = []
+        for robot in self.robots.values():
+            for corner, t in robot.corners:
+                state = m.RobotState(
+                    robot=robot.id,
+                    status=robot.status,  # type: ignore[arg-type]
+                    position=corner,
+                    task_id=robot.task_id,
+                    sim_time=t,
+                    waypoint=True,
+                )
+                out.append((self.keys.robot_state(robot.id), state))
+            robot.corners.clear()
+        return out
 
     # --- queries ------------------------------------------------------------------------
     def amounts(self) -> dict[str, dict[str, float]]:

@@ -98,7 +98,8 @@ class SimProcess(Process):
             if isinstance(msg, m.ResourceReading):
                 self._send_reading(msg)
             elif isinstance(msg, m.RobotState):
-                self._send_state(msg, time.monotonic())
+                # A path corner always goes out, so a track drawn from the states follows the path.
+                self._send_state(msg, time.monotonic(), force=msg.waypoint)
             elif isinstance(msg, m.ExecutionProgress):
                 progressed = True
                 self.publish(key, self._with_readings(msg))

@@ -8,47 +8,43 @@ with PyBulletSimulator(world) as sim:          # DIRECT mode; gui=True for a win
     sim.run()
     sim.readings(), sim.robots(), sim.task(task.id).remainder, sim.drain_events()
     sim.snapshot("scene.png")
+
+The names load lazily: the planner and the floor plan (``planner``, ``floor``) need no
+PyBullet, so the kinematic engine plans on the same grid without importing it.
 """
 
-from mrta.runtime.pybullet_sim.engine import PyBulletSimulator
-from mrta.runtime.pybullet_sim.planner import Obstacle, OccupancyGrid
-from mrta.runtime.pybullet_sim.records import (
-    EventKind,
-    Remainder,
-    RobotState,
-    RobotStatus,
-    SimEvent,
-    TaskOutcome,
-    TaskStatus,
-)
-from mrta.runtime.pybullet_sim.scenario import (
-    Disturbance,
-    RobotFailure,
-    Scenario,
-    ScenarioError,
-    SupplierDry,
-    load_scenario,
-)
-from mrta.runtime.pybullet_sim.task import SimInputError, Task, TaskError
+from __future__ import annotations
 
-__all__ = [
-    "Disturbance",
-    "EventKind",
-    "Obstacle",
-    "OccupancyGrid",
-    "PyBulletSimulator",
-    "Remainder",
-    "RobotFailure",
-    "RobotState",
-    "RobotStatus",
-    "Scenario",
-    "ScenarioError",
-    "SimEvent",
-    "SimInputError",
-    "SupplierDry",
-    "Task",
-    "TaskError",
-    "TaskOutcome",
-    "TaskStatus",
-    "load_scenario",
-]
+import importlib
+from typing import Any
+
+_WHERE = {
+    "PyBulletSimulator": "engine",
+    "Obstacle": "planner",
+    "OccupancyGrid": "planner",
+    "EventKind": "records",
+    "Remainder": "records",
+    "RobotState": "records",
+    "RobotStatus": "records",
+    "SimEvent": "records",
+    "TaskOutcome": "records",
+    "TaskStatus": "records",
+    "Disturbance": "scenario",
+    "RobotFailure": "scenario",
+    "Scenario": "scenario",
+    "ScenarioError": "scenario",
+    "SupplierDry": "scenario",
+    "load_scenario": "scenario",
+    "SimInputError": "task",
+    "Task": "task",
+    "TaskError": "task",
+}
+
+__all__ = sorted(_WHERE)
+
+
+def __getattr__(name: str) -> Any:
+    module = _WHERE.get(name)
+    if module is None:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    return getattr(importlib.import_module(f"{__name__}.{module}"), name)

@@ -15,17 +15,25 @@ before progress, so the monitor always sees an effect first.
 One bus task may take several engine tasks. When robots of a task fail, the engine task
 ends ``incomplete`` once its survivors have delivered their shares; the allocator's next
 revision then starts a new engine task for what the region still lacks (with the full
-visit sequence: the new team carries nothing yet). A revision that arrives while the old
-engine task still runs waits for it. The bus sees one ``started`` per revision and one
-``completed`` at the end — or ``aborted`` (the remainder in ``detail``) when the task
-cannot go on: a supplier ran dry, or no revision came within ``revision_wait`` seconds.
+visit sequence). Cargo on the broken robots stays theirs until then: the new team first
+drives to each broken robot and takes its cargo over, and loads that much less at the
+suppliers; what it has no room for, and what is still stranded when the task ends, is
+written off as ``lost`` (docs/semantics.md, "Cargo on a robot that breaks down").
+A revision that arrives while the old engine task still runs waits for it. The bus sees
+one ``started`` per revision and one ``completed`` at the end — or ``aborted`` (the
+remainder in ``detail``) when the task cannot go on: a supplier ran dry, or no revision
+came within ``revision_wait`` seconds. Every progress message carries the task's cargo
+accounting so far (``loaded`` = ``delivered`` + ``removed`` + ``lost`` + ``carried``).
 """
 
 from __future__ import annotations
 
 import json
+import logging
 from dataclasses import dataclass, field
 from typing import Any
+
+import msgspec
 
 from mrta.core.issue import Issue, describe
 from mrta.core.world import World
@@ -35,6 +43,8 @@ from mrta.runtime.keys import Keys
 from mrta.runtime.pybullet_sim.engine import PyBulletSimulator
 from mrta.runtime.pybullet_sim.records import EventKind, RobotStatus, SimEvent, TaskOutcome, TaskStatus
 from mrta.runtime.pybullet_sim.task import SimInputError, Task
+
+log = logging.getLogger("mrta.sim")
 
 _STATUS = {
     RobotStatus.IDLE: "idle",
@@ -51,8 +61,7 @@ class _BusTask:
     engine_task: str = ""  # the engine task running for it ("" between engine tasks)
     pending: m.AllocationPlan | None = None  # a revision waiting for the running engine task to end
     held_since: float | None = None  # robots failed: waiting (sim time) for the next revision
-    delivered: dict[str, float] = field(default_factory=dict)
-    removed: dict[str, float] = field(default_factory=dict)
+    engine_tasks: list[str] = field(default_factory=list)  # every engine task it took, in order
     visited: list[str] = field(default_factory=list)
 
 
@@ -110,7 +119,8 @@ class BusBridge:
         return True
 
     def repair_robot(self, robot_id: str) -> bool:
-        return False  # a broken PyBullet robot stays broken for the rest of the run
+        """The robot works again where it stands; cargo it still held is written off (lost)."""
+        return self.sim.repair_robot(robot_id)
 
     def standby(self, region: str) -> None:
         free = [r.id for r in self.sim.robots() if r.status is RobotStatus.IDLE and not r.task]
@@ -133,8 +143,19 @@ class BusBridge:
         self._give_up_waiting()
         progress, self._progress = self._progress, []
         out: Outgoing = self.readings()
+        out += self._corner_states()
         out += [(self.keys.robot_state(s.robot), s) for s in self.robot_states()]
         return out + progress
+
+    def _corner_states(self) -> Outgoing:
+        """A state at each path corner a robot turned since the last pump (``waypoint``)."""
+        out: Outgoing = []
+        for robot_id, corners in self.sim.drain_corners().items():
+            now = self._robot_state(robot_id)
+            for t, x, y in corners:
+                state = msgspec.structs.replace(now, position=(x, y), sim_time=t, waypoint=True)
+                out.append((self.keys.robot_state(robot_id), state))
+        return out
 
     def readings(self, everything: bool = False) -> Outgoing:
         """Readings that changed since they were last returned (all of them with ``everything``)."""
@@ -155,12 +176,11 @@ class BusBridge:
             position=r.position,
             task_id="" if parking else self._bus_id.get(r.task, r.task),
             sim_time=self.sim.time,
+            cargo=dict(r.cargo),
         )
 
     def plans(self) -> list[m.AllocationPlan]:
         """Plans not over yet, with the regions reached so far in ``done`` (for a restarted allocator)."""
-        import msgspec
-
         return [
             msgspec.structs.replace(t.plan, done=list(t.visited))
             for tid, t in self._tasks.items()
@@ -176,7 +196,13 @@ class BusBridge:
             bus_task = self._tasks[bus_id]
             outcome = self.sim.task(e.task)
             common = self._common(bus_task, outcome.robots, e.t)
-            if e.kind is EventKind.TASK_STARTED:
+            if e.kind is EventKind.CARGO_LOST:
+                log.warning(
+                    "task %s: %g %s on %s written off as lost (%s)", bus_id, e.amount, e.resource, e.robot, e.detail
+                )
+            elif e.kind is EventKind.CARGO_RECOVERED:
+                log.info("task %s: %s took %g %s over %s", bus_id, e.robot, e.amount, e.resource, e.detail)
+            elif e.kind is EventKind.TASK_STARTED:
                 out.append(self._message(bus_id, status="started", remaining=list(outcome.visits), **common))
             elif e.kind is EventKind.ARRIVED and e.region:
                 visited = self._visited.setdefault(e.task, [])
@@ -206,16 +232,15 @@ class BusBridge:
             return None
         visits = plan.task_visits or plan.visits
         task = Task.from_issue(self.world, state, issue, robots, visits, formula=plan.formula)
-        self.sim.execute(task)
+        # The new team first takes over what the broken robots of this task still carry.
+        self.sim.execute(task, recover=self.sim.stranded(bus_task.engine_tasks))
         self._parked.difference_update(robots)
         bus_task.engine_task = task.id
+        bus_task.engine_tasks.append(task.id)
         self._bus_id[task.id] = plan.task_id
         return task
 
     def _engine_task_ended(self, bus_task: _BusTask, outcome: TaskOutcome, t: float) -> Outgoing:
-        for bucket, amounts in ((bus_task.delivered, outcome.delivered), (bus_task.removed, outcome.removed)):
-            for resource, amount in amounts.items():
-                bucket[resource] = bucket.get(resource, 0.0) + amount
         if bus_task.pending is not None:
             self._start(bus_task, bus_task.pending)
             return []
@@ -243,6 +268,9 @@ class BusBridge:
     ) -> tuple[str, m.Message]:
         bus_task.held_since = None
         self._done.add(bus_task.plan.task_id)
+        # Over: what is still stranded on broken robots will not reach the region.
+        for s in self.sim.stranded(bus_task.engine_tasks):
+            self.sim.write_off(s.robot, s.task, why=f"task {status} with it still on board")
         detail = ""
         if outcome is not None and outcome.remainder is not None:
             detail = json.dumps(outcome.remainder.to_dict())
@@ -253,15 +281,36 @@ class BusBridge:
             bus_task.plan.task_id,
             status=status,
             visited=list(bus_task.visited),
-            delivered=dict(bus_task.delivered),
-            removed=dict(bus_task.removed),
             detail=detail,
             **self._common(bus_task, robots, t),
         )
 
     def _common(self, bus_task: _BusTask, robots: Any, t: float) -> dict[str, Any]:
         plan = bus_task.plan
-        return {"revision": plan.revision, "region": plan.region, "robots": list(robots), "sim_time": t}
+        return {
+            "revision": plan.revision,
+            "region": plan.region,
+            "robots": list(robots),
+            "sim_time": t,
+            **self.accounts(bus_task),
+        }
+
+    def accounts(self, bus_task: _BusTask) -> dict[str, dict[str, float]]:
+        """The task's cargo accounting over all its engine tasks (the progress fields)."""
+        sums: dict[str, dict[str, float]] = {k: {} for k in ("loaded", "delivered", "removed", "recovered", "lost")}
+        for task_id in bus_task.engine_tasks:
+            outcome = self.sim.task(task_id)
+            for name, amounts in (
+                ("loaded", outcome.loaded),
+                ("delivered", outcome.delivered),
+                ("removed", outcome.removed),
+                ("recovered", outcome.recovered),
+                ("lost", outcome.lost),
+            ):
+                for res, amount in amounts.items():
+                    if amount > 1e-9:
+                        sums[name][res] = sums[name].get(res, 0.0) + amount
+        return {**sums, "carried": self.sim.carried(bus_task.engine_tasks)}
 
     def _message(self, bus_id: str, **fields: Any) -> tuple[str, m.Message]:
         return (self.keys.progress(bus_id), m.ExecutionProgress(task_id=bus_id, **fields))

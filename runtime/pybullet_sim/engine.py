@@ -20,21 +20,24 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import msgspec
 import pybullet as p
 
 from mrta.core.fleet import fleet_of
-from mrta.core.issue import describe
+from mrta.core.issue import Issue, describe
 from mrta.core.world import EPSILON, World
 from mrta.plugins.robots import robot_type
 from mrta.runtime import runlog
 from mrta.runtime.pybullet_sim import scene
-from mrta.runtime.pybullet_sim.planner import Disc, Obstacle, OccupancyGrid, Point
+from mrta.runtime.pybullet_sim.floor import site_floor
+from mrta.runtime.pybullet_sim.planner import Disc, Obstacle, Point
 from mrta.runtime.pybullet_sim.records import (
     EventKind,
     Remainder,
     RobotState,
     RobotStatus,
     SimEvent,
+    Stranded,
     TaskOutcome,
     TaskStatus,
 )
@@ -62,7 +65,11 @@ class _TaskRun:
     delivered: dict[str, float] = field(default_factory=dict)
     removed: dict[str, float] = field(default_factory=dict)
     failed: dict[str, tuple[str, ...]] = field(default_factory=dict)  # robot -> visits it never made
-    stranded: dict[str, dict[str, float]] = field(default_factory=dict)
+    loaded: dict[str, float] = field(default_factory=dict)
+    recovered: dict[str, float] = field(default_factory=dict)
+    lost: dict[str, float] = field(default_factory=dict)
+    # Planned recoveries that found less on the broken robot (repaired and written off meanwhile).
+    short: dict[str, float] = field(default_factory=dict)
 
     def planned_total(self, kind: str, region_is_dest: bool) -> dict[str, float]:
         out: dict[str, float] = {}
@@ -104,7 +111,6 @@ class PyBulletSimulator:
         self.patience = patience
         self.zone_size = zone_size
         self.time = 0.0
-        self.obstacles = _obstacles(world, obstacles)
         self._state: dict[str, dict[str, float]] = {
             r: dict(v) for r, v in (state if state is not None else world.initial_state()).items()
         }
@@ -118,6 +124,7 @@ class PyBulletSimulator:
         self._segments: list[runlog.Segment] = []
         self._open_segment: dict[str, tuple[str, float, str, str]] = {}
         self._collisions = 0
+        self._corners: dict[str, list[tuple[float, float, float]]] = {}
         self._touching: set[tuple[int, int]] = set()
         self._wall_start: float | None = None
         self._sim_start = 0.0
@@ -128,11 +135,8 @@ class PyBulletSimulator:
 
         fleet = fleet_of(world)
         kinds = [robot_type(c) for c in fleet.classes]
-        self.bounds = scene.floor_bounds(
-            world.regions, self.obstacles, [tuple(x) for x in fleet.positions], zone_size, 1.0
-        )
-        biggest = max((k.radius * (math.sqrt(2) if k.shape == "box" else 1.0) for k in kinds), default=0.25)
-        self.grid = OccupancyGrid(self.bounds.as_tuple(), self.obstacles, resolution, inflate=biggest + 0.1)
+        floor = site_floor(world, obstacles, resolution=resolution, zone_size=zone_size)
+        self.obstacles, self.bounds, self.grid = floor.obstacles, floor.bounds, floor.grid
         scene.add_floor(self.client, self.bounds)
         for i, region in enumerate(world.regions):
             scene.add_zone(self.client, region.center, zone_size, scene.region_colour(i))
@@ -167,17 +171,29 @@ class PyBulletSimulator:
         self.close()
 
     # --- commands -------------------------------------------------------------------------
-    def execute(self, plan: Task | Mapping[str, Any]) -> Task:
-        """Start a task (or a solver repair dict: region, visits, allocation[].robot); returns it."""
+    def execute(self, plan: Task | Mapping[str, Any], recover: Sequence[Stranded] = ()) -> Task:
+        """Start a task (or a solver repair dict: region, visits, allocation[].robot); returns it.
+
+        ``recover``: cargo stranded on broken robots (``stranded()``) that this task's team
+        picks up first, each robot driving to the broken one, and takes where it was going
+        (the region, or for a surplus an acceptor on the visits). The team loads that much
+        less at the suppliers. What the team has no room for is written off as lost.
+        """
         task = plan if isinstance(plan, Task) else Task.from_repair(self.world, self._state, plan)
         self._check_task(task)
         team = {rid: self._robots[rid].capabilities for rid in task.robots}
-        planned = fleet_actions(self.world, self._state, task.issue, task.visits)
+        to_dest, to_acceptor = self._split_stranded(recover)
+        capacity = {res: sum(c.get(self.world.capability_for(res), 0.0) for c in team.values()) for res in to_dest}
+        covered = {res: min(amount, capacity[res]) for res, amount in _totals(to_dest).items()}
+        planned = fleet_actions(self.world, self._state, _less(task.issue, covered), task.visits)
         shares = robot_shares(self.world, team, planned)
         self._tasks[task.id] = _TaskRun(task=task, started=self.time, planned=planned)
         self._emit(EventKind.TASK_STARTED, task=task.id, region=task.region, detail=" -> ".join(task.visits))
+        pickups = self._plan_recovery(task, team, shares, planned, to_dest, to_acceptor)
         for rid in task.robots:
             robot = self._robots[rid]
+            for source, actions in pickups.get(rid, {}).items():
+                robot.legs.append(Leg(task.id, -1, "", self._beside(robot, self._robots[source]), actions))
             for k, region in enumerate(task.visits):
                 robot.legs.append(Leg(task.id, k, region, self._goal(robot, region), shares[rid][k]))
             robot.cargo.setdefault(task.id, {})
@@ -193,7 +209,137 @@ class PyBulletSimulator:
         issue = describe(self.world, self._state, run.task.region)
         if issue is None:
             raise TaskError(f"{task_id}: nothing remains at {run.task.region}; its thresholds are met")
-        return self.execute(Task.from_issue(self.world, self._state, issue, robots, visits, formula=run.task.formula))
+        task = Task.from_issue(self.world, self._state, issue, robots, visits, formula=run.task.formula)
+        return self.execute(task, recover=self.stranded([task_id]))
+
+    # --- cargo on broken robots ---------------------------------------------------------------
+    def stranded(self, task_ids: Iterable[str]) -> list[Stranded]:
+        """Cargo on broken robots that was loaded for one of ``task_ids``."""
+        wanted = set(task_ids)
+        out: list[Stranded] = []
+        for robot in self._robots.values():
+            if robot.alive:
+                continue
+            for task_id, load in robot.cargo.items():
+                cargo = {r: a for r, a in load.items() if a > EPSILON}
+                if task_id in wanted and cargo:
+                    out.append(Stranded(robot.id, task_id, cargo, robot.position))
+        return out
+
+    def carried(self, task_ids: Iterable[str]) -> dict[str, float]:
+        """Resource -> amount on board any robot (broken or not) for one of ``task_ids``."""
+        out: dict[str, float] = {}
+        wanted = set(task_ids)
+        for robot in self._robots.values():
+            for task_id, load in robot.cargo.items():
+                if task_id in wanted:
+                    for res, amount in load.items():
+                        if amount > EPSILON:
+                            out[res] = out.get(res, 0.0) + amount
+        return out
+
+    def write_off(self, robot_id: str, task_id: str, amounts: Mapping[str, float] | None = None, why: str = "") -> None:
+        """Count ``amounts`` (default: all) of what ``robot_id`` carries for ``task_id`` as lost."""
+        load = self._robot(robot_id).cargo.get(task_id, {})
+        run = self._run(task_id)
+        for res, amount in (dict(amounts) if amounts is not None else dict(load)).items():
+            amount = min(amount, load.get(res, 0.0))
+            if amount <= EPSILON:
+                continue
+            load[res] = load.get(res, 0.0) - amount
+            run.lost[res] = run.lost.get(res, 0.0) + amount
+            self._emit(EventKind.CARGO_LOST, robot=robot_id, task=task_id, resource=res, amount=amount, detail=why)
+
+    def repair_robot(self, robot_id: str) -> bool:
+        """A broken robot works again, where it stands; what it still carried is written off."""
+        robot = self._robot(robot_id)
+        if robot.alive:
+            return False
+        for task_id in list(robot.cargo):
+            self.write_off(robot_id, task_id, why="robot repaired; its cargo was not recovered")
+        robot.cargo.clear()
+        p.changeDynamics(robot.body, -1, mass=robot.kind.mass, physicsClientId=self.client)
+        p.changeVisualShape(robot.body, -1, rgbaColor=robot.kind.colour, physicsClientId=self.client)
+        self._set_status(robot, RobotStatus.IDLE)
+        self._emit(EventKind.ROBOT_REPAIRED, robot=robot_id)
+        return True
+
+    def _split_stranded(self, recover: Sequence[Stranded]) -> tuple[list[tuple[Stranded, str, float]], ...]:
+        """Stranded cargo as (where from, resource, amount): bound for the region, or for an acceptor."""
+        to_dest: list[tuple[Stranded, str, float]] = []
+        to_acceptor: list[tuple[Stranded, str, float]] = []
+        for s in recover:
+            surplus = self._run(s.task).task.issue.surpluses
+            for res, amount in s.cargo.items():
+                (to_acceptor if res in surplus else to_dest).append((s, res, amount))
+        return to_dest, to_acceptor
+
+    def _plan_recovery(
+        self,
+        task: Task,
+        team: Mapping[str, Mapping[str, float]],
+        shares: dict[str, list[list[Action]]],
+        planned: list[list[Action]],
+        to_dest: list[tuple[Stranded, str, float]],
+        to_acceptor: list[tuple[Stranded, str, float]],
+    ) -> dict[str, dict[str, list[Action]]]:
+        """Which team robot picks up which stranded cargo (robot -> broken robot -> actions).
+
+        Each robot takes what it has room for (its capability less its own loads), nearest
+        robot first; the cargo is unloaded at the region's last visit (or, for a surplus, the
+        first acceptor of it on the visits), added to the robot's share and the team's plan.
+        """
+        room = {
+            rid: {
+                res: caps.get(self.world.capability_for(res), 0.0)
+                - sum(a.amount for visit in shares[rid] for a in visit if a.kind == "load" and a.resource == res)
+                for _, res, _ in [*to_dest, *to_acceptor]
+            }
+            for rid, caps in team.items()
+        }
+        acceptors = {a.region for a in self.world.acceptors}
+        pickups: dict[str, dict[str, list[Action]]] = {}
+        for bound, (s, res, amount) in [("dest", x) for x in to_dest] + [("acceptor", x) for x in to_acceptor]:
+            if bound == "dest":
+                where = [k for k, v in enumerate(task.visits) if v == task.region][-1:]
+            else:
+                where = [
+                    k
+                    for k, v in enumerate(task.visits)
+                    if v in acceptors and any(a.resource == res for a in self.world.acceptors if a.region == v)
+                ][:1]
+            left = amount
+            nearest = sorted(team, key=lambda rid: math.dist(self._robots[rid].position, s.position))
+            for rid in nearest if where else ():
+                take = min(left, max(0.0, room[rid][res]))
+                if take <= EPSILON:
+                    continue
+                room[rid][res] -= take
+                left -= take
+                pickups.setdefault(rid, {}).setdefault(s.robot, []).append(
+                    Action("recover", "", res, take, source_robot=s.robot, source_task=s.task)
+                )
+                unload = Action("unload", task.visits[where[0]], res, take)
+                shares[rid][where[0]].append(unload)
+                planned[where[0]].append(unload)
+                if left <= EPSILON:
+                    break
+            if left > EPSILON:
+                why = f"{task.id}: no room on the new team" if where else f"{task.id} does not go where it was bound"
+                self.write_off(s.robot, s.task, {res: left}, why=why)
+        return pickups
+
+    def _beside(self, robot: SimRobot, broken: SimRobot) -> Point:
+        """Where ``robot`` stops to take cargo off ``broken``: next to it, on ``robot``'s side."""
+        gap = robot.radius + broken.radius + self.clearance_margin + self.grid.resolution
+        bx, by = broken.position
+        toward = math.atan2(robot.position[1] - by, robot.position[0] - bx)
+        for turn in (0.0, 45.0, -45.0, 90.0, -90.0, 135.0, -135.0, 180.0):
+            a = toward + math.radians(turn)
+            spot = (bx + gap * math.cos(a), by + gap * math.sin(a))
+            if self.grid.is_free(spot):
+                return spot
+        return broken.position  # the planner moves a blocked goal to the nearest free cell
 
     def fail_robot(self, robot_id: str, reason: str = "") -> None:
         robot = self._robot(robot_id)
@@ -201,11 +347,11 @@ class PyBulletSimulator:
             return
         left: dict[str, list[str]] = {}
         for leg in robot.legs:
-            left.setdefault(leg.task, []).append(leg.region)
+            regions = left.setdefault(leg.task, [])
+            if leg.region:  # not a pickup from a broken robot
+                regions.append(leg.region)
         for task_id, regions in left.items():
-            run = self._tasks[task_id]
-            run.failed[robot_id] = tuple(regions)
-            run.stranded[robot_id] = {r: a for r, a in robot.cargo.get(task_id, {}).items() if a > EPSILON}
+            self._tasks[task_id].failed[robot_id] = tuple(regions)
         robot.legs.clear()
         robot.path.clear()
         self._set_status(robot, RobotStatus.FAILED)
@@ -316,6 +462,9 @@ class PyBulletSimulator:
             delivered=dict(run.delivered),
             removed=dict(run.removed),
             remainder=self.remainder(task_id) if run.status is TaskStatus.INCOMPLETE else None,
+            loaded=dict(run.loaded),
+            recovered=dict(run.recovered),
+            lost=dict(run.lost),
         )
 
     def tasks(self) -> list[TaskOutcome]:
@@ -332,7 +481,7 @@ class PyBulletSimulator:
             undelivered=_minus(want_in, run.delivered),
             not_removed=_minus(want_out, run.removed),
             visits_left=dict(run.failed),
-            stranded={r: dict(c) for r, c in run.stranded.items()},
+            stranded={s.robot: dict(s.cargo) for s in self.stranded([task_id])},
             still_broken=self.world.region(run.task.region).violations(self._state[run.task.region]),
         )
 
@@ -344,6 +493,11 @@ class PyBulletSimulator:
         """Events since the last drain (what the ``sim`` process publishes)."""
         out = self._events[self._undrained :]
         self._undrained = len(self._events)
+        return out
+
+    def drain_corners(self) -> dict[str, list[tuple[float, float, float]]]:
+        """Robot -> (t, x, y) where it turned a corner of its path since the last drain."""
+        out, self._corners = self._corners, {}
         return out
 
     @property
@@ -401,6 +555,10 @@ class PyBulletSimulator:
         for robot in robots:
             if robot.alive:
                 self._advance(robot, robots, dt)
+            for x, y in robot.passed:
+                self._corners.setdefault(robot.id, []).append((self.time, x, y))
+                robot.trace.append((self.time, x, y))
+            robot.passed.clear()
         for robot in robots:
             if robot.alive and robot.status is RobotStatus.MOVING:
                 x0, y0 = robot.position
@@ -520,6 +678,9 @@ class PyBulletSimulator:
         held = self._state[leg.region]
         changed = False
         for action in leg.actions:
+            if action.kind == "recover":
+                self._recover(robot, run, action)
+                continue
             if action.kind == "load":
                 factor = 1.0
                 for res, cost in action.costs.items():
@@ -530,6 +691,7 @@ class PyBulletSimulator:
                     held[res] = held.get(res, 0.0) - cost * factor
                 amount = action.amount * factor
                 load[action.resource] = load.get(action.resource, 0.0) + amount
+                run.loaded[action.resource] = run.loaded.get(action.resource, 0.0) + amount
                 kind = EventKind.LOADED
             else:
                 amount = min(action.amount, load.get(action.resource, 0.0))
@@ -552,6 +714,25 @@ class PyBulletSimulator:
         if changed:
             self._sample()
 
+    def _recover(self, robot: SimRobot, run: _TaskRun, action: Action) -> None:
+        """Take ``action.amount`` off the broken robot next to ``robot`` (less if it has less now)."""
+        source = self._robots[action.source_robot].cargo.get(action.source_task, {})
+        amount = min(action.amount, source.get(action.resource, 0.0))
+        source[action.resource] = source.get(action.resource, 0.0) - amount
+        load = robot.cargo.setdefault(run.task.id, {})
+        load[action.resource] = load.get(action.resource, 0.0) + amount
+        run.recovered[action.resource] = run.recovered.get(action.resource, 0.0) + amount
+        if action.amount - amount > 1e-6:
+            run.short[action.resource] = run.short.get(action.resource, 0.0) + action.amount - amount
+        self._emit(
+            EventKind.CARGO_RECOVERED,
+            robot=robot.id,
+            task=run.task.id,
+            resource=action.resource,
+            amount=amount,
+            detail=f"from {action.source_robot} ({action.source_task})",
+        )
+
     def _available(self, region: str, resource: str) -> float:
         for s in self.world.suppliers_of(resource):
             if s.region == region:
@@ -571,8 +752,12 @@ class PyBulletSimulator:
             if busy:
                 continue
             run.ended = self.time
-            missed = _minus(run.planned_total("unload", True), run.delivered) or _minus(
-                run.planned_total("unload", False), run.removed
+            # A recovery that found less than planned (written off meanwhile) is not a shortfall
+            # of this task's own: the loss is accounted already.
+            got_in = _plus(run.delivered, run.short)
+            got_out = _plus(run.removed, run.short)
+            missed = _minus(run.planned_total("unload", True), got_in) or _minus(
+                run.planned_total("unload", False), got_out
             )
             if run.failed or missed:
                 run.status = TaskStatus.INCOMPLETE
@@ -717,30 +902,6 @@ class PyBulletSimulator:
             raise TaskError(f"{task.id} was already executed")
 
 
-def _obstacles(world: World, extra: Iterable[Obstacle | Mapping[str, Any]]) -> tuple[Obstacle, ...]:
-    """The site's own obstacles (once the schema has them) plus those passed in."""
-    out: list[Obstacle] = []
-    for ob in [*getattr(world, "obstacles", []), *extra]:
-        if isinstance(ob, Obstacle):
-            out.append(ob)
-        elif isinstance(ob, Mapping):
-            out.append(
-                Obstacle(
-                    min=tuple(ob["min"]), max=tuple(ob["max"]), height=ob.get("height", 1.0), name=ob.get("name", "")
-                )
-            )
-        else:  # a msgspec Struct from the world schema
-            out.append(
-                Obstacle(
-                    min=tuple(ob.min),
-                    max=tuple(ob.max),
-                    height=getattr(ob, "height", 1.0),
-                    name=getattr(ob, "name", ""),
-                )
-            )
-    return tuple(out)
-
-
 def _slot_offsets(n: int, zone_size: float) -> list[Point]:
     """A parking spot per robot around every region's centre, so a team never fights for one point."""
     out: list[Point] = []
@@ -753,6 +914,23 @@ def _slot_offsets(n: int, zone_size: float) -> list[Point]:
         radius += spacing
     del zone_size  # slots may spill past the painted zone for big fleets; that is fine
     return out[:n]
+
+
+def _totals(items: Iterable[tuple[Stranded, str, float]]) -> dict[str, float]:
+    out: dict[str, float] = {}
+    for _, res, amount in items:
+        out[res] = out.get(res, 0.0) + amount
+    return out
+
+
+def _less(issue: Issue, covered: Mapping[str, float]) -> Issue:
+    """``issue`` with its deficits reduced by what recovered cargo will bring."""
+    deficits = {r: round(d - covered.get(r, 0.0), 9) for r, d in issue.deficits.items()}
+    return msgspec.structs.replace(issue, deficits={r: d for r, d in deficits.items() if d > EPSILON})
+
+
+def _plus(a: Mapping[str, float], b: Mapping[str, float]) -> dict[str, float]:
+    return {r: a.get(r, 0.0) + b.get(r, 0.0) for r in {*a, *b}}
 
 
 def _minus(want: Mapping[str, float], got: Mapping[str, float]) -> dict[str, float]:

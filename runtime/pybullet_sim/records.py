@@ -27,6 +27,9 @@ class EventKind(enum.StrEnum):
     DISTURBANCE = "disturbance"
     SUPPLIER_DRY = "supplier_dry"
     NO_PATH = "no_path"
+    CARGO_RECOVERED = "cargo_recovered"  # moved from a broken robot onto a robot of a later task
+    CARGO_LOST = "cargo_lost"  # written off with a broken robot (its task ended, or nobody could take it)
+    ROBOT_REPAIRED = "robot_repaired"
 
 
 class RobotStatus(enum.StrEnum):
@@ -82,8 +85,9 @@ class Remainder:
     """What a task left undone: enough for reallocation to hand it to other robots.
 
     ``undelivered``/``not_removed`` are planned minus achieved amounts; ``visits_left``
-    lists, per failed robot, the visits it never made; ``stranded`` is cargo on failed
-    robots (lost for this repair). ``still_broken`` is the region's violation in the
+    lists, per failed robot, the visits it never made; ``stranded`` is the cargo still on
+    failed robots (the next team recovers it: ``PyBulletSimulator.execute(recover=...)``,
+    or it is written off as lost). ``still_broken`` is the region's violation in the
     current readings (equation (7), signed: > 0 bring, < 0 take away), empty when the
     surviving robots managed anyway.
     """
@@ -106,6 +110,16 @@ class Remainder:
 
 
 @dataclass(frozen=True)
+class Stranded:
+    """Cargo on a broken robot, loaded for task ``task``: recover it, or write it off."""
+
+    robot: str
+    task: str
+    cargo: dict[str, float]
+    position: tuple[float, float]
+
+
+@dataclass(frozen=True)
 class TaskOutcome:
     id: str
     region: str
@@ -118,6 +132,10 @@ class TaskOutcome:
     delivered: dict[str, float]
     removed: dict[str, float]
     remainder: Remainder | None = None
+    # Resource -> amount taken on board, moved over from broken robots, written off as lost.
+    loaded: dict[str, float] = field(default_factory=dict)
+    recovered: dict[str, float] = field(default_factory=dict)
+    lost: dict[str, float] = field(default_factory=dict)
 
     def to_dict(self) -> dict[str, Any]:
         d = asdict(self)

@@ -60,6 +60,8 @@ class SimRobot:
     # Task id -> resource -> amount on board for that task.
     cargo: dict[str, dict[str, float]] = field(default_factory=dict)
     trace: list[tuple[float, float, float]] = field(default_factory=list)
+    # Where the robot stood as it reached each waypoint of its path (drained every tick).
+    passed: list[Point] = field(default_factory=list)
 
     @property
     def radius(self) -> float:
@@ -89,6 +91,7 @@ class SimRobot:
             dist = math.hypot(dx, dy)
             if dist <= ARRIVAL_TOLERANCE:
                 self.path.pop(0)
+                self.passed.append(self.position)
                 continue
             step = min(self.speed * dt, dist)
             self.heading = math.atan2(dy, dx)

@@ -16,8 +16,8 @@ import numpy as np
 import numpy.typing as npt
 import pybullet as p
 
-from mrta.core.world import Region
 from mrta.plugins.robots import RobotType
+from mrta.runtime.pybullet_sim.floor import Bounds
 from mrta.runtime.pybullet_sim.planner import Obstacle
 
 # matplotlib's tab10, so zones in a snapshot match the regions in the report's pictures.
@@ -39,44 +39,6 @@ FAILED_COLOUR = (0.15, 0.15, 0.15, 1.0)
 
 def region_colour(index: int) -> tuple[float, float, float]:
     return PALETTE[index % len(PALETTE)]
-
-
-@dataclass(frozen=True)
-class Bounds:
-    xmin: float
-    ymin: float
-    xmax: float
-    ymax: float
-
-    @property
-    def centre(self) -> tuple[float, float]:
-        return ((self.xmin + self.xmax) / 2, (self.ymin + self.ymax) / 2)
-
-    @property
-    def span(self) -> float:
-        return max(self.xmax - self.xmin, self.ymax - self.ymin)
-
-    def as_tuple(self) -> tuple[float, float, float, float]:
-        return (self.xmin, self.ymin, self.xmax, self.ymax)
-
-
-def floor_bounds(
-    regions: Sequence[Region],
-    obstacles: Sequence[Obstacle],
-    robots: Sequence[tuple[float, float]],
-    zone: float,
-    margin: float,
-) -> Bounds:
-    xs = [r.center[0] for r in regions] + [x for x, _ in robots]
-    ys = [r.center[1] for r in regions] + [y for _, y in robots]
-    pad = zone + margin
-    # Obstacles widen the floor but get no margin: a wall drawn to the edge of the site
-    # closes it off, rather than leaving a way round its end.
-    ox = [v for ob in obstacles for v in (ob.min[0], ob.max[0])]
-    oy = [v for ob in obstacles for v in (ob.min[1], ob.max[1])]
-    return Bounds(
-        min([min(xs) - pad, *ox]), min([min(ys) - pad, *oy]), max([max(xs) + pad, *ox]), max([max(ys) + pad, *oy])
-    )
 
 
 def add_floor(client: int, bounds: Bounds) -> int:

@@ -80,17 +80,27 @@ class Task:
 @dataclass(frozen=True)
 class Action:
     """At ``region``: a load takes ``costs`` from the region and puts ``amount`` of ``resource``
-    on the robot; an unload moves ``amount`` of ``resource`` from the robot into the region."""
+    on the robot; an unload moves ``amount`` of ``resource`` from the robot into the region;
+    a recover (``region`` empty) moves ``amount`` from the broken robot ``source_robot``, which
+    loaded it for task ``source_task``, onto this robot."""
 
-    kind: Literal["load", "unload"]
+    kind: Literal["load", "unload", "recover"]
     region: str
     resource: str
     amount: float
     costs: dict[str, float] = field(default_factory=dict)
+    source_robot: str = ""
+    source_task: str = ""
 
     def scaled(self, factor: float) -> Action:
         return Action(
-            self.kind, self.region, self.resource, self.amount * factor, {k: v * factor for k, v in self.costs.items()}
+            self.kind,
+            self.region,
+            self.resource,
+            self.amount * factor,
+            {k: v * factor for k, v in self.costs.items()},
+            self.source_robot,
+            self.source_task,
         )
 
 
