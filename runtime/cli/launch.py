@@ -46,7 +46,8 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     run.add_argument(
         "--engine",
         choices=ENGINES,
-        help="simulator engine: kinematic (default: the launch file's) or pybullet (walls, A* paths, physics)",
+        help="simulator engine: pybullet (the built-in launch file's: walls, A* paths, physics) or kinematic "
+        "(the same paths, no physics: faster)",
     )
     run.add_argument(
         "--record", metavar="RUN.mcap", help="record every message of the run into an MCAP file (for mrta report)"

@@ -9,11 +9,11 @@ from mrta.runtime import messages as m
 from mrta.runtime.keys import Keys
 
 ENGINES = ("kinematic", "pybullet")
-# PyBullet runs `mrta run examples/chemlab --until-verified` about 0.5 s slower than the
-# kinematic engine (docs/report.md has the numbers), and its physical accounting (cargo
-# stranded on a broken robot is lost) drains a long-running site's supplies faster: the
-# kinematic engine stays the default.
-DEFAULT_ENGINE = "kinematic"
+# The site's simulator is PyBullet (headless, DIRECT): physics, walls, each robot's share
+# applied as it arrives, cargo on a broken robot recovered by the next team. The kinematic
+# engine (the same paths, no physics, effects at completion) is the fast option for tests
+# and large fleets.
+DEFAULT_ENGINE = "pybullet"
 
 # Wall seconds an engine waits for the allocator's next revision of a task whose robots
 # failed before it gives the task up as ``aborted`` (the allocator answers in milliseconds;

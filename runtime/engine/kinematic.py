@@ -208,12 +208,22 @@ class KinematicEngine:
             self._release(robot)
         del self.executions[task_id]
         self.completed.add(task_id)
+        loaded: dict[str, float] = {}
+        for _src, dst, resource, amount in outcome.moves:
+            if dst == "fleet":
+                loaded[resource] = loaded.get(resource, 0.0) + amount
+        # Nothing moves before completion, so nothing is stranded or lost here; what the fleet
+        # picked up and could not drop is still on board.
+        moved = {r: outcome.delivered.get(r, 0.0) + outcome.removed.get(r, 0.0) for r in loaded}
+        carried = {r: a - moved[r] for r, a in loaded.items() if a - moved[r] > 1e-9}
         self._report(
             e,
             "completed",
             [r.id for r in team],
             delivered=dict(outcome.delivered),
             removed=dict(outcome.removed),
+            loaded=loaded,
+            carried=carried,
         )
 
     def _report(self, e: Execution, status: Status, robots: list[str], **fields: Any) -> None:

@@ -26,7 +26,7 @@ import numpy as np
 from mrta.core import registry
 from mrta.core.fleet import Fleet, fleet_of
 from mrta.core.robot_tree import RoboticPlanningTree, RobotPlan
-from mrta.core.world import World
+from mrta.core.world import EPSILON, World
 from mrta.runtime import messages as m
 from mrta.runtime.bus.base import Bus
 from mrta.runtime.process import Process
@@ -39,6 +39,9 @@ class Job:
     done: list[str] = field(default_factory=list)
     finished: bool = False
     waiting_since: float = 0.0
+    # Resource -> amount the executor reports delivered to / removed from the region so far,
+    # so a reallocation plans only for what is still needed (issue 14).
+    moved: dict[str, float] = field(default_factory=dict)
 
 
 @dataclass
@@ -240,6 +243,8 @@ class AllocateProcess(Process):
             return
         if p.status == "visited":
             job.done = list(p.visited)
+        if p.status in {"started", "visited"}:
+            job.moved = {r: p.delivered.get(r, 0.0) + p.removed.get(r, 0.0) for r in {*p.delivered, *p.removed}}
         elif p.status in {"completed", "aborted"}:
             job.finished = True
             self._dispatch()
@@ -282,7 +287,10 @@ class AllocateProcess(Process):
         free = [r for r in self.fleet.ids if r not in self.failed and r not in self._busy()]
         candidates = survivors + [r for r in free if r not in survivors]
         formula = sequence_formula(remaining)
-        plan = self._plan(formula, job.task.required, candidates) if candidates else None
+        needed = self._still_needed(job)
+        if not needed:
+            return  # what the task needs is at the region already: the survivors finish it
+        plan = self._plan(formula, needed, candidates) if candidates else None
         self.log.warning("robot %s lost on %s (%s); reallocating %s", robot, job.task.id, why, " → ".join(remaining))
         if plan is None or not plan.feasible:
             # Not coverable now: hand the task back to inference and let the executor stop it.
@@ -300,6 +308,15 @@ class AllocateProcess(Process):
             )
             return
         self._publish_plan(job, plan, revision=job.plan.revision + 1, done=done, reason=f"reallocation: {robot} {why}")
+
+    def _still_needed(self, job: Job) -> dict[str, float]:
+        """Capability -> amount the task still needs: its requirement less what was moved (issue 14)."""
+        need = dict(job.task.required)
+        for resource, amount in job.moved.items():
+            capability = self.world.capability_for(resource)
+            if capability in need:
+                need[capability] -= amount
+        return {c: a for c, a in need.items() if a > EPSILON}
 
     def on_tick(self, now: float) -> None:
         # Robots of running plans that stopped reporting are treated as failed.

@@ -264,8 +264,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--engine",
         choices=ENGINES,
         default=DEFAULT_ENGINE,
-        help=f"pybullet: physics, walls, A* paths, effects per robot; kinematic: straight moves, "
-        f"effects at completion (default {DEFAULT_ENGINE})",
+        help=f"pybullet: physics, walls, A* paths, effects per robot; kinematic: the same paths without "
+        f"physics, effects at completion (default {DEFAULT_ENGINE})",
     )
 
 

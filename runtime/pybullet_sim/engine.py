@@ -183,9 +183,10 @@ class PyBulletSimulator:
         self._check_task(task)
         team = {rid: self._robots[rid].capabilities for rid in task.robots}
         to_dest, to_acceptor = self._split_stranded(recover)
-        capacity = {res: sum(c.get(self.world.capability_for(res), 0.0) for c in team.values()) for res in to_dest}
-        covered = {res: min(amount, capacity[res]) for res, amount in _totals(to_dest).items()}
-        planned = fleet_actions(self.world, self._state, _less(task.issue, covered), task.visits)
+        bound = _totals(to_dest)
+        capacity = {res: sum(c.get(self.world.capability_for(res), 0.0) for c in team.values()) for res in bound}
+        covered = {res: min(amount, capacity[res]) for res, amount in bound.items()}
+        planned = fleet_actions(self.world, self._state, _less(task.issue, covered, capacity), task.visits)
         shares = robot_shares(self.world, team, planned)
         self._tasks[task.id] = _TaskRun(task=task, started=self.time, planned=planned)
         self._emit(EventKind.TASK_STARTED, task=task.id, region=task.region, detail=" -> ".join(task.visits))
@@ -675,12 +676,13 @@ class PyBulletSimulator:
         """Apply this robot's share of the visit, limited by what is really there now."""
         run = self._tasks[leg.task]
         load = robot.cargo.setdefault(leg.task, {})
+        if not leg.region:  # beside a broken robot, taking its cargo over
+            for action in leg.actions:
+                self._recover(robot, run, action)
+            return
         held = self._state[leg.region]
         changed = False
         for action in leg.actions:
-            if action.kind == "recover":
-                self._recover(robot, run, action)
-                continue
             if action.kind == "load":
                 factor = 1.0
                 for res, cost in action.costs.items():
@@ -923,9 +925,15 @@ def _totals(items: Iterable[tuple[Stranded, str, float]]) -> dict[str, float]:
     return out
 
 
-def _less(issue: Issue, covered: Mapping[str, float]) -> Issue:
-    """``issue`` with its deficits reduced by what recovered cargo will bring."""
+def _less(issue: Issue, covered: Mapping[str, float], capacity: Mapping[str, float]) -> Issue:
+    """``issue`` with its deficits reduced by what recovered cargo will bring.
+
+    Recovery comes first: a team short of room loads less at the suppliers rather than
+    leave cargo behind on a broken robot.
+    """
     deficits = {r: round(d - covered.get(r, 0.0), 9) for r, d in issue.deficits.items()}
+    for r in deficits.keys() & capacity.keys():
+        deficits[r] = min(deficits[r], round(capacity[r] - covered.get(r, 0.0), 9))
     return msgspec.structs.replace(issue, deficits={r: d for r, d in deficits.items() if d > EPSILON})
 
 

@@ -105,41 +105,61 @@ class Action:
 
 
 def fleet_actions(world: World, state: State, issue: Issue, visits: Sequence[str]) -> list[list[Action]]:
-    """What the whole team does at each visit, as ``logistics.apply`` computes it."""
+    """What the whole team does at each visit, as ``logistics.apply`` computes it for all of them.
+
+    The moves of the whole sequence are split by visit (``apply`` makes them in visit
+    order, each at the region visited), so the loads are the ones planned for the whole
+    sequence: suppliers first, converters for the rest, whatever the visit order.
+    """
+    moves = logistics.apply(world, state, issue, visits).moves
+    running: dict[str, dict[str, float]] = {r: dict(v) for r, v in state.items()}
     out: list[list[Action]] = []
-    before = logistics.apply(world, state, issue, [])
-    for k in range(len(visits)):
-        after = logistics.apply(world, state, issue, visits[: k + 1])
-        region = visits[k]
-        new_moves = after.moves[len(before.moves) :]
-        old_held = before.state.get(region, {})
-        new_held = after.state.get(region, {})
-        lost = {
-            res: old_held.get(res, 0.0) - new_held.get(res, 0.0)
-            for res in set(old_held) | set(new_held)
-            if old_held.get(res, 0.0) - new_held.get(res, 0.0) > EPSILON
-        }
+    i = 0
+    for region in visits:
         actions: list[Action] = []
-        for src, dst, resource, amount in new_moves:
+        while i < len(moves):
+            src, dst, resource, amount = moves[i]
+            if (src if dst == "fleet" else dst) != region:
+                break
+            i += 1
             if amount <= EPSILON:
                 continue
             if dst == "fleet":
-                actions.append(Action("load", src, resource, amount, _costs_of(world, src, resource, lost)))
+                actions.append(Action("load", src, resource, amount, _costs_of(world, running, src, resource, amount)))
             else:
                 actions.append(Action("unload", dst, resource, amount))
         out.append(actions)
-        before = after
     return out
 
 
-def _costs_of(world: World, region: str, resource: str, lost: dict[str, float]) -> dict[str, float]:
-    """Which of the region's losses pay for loading ``resource`` (itself, or a converter's input)."""
-    if resource in lost:
-        return {resource: lost.pop(resource)}
-    for conv in world.converters_to(resource):
-        if conv.region == region and conv.input in lost:
-            return {conv.input: lost.pop(conv.input)}
-    return {}
+def _costs_of(
+    world: World, running: dict[str, dict[str, float]], region: str, resource: str, amount: float
+) -> dict[str, float]:
+    """What loading ``amount`` of ``resource`` at ``region`` takes from it (as ``logistics`` loads):
+    the supplier's spare stock first, then a converter's input; elsewhere (a surplus), the resource."""
+    held = running.setdefault(region, {})
+    costs: dict[str, float] = {}
+    left = amount
+    index = logistics.site_index(world)
+    for s in index.suppliers_of(resource):
+        if s.region == region:
+            take = min(world.spare(s, running), left)
+            if take > EPSILON:
+                costs[resource] = take
+                held[resource] = held.get(resource, 0.0) - take
+                left -= take
+            break
+    for c in index.converters_to(resource):
+        if c.region == region and left > EPSILON:
+            used = left / c.ratio
+            costs[c.input] = costs.get(c.input, 0.0) + used
+            held[c.input] = held.get(c.input, 0.0) - used
+            left = 0.0
+            break
+    if left > EPSILON:  # a surplus picked up at the region
+        costs[resource] = costs.get(resource, 0.0) + left
+        held[resource] = held.get(resource, 0.0) - left
+    return costs
 
 
 def robot_shares(
