@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 
+import msgspec
 import pytest
 
 from mrta.core.issue import describe
@@ -101,8 +102,11 @@ def test_a_revision_waits_for_the_survivors_then_serves_what_is_still_missing(ch
         while not any(isinstance(x, m.ExecutionProgress) and x.status == "visited" for _, x in out):
             out += bridge.pump(0.5)
         assert bridge.fail_robot("r2", "test") and not bridge.fail_robot("r2", "again")
-        # The survivor r1 still carries its share: the new team starts once it is done.
-        assert bridge.on_plan(_plan(chemlab, "p1", ["p7", "p1"], ["r1", "r6"], revision=1)) is None
+        # The survivor r1 still carries its share: the new team starts once it is done. (As the
+        # allocator sends it: the visits left, and the task's whole sequence.)
+        revision = _plan(chemlab, "p1", ["p7", "p1"], ["r1", "r6"], revision=1)
+        revision = msgspec.structs.replace(revision, done=["p6"], task_visits=["p6", "p7", "p1"])
+        assert bridge.on_plan(revision) is None
         while not any(_ended(x) for _, x in out) and engine.time < 600:
             out += bridge.pump(0.5)
         progress = [x for _, x in out if isinstance(x, m.ExecutionProgress)]

@@ -222,7 +222,8 @@ class BusBridge:
         bus_task.pending, bus_task.engine_task = None, ""
         state = self.sim.readings()
         issue = describe(self.world, state, plan.region)
-        if issue is None:
+        stranded = self.sim.stranded(bus_task.engine_tasks)
+        if issue is None and not stranded:
             # Already restored (by the survivors, another task, or a sensor correction).
             self._progress.append(self._finish(bus_task, "completed", self.sim.time))
             return None
@@ -231,9 +232,12 @@ class BusBridge:
             bus_task.held_since = self.sim.time  # the whole team is down: wait for a revision
             return None
         visits = plan.task_visits or plan.visits
+        # Restored but with cargo stranded (a surplus taken away, not yet at the acceptor): the
+        # new team only takes the cargo where it was going.
+        issue = issue or Issue(region=plan.region)
         task = Task.from_issue(self.world, state, issue, robots, visits, formula=plan.formula)
         # The new team first takes over what the broken robots of this task still carry.
-        self.sim.execute(task, recover=self.sim.stranded(bus_task.engine_tasks))
+        self.sim.execute(task, recover=stranded)
         self._parked.difference_update(robots)
         bus_task.engine_task = task.id
         bus_task.engine_tasks.append(task.id)
@@ -245,7 +249,7 @@ class BusBridge:
             self._start(bus_task, bus_task.pending)
             return []
         restored = describe(self.world, self.sim.readings(), outcome.region) is None
-        if outcome.status is TaskStatus.FINISHED or restored:
+        if outcome.status is TaskStatus.FINISHED or (restored and not self.sim.stranded(bus_task.engine_tasks)):
             return [self._finish(bus_task, "completed", t)]
         if outcome.remainder is not None and outcome.remainder.failed_robots:
             bus_task.held_since = t  # the allocator is sending the next revision

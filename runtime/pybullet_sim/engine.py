@@ -247,7 +247,7 @@ class PyBulletSimulator:
             amount = min(amount, load.get(res, 0.0))
             if amount <= EPSILON:
                 continue
-            load[res] = load.get(res, 0.0) - amount
+            load[res] = _tidy(load.get(res, 0.0) - amount)
             run.lost[res] = run.lost.get(res, 0.0) + amount
             self._emit(EventKind.CARGO_LOST, robot=robot_id, task=task_id, resource=res, amount=amount, detail=why)
 
@@ -592,6 +592,8 @@ class PyBulletSimulator:
             return
         if robot.status is RobotStatus.IDLE and not self._start_leg(robot, leg):
             return
+        if robot.hemmed and not self._escape(robot, robots, leg, dt):
+            return
         target = robot.proposed_step(dt)
         if target is None:
             self._emit(EventKind.ARRIVED, robot=robot.id, task=leg.task, region=leg.region)
@@ -629,7 +631,8 @@ class PyBulletSimulator:
         parked = blocker.status in (RobotStatus.IDLE, RobotStatus.FAILED) and not blocker.legs
         if parked or robot.waited >= self.patience:
             robot.waited = 0.0
-            self._replan_around(robot, robots, leg)
+            # No way round from here (a robot parked in the middle of a tight row): back out first.
+            robot.hemmed = not self._replan_around(robot, robots, leg)
 
     def _start_leg(self, robot: SimRobot, leg: Leg) -> bool:
         path = self.grid.plan(robot.position, leg.goal, discs=self._discs(robot, only_parked=True))
@@ -666,11 +669,36 @@ class PyBulletSimulator:
         if path is not None:
             robot.path = path[1:]
 
-    def _replan_around(self, robot: SimRobot, robots: list[SimRobot], leg: Leg) -> None:
+    def _replan_around(self, robot: SimRobot, robots: list[SimRobot], leg: Leg) -> bool:
         path = self.grid.plan(robot.position, leg.goal, discs=self._discs(robot, only_parked=False))
-        if path is not None:
-            robot.path = path[1:]
-            self._emit(EventKind.REPLANNED, robot=robot.id, task=leg.task, region=leg.region)
+        if path is None:
+            return False
+        robot.path = path[1:]
+        self._emit(EventKind.REPLANNED, robot=robot.id, task=leg.task, region=leg.region)
+        return True
+
+    def _escape(self, robot: SimRobot, robots: list[SimRobot], leg: Leg, dt: float) -> bool:
+        """A hemmed-in robot: True once a path round the others exists; until then it backs
+        out, one step at a time, in the direction that leaves it the most room."""
+        if self._replan_around(robot, robots, leg):
+            robot.hemmed = False
+            return True
+        step = robot.speed * dt
+        near = [o for o in robots if o is not robot and math.dist(o.position, robot.position) < 2.0]
+        best: tuple[float, Point] | None = None
+        for k in range(16):
+            a = 2 * math.pi * k / 16
+            spot = (robot.position[0] + step * math.cos(a), robot.position[1] + step * math.sin(a))
+            if not self.grid.is_free(spot) or robot.blocked_by(spot, robots, self.clearance_margin) is not None:
+                continue
+            room = min((math.dist(spot, o.position) - robot.radius - o.radius for o in near), default=math.inf)
+            if best is None or room > best[0]:
+                best = (room, spot)
+        if best is not None:
+            robot.target = best[1]
+            if robot.status is RobotStatus.WAITING:
+                self._set_status(robot, RobotStatus.MOVING, leg)
+        return False
 
     def _serve(self, robot: SimRobot, leg: Leg) -> None:
         """Apply this robot's share of the visit, limited by what is really there now."""
@@ -690,15 +718,15 @@ class PyBulletSimulator:
                         factor = min(factor, self._available(leg.region, res) / cost)
                 factor = max(0.0, factor)
                 for res, cost in action.costs.items():
-                    held[res] = held.get(res, 0.0) - cost * factor
+                    held[res] = _tidy(held.get(res, 0.0) - cost * factor)
                 amount = action.amount * factor
-                load[action.resource] = load.get(action.resource, 0.0) + amount
+                load[action.resource] = _tidy(load.get(action.resource, 0.0) + amount)
                 run.loaded[action.resource] = run.loaded.get(action.resource, 0.0) + amount
                 kind = EventKind.LOADED
             else:
                 amount = min(action.amount, load.get(action.resource, 0.0))
-                load[action.resource] = load.get(action.resource, 0.0) - amount
-                held[action.resource] = held.get(action.resource, 0.0) + amount
+                load[action.resource] = _tidy(load.get(action.resource, 0.0) - amount)
+                held[action.resource] = _tidy(held.get(action.resource, 0.0) + amount)
                 bucket = run.delivered if leg.region == run.task.region else run.removed
                 bucket[action.resource] = bucket.get(action.resource, 0.0) + amount
                 kind = EventKind.UNLOADED
@@ -720,9 +748,9 @@ class PyBulletSimulator:
         """Take ``action.amount`` off the broken robot next to ``robot`` (less if it has less now)."""
         source = self._robots[action.source_robot].cargo.get(action.source_task, {})
         amount = min(action.amount, source.get(action.resource, 0.0))
-        source[action.resource] = source.get(action.resource, 0.0) - amount
+        source[action.resource] = _tidy(source.get(action.resource, 0.0) - amount)
         load = robot.cargo.setdefault(run.task.id, {})
-        load[action.resource] = load.get(action.resource, 0.0) + amount
+        load[action.resource] = _tidy(load.get(action.resource, 0.0) + amount)
         run.recovered[action.resource] = run.recovered.get(action.resource, 0.0) + amount
         if action.amount - amount > 1e-6:
             run.short[action.resource] = run.short.get(action.resource, 0.0) + action.amount - amount
@@ -935,6 +963,11 @@ def _less(issue: Issue, covered: Mapping[str, float], capacity: Mapping[str, flo
     for r in deficits.keys() & capacity.keys():
         deficits[r] = min(deficits[r], round(capacity[r] - covered.get(r, 0.0), 9))
     return msgspec.structs.replace(issue, deficits={r: d for r, d in deficits.items() if d > EPSILON})
+
+
+def _tidy(amount: float) -> float:
+    """Amounts to nine decimals: shares of a team's load (5 x 4/9 ...) must add up to what was planned."""
+    return round(amount, 9)
 
 
 def _plus(a: Mapping[str, float], b: Mapping[str, float]) -> dict[str, float]:

@@ -55,6 +55,8 @@ class SimRobot:
     target: Point | None = None
     # Took a sidestep around another robot since the path was planned.
     detoured: bool = False
+    # Boxed in by parked robots with no path round them: backing out until there is one.
+    hemmed: bool = False
     service_left: float = 0.0
     waited: float = 0.0
     # Task id -> resource -> amount on board for that task.
