@@ -53,6 +53,9 @@ from mrta.runtime.pybullet_sim.scenario import (
 from mrta.runtime.pybullet_sim.task import Action, SimInputError, Task, TaskError, fleet_actions, robot_shares
 
 TRACE_INTERVAL = 0.25  # seconds of simulated time between recorded path points
+# How far a straight line between published positions may stray from the track (metres):
+# far less than the clearance the planner keeps from walls.
+CORNER_TOLERANCE = 0.03
 
 
 @dataclass
@@ -497,7 +500,7 @@ class PyBulletSimulator:
         return out
 
     def drain_corners(self) -> dict[str, list[tuple[float, float, float]]]:
-        """Robot -> (t, x, y) where it turned a corner of its path since the last drain."""
+        """Robot -> (t, x, y) where its track turned a corner since the last drain (``SimRobot.turned``)."""
         out, self._corners = self._corners, {}
         return out
 
@@ -556,10 +559,6 @@ class PyBulletSimulator:
         for robot in robots:
             if robot.alive:
                 self._advance(robot, robots, dt)
-            for x, y in robot.passed:
-                self._corners.setdefault(robot.id, []).append((self.time, x, y))
-                robot.trace.append((self.time, x, y))
-            robot.passed.clear()
         for robot in robots:
             if robot.alive and robot.status is RobotStatus.MOVING:
                 x0, y0 = robot.position
@@ -834,6 +833,10 @@ class PyBulletSimulator:
                 p.resetBasePositionAndOrientation(
                     robot.body, (pos[0], pos[1], z + 0.002), orn, physicsClientId=self.client
                 )
+            corner = robot.turned(CORNER_TOLERANCE)
+            if corner is not None:
+                self._corners.setdefault(robot.id, []).append((self.time - self.time_step, *corner))
+                robot.trace.append((self.time - self.time_step, *corner))
             last = robot.trace[-1]
             if robot.status is RobotStatus.MOVING and self.time - last[0] >= TRACE_INTERVAL - 1e-9:
                 robot.trace.append((self.time, *robot.position))

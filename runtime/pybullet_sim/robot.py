@@ -62,8 +62,10 @@ class SimRobot:
     # Task id -> resource -> amount on board for that task.
     cargo: dict[str, dict[str, float]] = field(default_factory=dict)
     trace: list[tuple[float, float, float]] = field(default_factory=list)
-    # Where the robot stood as it reached each waypoint of its path (drained every tick).
-    passed: list[Point] = field(default_factory=list)
+    # The last corner of the robot's track and where it was one tick ago (see ``turned``).
+    anchor: Point | None = None
+    ray: tuple[float, float] | None = None
+    previous: Point | None = None
 
     @property
     def radius(self) -> float:
@@ -85,6 +87,32 @@ class SimRobot:
                     out[res] = out.get(res, 0.0) + amount
         return out
 
+    def turned(self, tolerance: float) -> Point | None:
+        """Where the robot turned a corner, if it did in the last tick.
+
+        From the last corner the track runs along a ray (the direction of its first few
+        centimetres); once the robot is more than ``tolerance`` off that ray (a waypoint, a
+        replan, a sidestep, a push), the point one tick ago is the next corner. Joining the
+        corners (and any points between them) with straight lines stays that close to the track.
+        """
+        before, self.previous = self.previous, self.position
+        if self.anchor is None or before is None:
+            self.anchor, self.ray = self.position, None
+            return None
+        (ax, ay), (x, y) = self.anchor, self.position
+        if self.ray is None:
+            far = math.hypot(x - ax, y - ay)
+            if far >= 2 * tolerance:
+                self.ray = ((x - ax) / far, (y - ay) / far)
+            return None
+        ux, uy = self.ray
+        off = abs(ux * (y - ay) - uy * (x - ax))
+        along = ux * (x - ax) + uy * (y - ay)
+        if off <= tolerance and along >= -tolerance:
+            return None
+        self.anchor, self.ray = before, None
+        return before
+
     def proposed_step(self, dt: float) -> Point | None:
         """Where the controller would like to be after ``dt``, or ``None`` at the path's end."""
         while self.path:
@@ -93,7 +121,6 @@ class SimRobot:
             dist = math.hypot(dx, dy)
             if dist <= ARRIVAL_TOLERANCE:
                 self.path.pop(0)
-                self.passed.append(self.position)
                 continue
             step = min(self.speed * dt, dist)
             self.heading = math.atan2(dy, dx)
