@@ -176,3 +176,33 @@ def test_the_allocator_reallocates_only_what_is_still_needed(chemlab):
         "",
     )
     assert allocate._still_needed(job) == {}
+
+
+def test_a_restarted_simulator_puts_the_cargo_back_on_board_and_loads_nothing_twice(chemlab):
+    """What the sim process's journal keeps (amounts, robot states, running plans) is enough:
+    the next life resumes the plan with the cargo its robots had, not a second load."""
+    import msgspec
+
+    out: list = []
+    with PyBulletSimulator(chemlab) as first:
+        life = BusBridge(chemlab, first, revision_wait=30.0)
+        life.on_plan(_plan(chemlab, "p1", ["p6", "p7", "p1"], ["r7"]))
+        _pump_until(life, out, lambda x: isinstance(x, m.RobotState) and x.robot == "r7" and x.cargo.get("water") == 5)
+        amounts, robots, plans, t = life.amounts(), life.robot_states(), life.plans(), life.sim_time
+    # SIGKILL here; the next life:
+    assert [r.cargo for r in robots if r.robot == "r7"] == [{"water": 5.0}]
+    with PyBulletSimulator(chemlab) as second:
+        bridge = BusBridge(chemlab, second, revision_wait=30.0)
+        for region, held in amounts.items():
+            for resource, amount in held.items():
+                bridge.set_amount(region, resource, amount, "resumed")
+        bridge.restore(t, robots)
+        (plan,) = plans
+        bridge.on_plan(msgspec.structs.replace(plan, visits=["p1"]))
+        out = []
+        _pump_until(bridge, out, _ended, limit=t + 600)
+        done = _progress(out)[-1]
+        final = bridge.amounts()
+    assert done.status == "completed" and _balanced(done) and done.lost == {}
+    assert done.delivered == pytest.approx({"water": 5.0}) and final["p1"]["water"] == pytest.approx(8.0)
+    assert final["p7"]["water"] == pytest.approx(0.0) and final["p6"]["wastewater"] == pytest.approx(38.75)

@@ -82,6 +82,8 @@ class BusBridge:
         # engine), not only while their parking task runs: once there, the engine calls them idle.
         self._parked: set[str] = set()
         self._done: set[str] = set()  # bus tasks that had their completed/aborted
+        # Cargo the robots carried for a bus task in the last life of a restarted simulator.
+        self._aboard: dict[str, list[tuple[str, dict[str, float]]]] = {}
         self._progress: Outgoing = []
 
     @property
@@ -130,6 +132,21 @@ class BusBridge:
         self.sim.execute(task)
         self._standby.add(task.id)
         self._parked.update(free)
+
+    def restore(self, sim_time: float, robots: list[m.RobotState]) -> None:
+        """A restarted simulator: robots where the last life left them, failed ones failed, its clock,
+        and what they carried back on board once their task resumes (so nothing is loaded twice)."""
+        self.sim.time = max(self.sim.time, sim_time)
+        for s in robots:
+            self.sim.place(s.robot, (float(s.position[0]), float(s.position[1])))
+            if s.status == "failed":
+                self.fail_robot(s.robot, "failed before the restart")
+            cargo = {r: a for r, a in s.cargo.items() if a > 1e-9}
+            if cargo and s.task_id:
+                self._aboard.setdefault(s.task_id, []).append((s.robot, cargo))
+                log.info(
+                    "%s carried %s for %s before the restart; back on board when it resumes", s.robot, cargo, s.task_id
+                )
 
     def set_amount(self, region: str, resource: str, amount: float, reason: str = "") -> None:
         held = self.sim.readings().get(region, {}).get(resource, 0.0)
@@ -222,7 +239,13 @@ class BusBridge:
         bus_task.pending, bus_task.engine_task = None, ""
         state = self.sim.readings()
         issue = describe(self.world, state, plan.region)
-        stranded = self.sim.stranded(bus_task.engine_tasks)
+        for robot, cargo in self._aboard.pop(plan.task_id, []):
+            key = f"{plan.task_id}@resumed"
+            self.sim.load_cargo(robot, key, cargo, plan.issue.to_issue())
+            self._bus_id[key] = plan.task_id
+            if key not in bus_task.engine_tasks:
+                bus_task.engine_tasks.append(key)
+        stranded = self.sim.stranded(bus_task.engine_tasks, working_too=True)
         if issue is None and not stranded:
             # Already restored (by the survivors, another task, or a sensor correction).
             self._progress.append(self._finish(bus_task, "completed", self.sim.time))

@@ -197,6 +197,10 @@ class PyBulletSimulator:
         for rid in task.robots:
             robot = self._robots[rid]
             for source, actions in pickups.get(rid, {}).items():
+                if source == rid:  # its own cargo, of an earlier task: nowhere to drive
+                    for action in actions:
+                        self._recover(robot, self._tasks[task.id], action)
+                    continue
                 robot.legs.append(Leg(task.id, -1, "", self._beside(robot, self._robots[source]), actions))
             for k, region in enumerate(task.visits):
                 robot.legs.append(Leg(task.id, k, region, self._goal(robot, region), shares[rid][k]))
@@ -217,18 +221,36 @@ class PyBulletSimulator:
         return self.execute(task, recover=self.stranded([task_id]))
 
     # --- cargo on broken robots ---------------------------------------------------------------
-    def stranded(self, task_ids: Iterable[str]) -> list[Stranded]:
-        """Cargo on broken robots that was loaded for one of ``task_ids``."""
+    def stranded(self, task_ids: Iterable[str], working_too: bool = False) -> list[Stranded]:
+        """Cargo on broken robots that was loaded for one of ``task_ids`` (with ``working_too``,
+        also on working robots that are not executing that task any more)."""
         wanted = set(task_ids)
         out: list[Stranded] = []
         for robot in self._robots.values():
-            if robot.alive:
+            busy = {leg.task for leg in robot.legs}
+            if robot.alive and not working_too:
                 continue
             for task_id, load in robot.cargo.items():
                 cargo = {r: a for r, a in load.items() if a > EPSILON}
-                if task_id in wanted and cargo:
+                if task_id in wanted and cargo and task_id not in busy:
                     out.append(Stranded(robot.id, task_id, cargo, robot.position))
         return out
+
+    def load_cargo(self, robot_id: str, key: str, cargo: Mapping[str, float], issue: Issue) -> None:
+        """Put ``cargo`` on a robot, as loaded for a task ``key`` of ``issue`` (a restarted
+        simulator resuming what its robots carried): a later task recovers it as above."""
+        robot = self._robot(robot_id)
+        run = self._tasks.get(key)
+        if run is None:
+            task = Task(region=issue.region, issue=issue, visits=(), robots=(robot_id,), id=key)
+            run = self._tasks[key] = _TaskRun(task=task, started=self.time, planned=[], status=TaskStatus.FINISHED)
+            run.ended = self.time
+        load = robot.cargo.setdefault(key, {})
+        for res, amount in cargo.items():
+            if amount > EPSILON:
+                load[res] = _tidy(load.get(res, 0.0) + amount)
+                run.loaded[res] = run.loaded.get(res, 0.0) + amount
+                self._emit(EventKind.LOADED, robot=robot_id, task=key, resource=res, amount=amount, detail="resumed")
 
     def carried(self, task_ids: Iterable[str]) -> dict[str, float]:
         """Resource -> amount on board any robot (broken or not) for one of ``task_ids``."""
@@ -372,6 +394,17 @@ class PyBulletSimulator:
             task=next(iter(left), ""),
             detail=f"{reason + '; ' if reason else ''}{where} carrying {cargo}; left undone {todo}",
         )
+
+    def place(self, robot_id: str, position: Point) -> None:
+        """Put an idle robot at ``position`` (a restarted simulator resuming a site)."""
+        robot = self._robot(robot_id)
+        z = robot.kind.radius if robot.kind.shape == "sphere" else robot.kind.height / 2
+        p.resetBasePositionAndOrientation(
+            robot.body, (position[0], position[1], z + 0.002), (0, 0, 0, 1), physicsClientId=self.client
+        )
+        robot.position = (float(position[0]), float(position[1]))
+        robot.anchor = robot.previous = None
+        robot.trace.append((self.time, *robot.position))
 
     def disturb(self, region: str, resource: str, delta: float, reason: str = "") -> float:
         """An outside change: ``region`` gains (delta > 0) or loses (< 0) ``resource``; returns the new amount."""
