@@ -254,7 +254,7 @@ class BusBridge:
         if not robots:
             bus_task.held_since = self.sim.time  # the whole team is down: wait for a revision
             return None
-        visits = plan.task_visits or plan.visits
+        visits = plan.task_visits or [*plan.done, *plan.visits]  # the whole sequence: loads are planned on it
         # Restored but with cargo stranded (a surplus taken away, not yet at the acceptor): the
         # new team only takes the cargo where it was going.
         issue = issue or Issue(region=plan.region)
@@ -336,7 +336,7 @@ class BusBridge:
             ):
                 for res, amount in amounts.items():
                     if amount > 1e-9:
-                        sums[name][res] = sums[name].get(res, 0.0) + amount
+                        sums[name][res] = round(sums[name].get(res, 0.0) + amount, 9)
         return {**sums, "carried": self.sim.carried(bus_task.engine_tasks)}
 
     def _message(self, bus_id: str, **fields: Any) -> tuple[str, m.Message]:

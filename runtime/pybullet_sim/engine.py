@@ -249,7 +249,7 @@ class PyBulletSimulator:
         for res, amount in cargo.items():
             if amount > EPSILON:
                 load[res] = _tidy(load.get(res, 0.0) + amount)
-                run.loaded[res] = run.loaded.get(res, 0.0) + amount
+                run.loaded[res] = _tidy(run.loaded.get(res, 0.0) + amount)
                 self._emit(EventKind.LOADED, robot=robot_id, task=key, resource=res, amount=amount, detail="resumed")
 
     def carried(self, task_ids: Iterable[str]) -> dict[str, float]:
@@ -261,7 +261,7 @@ class PyBulletSimulator:
                 if task_id in wanted:
                     for res, amount in load.items():
                         if amount > EPSILON:
-                            out[res] = out.get(res, 0.0) + amount
+                            out[res] = _tidy(out.get(res, 0.0) + amount)
         return out
 
     def write_off(self, robot_id: str, task_id: str, amounts: Mapping[str, float] | None = None, why: str = "") -> None:
@@ -273,7 +273,7 @@ class PyBulletSimulator:
             if amount <= EPSILON:
                 continue
             load[res] = _tidy(load.get(res, 0.0) - amount)
-            run.lost[res] = run.lost.get(res, 0.0) + amount
+            run.lost[res] = _tidy(run.lost.get(res, 0.0) + amount)
             self._emit(EventKind.CARGO_LOST, robot=robot_id, task=task_id, resource=res, amount=amount, detail=why)
 
     def repair_robot(self, robot_id: str) -> bool:
@@ -753,14 +753,14 @@ class PyBulletSimulator:
                     held[res] = _tidy(held.get(res, 0.0) - cost * factor)
                 amount = action.amount * factor
                 load[action.resource] = _tidy(load.get(action.resource, 0.0) + amount)
-                run.loaded[action.resource] = run.loaded.get(action.resource, 0.0) + amount
+                run.loaded[action.resource] = _tidy(run.loaded.get(action.resource, 0.0) + amount)
                 kind = EventKind.LOADED
             else:
                 amount = min(action.amount, load.get(action.resource, 0.0))
                 load[action.resource] = _tidy(load.get(action.resource, 0.0) - amount)
                 held[action.resource] = _tidy(held.get(action.resource, 0.0) + amount)
                 bucket = run.delivered if leg.region == run.task.region else run.removed
-                bucket[action.resource] = bucket.get(action.resource, 0.0) + amount
+                bucket[action.resource] = _tidy(bucket.get(action.resource, 0.0) + amount)
                 kind = EventKind.UNLOADED
             changed = changed or amount > EPSILON
             short = "" if amount >= action.amount - 1e-6 else f"planned {action.amount:g}, only {amount:g} available"
@@ -783,7 +783,7 @@ class PyBulletSimulator:
         source[action.resource] = _tidy(source.get(action.resource, 0.0) - amount)
         load = robot.cargo.setdefault(run.task.id, {})
         load[action.resource] = _tidy(load.get(action.resource, 0.0) + amount)
-        run.recovered[action.resource] = run.recovered.get(action.resource, 0.0) + amount
+        run.recovered[action.resource] = _tidy(run.recovered.get(action.resource, 0.0) + amount)
         if action.amount - amount > 1e-6:
             run.short[action.resource] = run.short.get(action.resource, 0.0) + action.amount - amount
         self._emit(
