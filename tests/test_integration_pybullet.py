@@ -7,7 +7,9 @@ in ``finally``: children, router, and the test's own sessions.
 
 from __future__ import annotations
 
+import os
 import re
+import signal
 import subprocess
 import sys
 import time
@@ -19,7 +21,7 @@ from mrta.runtime import messages as m
 from mrta.runtime.bus.config import loopback_endpoint
 from mrta.runtime.keys import Keys
 from tests.conftest import CHEMLAB, ROOT
-from tests.live_site import running_site
+from tests.live_site import Site, running_site
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
 
@@ -168,3 +170,67 @@ def test_a_robot_failure_mid_task_is_reallocated_and_the_region_still_restored(p
     assert state.readings["p3"]["water"] >= 16 and state.readings["p3"]["reagent"] >= 16
     failed = [x for x in site.seen if isinstance(x, m.RobotState) and x.robot == lost and x.status == "failed"]
     assert failed, f"{lost} never reported failed"
+
+
+# Each region ends exactly at its thresholds, and the supplies give exactly what the repairs
+# need: 13 L of water (the reservoir's 4, then 9 recycled from 11.25 L of wastewater), 8 g of
+# reagent for p3, 3 instruments for p5; p6 takes the 4 + 3 L of excess water.
+FINAL = {
+    "p1": {"water": 8.0, "instruments": 17.0},
+    "p2": {"water": 10.0, "reagent": 52.0},
+    "p3": {"water": 16.0, "reagent": 16.0},
+    "p4": {"water": 6.0, "reagent": 10.0, "instruments": 6.0},
+    "p5": {"instruments": 4.0},
+    "p6": {"water": 7.0, "wastewater": 28.75},
+    "p7": {"water": 0.0},
+}
+
+
+def _ends_as_a_fault_free_run(site, state: m.VerificationState) -> None:
+    for region, held in FINAL.items():
+        got = {r: state.readings[region][r] for r in held}
+        assert got == pytest.approx(held), (region, state.readings[region])
+    tasks = [x.region for x in site.after(0, m.VerifiedTask)]
+    assert sorted(tasks) == ["p1", "p2", "p3", "p4", "p5"], tasks
+    for p in site.after(0, m.ExecutionProgress):  # loaded = delivered + removed + lost + carried
+        for r in p.loaded:
+            moved = p.delivered.get(r, 0) + p.removed.get(r, 0) + p.lost.get(r, 0) + p.carried.get(r, 0)
+            assert p.loaded[r] == pytest.approx(moved), p
+
+
+def _carrying(site, since: int = 0) -> m.RobotState:
+    return site.wait(lambda x: isinstance(x, m.RobotState) and x.cargo and x.status == "moving", since)
+
+
+def test_a_robot_that_fails_with_cargo_hands_it_to_the_next_team_and_no_supplier_is_drained_twice():
+    site = None
+    try:
+        site = Site()
+        full = _carrying(site)
+        site.publish(site.keys.robot_failure(full.robot), m.RobotFailure(robot=full.robot, reason="test: battery"))
+        site.wait(lambda x: isinstance(x, m.AllocationPlan) and x.task_id == full.task_id and x.revision >= 1)
+        done = site.wait(
+            lambda x: isinstance(x, m.ExecutionProgress) and x.task_id == full.task_id and x.status == "completed",
+            timeout=60,
+        )
+        assert done.recovered or done.lost, done  # the cargo was taken over, or written off explicitly
+        _ends_as_a_fault_free_run(site, site.verified(timeout=90))
+        assert not done.lost, f"{done.lost} written off: the new team had no room"
+    finally:
+        if site is not None:
+            site.close()
+
+
+def test_killing_the_simulator_while_robots_carry_cargo_drains_no_supplier_twice():
+    site = None
+    try:
+        site = Site()
+        _carrying(site)
+        beat = site.heartbeat("sim", 0)
+        os.kill(beat.pid, signal.SIGKILL)
+        site.heartbeat("sim", site.mark(), lambda hb: hb.pid != beat.pid)
+        _ends_as_a_fault_free_run(site, site.verified(timeout=90))
+        assert "resumed from the journal" in site.out.getvalue()
+    finally:
+        if site is not None:
+            site.close()
