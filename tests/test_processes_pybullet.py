@@ -211,3 +211,24 @@ def test_the_engine_is_chosen_by_name(chemlab, cli):
         make_engine("ode", chemlab, speedup=10.0)
     result = cli("process", "sim", "--world", "examples/chemlab", "--engine", "ode")
     assert result.code == 2 and "invalid choice" in result.err
+
+
+def test_pybullet_is_the_default_of_mrta_sim_mrta_run_and_the_built_in_launch_file(chemlab):
+    import argparse
+
+    from mrta.runtime.engine import DEFAULT_ENGINE
+    from mrta.runtime.launchfile import default_launch_path, load_launch_file
+    from mrta.runtime.processes import sim
+
+    parser = argparse.ArgumentParser()
+    sim.add_arguments(parser)
+    assert DEFAULT_ENGINE == "pybullet" and parser.parse_args([]).engine == "pybullet"
+    (spec,) = [
+        p for p in load_launch_file(default_launch_path(), world=str(chemlab.source)).processes if p.kind == "sim"
+    ]
+    assert spec.args[spec.args.index("--engine") + 1] == "pybullet"
+    process = SimProcess(chemlab, MemoryBus(MemoryHub()))
+    try:
+        assert process.engine.name == "pybullet"
+    finally:
+        process.engine.close()

@@ -12,10 +12,16 @@ publish — and calls its engine only from its own thread:
     engine.pump(dt)                           advance ``dt`` simulated seconds: (key, message) to publish
     engine.amounts(), engine.robot_states(), engine.plans(), engine.sim_time
 
+    engine.restore(sim_time, robot_states)    a restarted simulator: robots (and their cargo) as last journaled
+
 Both engines keep one contract, so monitor, allocate and supervise cannot tell them apart:
 per task one ``started`` per revision, a ``visited`` per region reached, then exactly one
 ``completed`` (or ``aborted`` when the task cannot go on and no revision will help);
 while robots of a task have failed the engine waits for the allocator's next revision.
+Robots follow the same planner's paths around the walls (``mrta.runtime.pybullet_sim.floor``),
+and ``pump`` returns a ``waypoint`` robot state at every corner of a track. Progress carries
+the task's cargo accounts, ``loaded = delivered + removed + lost + carried`` (docs/semantics.md).
+PyBullet is the default engine; the kinematic one is the fast option.
 """
 
 from __future__ import annotations
