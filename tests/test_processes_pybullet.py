@@ -223,9 +223,7 @@ def test_pybullet_is_the_default_of_mrta_sim_mrta_run_and_the_built_in_launch_fi
     parser = argparse.ArgumentParser()
     sim.add_arguments(parser)
     assert DEFAULT_ENGINE == "pybullet" and parser.parse_args([]).engine == "pybullet"
-    (spec,) = [
-        p for p in load_launch_file(default_launch_path(), world=str(chemlab.source)).process if p.kind == "sim"
-    ]
+    (spec,) = [p for p in load_launch_file(default_launch_path(), world=str(chemlab.source)).process if p.kind == "sim"]
     assert spec.args[spec.args.index("--engine") + 1] == "pybullet"
     process = SimProcess(chemlab, MemoryBus(MemoryHub()))
     try:

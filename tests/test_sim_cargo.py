@@ -206,3 +206,28 @@ def test_a_restarted_simulator_puts_the_cargo_back_on_board_and_loads_nothing_tw
     assert done.status == "completed" and _balanced(done) and done.lost == {}
     assert done.delivered == pytest.approx({"water": 5.0}) and final["p1"]["water"] == pytest.approx(8.0)
     assert final["p7"]["water"] == pytest.approx(0.0) and final["p6"]["wastewater"] == pytest.approx(38.75)
+
+
+def test_cargo_stranded_before_a_restart_is_recovered_after_it(chemlab):
+    import msgspec
+
+    out: list = []
+    with PyBulletSimulator(chemlab) as first:
+        life = BusBridge(chemlab, first, revision_wait=30.0)
+        broken = _strand_r7(chemlab, life, out)
+        amounts, robots, plans, t = life.amounts(), life.robot_states(), life.plans(), life.sim_time
+    assert broken.task_id == "t1"  # a broken robot stays on the task it holds cargo for
+    with PyBulletSimulator(chemlab) as second:
+        bridge = BusBridge(chemlab, second, revision_wait=30.0)
+        for region, held in amounts.items():
+            for resource, amount in held.items():
+                bridge.set_amount(region, resource, amount, "resumed")
+        bridge.restore(t, robots)
+        (plan,) = plans
+        bridge.on_plan(msgspec.structs.replace(plan, revision=1, robots=["r1", "r2"]))
+        assert str(second.robot("r7").status) == "failed" and second.robot("r7").cargo == {"water": 5.0}
+        out = []
+        _pump_until(bridge, out, _ended, limit=t + 600)
+        done, final = _progress(out)[-1], bridge.amounts()
+    assert done.status == "completed" and done.recovered == pytest.approx({"water": 5.0}) and _balanced(done)
+    assert final["p1"]["water"] == pytest.approx(8.0) and final["p6"]["wastewater"] == pytest.approx(38.75)

@@ -187,11 +187,15 @@ class BusBridge:
     def _robot_state(self, robot_id: str) -> m.RobotState:
         r = self.sim.robot(robot_id)
         parking = r.id in self._parked and (not r.task or r.task in self._standby)
+        task = r.task
+        if r.status is RobotStatus.FAILED and not task and r.cargo:
+            # Stranded: a broken robot stays on the task it carries cargo for (a restart resumes it).
+            task = next(iter(self.sim.cargo_tasks(robot_id)), "")
         return m.RobotState(
             robot=r.id,
             status="standby" if parking and r.status is not RobotStatus.FAILED else _STATUS[r.status],  # type: ignore[arg-type]
             position=r.position,
-            task_id="" if parking else self._bus_id.get(r.task, r.task),
+            task_id="" if parking else self._bus_id.get(task, task),
             sim_time=self.sim.time,
             cargo=dict(r.cargo),
         )

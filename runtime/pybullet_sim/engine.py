@@ -252,6 +252,10 @@ class PyBulletSimulator:
                 run.loaded[res] = _tidy(run.loaded.get(res, 0.0) + amount)
                 self._emit(EventKind.LOADED, robot=robot_id, task=key, resource=res, amount=amount, detail="resumed")
 
+    def cargo_tasks(self, robot_id: str) -> list[str]:
+        """The tasks a robot carries cargo for."""
+        return [t for t, load in self._robot(robot_id).cargo.items() if any(a > EPSILON for a in load.values())]
+
     def carried(self, task_ids: Iterable[str]) -> dict[str, float]:
         """Resource -> amount on board any robot (broken or not) for one of ``task_ids``."""
         out: dict[str, float] = {}
