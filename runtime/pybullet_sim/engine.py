@@ -56,6 +56,8 @@ TRACE_INTERVAL = 0.25  # seconds of simulated time between recorded path points
 # How far a straight line between published positions may stray from the track (metres):
 # far less than the clearance the planner keeps from walls.
 CORNER_TOLERANCE = 0.03
+# Simulated seconds between path searches of a robot backing out of a tight spot.
+HEMMED_REPLAN = 0.2
 
 
 @dataclass
@@ -716,9 +718,12 @@ class PyBulletSimulator:
     def _escape(self, robot: SimRobot, robots: list[SimRobot], leg: Leg, dt: float) -> bool:
         """A hemmed-in robot: True once a path round the others exists; until then it backs
         out, one step at a time, in the direction that leaves it the most room."""
-        if self._replan_around(robot, robots, leg):
-            robot.hemmed = False
-            return True
+        robot.waited += dt
+        if robot.waited >= HEMMED_REPLAN:  # A* is dear: try again a few times a second, not every tick
+            robot.waited = 0.0
+            if self._replan_around(robot, robots, leg):
+                robot.hemmed = False
+                return True
         step = robot.speed * dt
         near = [o for o in robots if o is not robot and math.dist(o.position, robot.position) < 2.0]
         best: tuple[float, Point] | None = None
