@@ -7,6 +7,7 @@ in ``finally``: children, router, and the test's own sessions.
 
 from __future__ import annotations
 
+import itertools
 import os
 import re
 import signal
@@ -87,6 +88,18 @@ def test_the_recording_of_a_live_run_is_drawn_by_mrta_report(recorded, tmp_path)
     assert {n["stage"] for n in log.verification["path"]} >= {"pre", "suf1", "suf2"}
     assert {t.status for t in log.tasks} == {"finished"} and len(log.robots) == 7
     assert any(len(track) > 3 for track in log.tracks.values())  # robots were followed as they moved
+    # The floor plan draws the real paths: joined up, the recorded positions cross no wall.
+    from mrta.core.loader import load_world
+    from mrta.runtime.pybullet_sim.floor import obstacles_of, segment_hits_box
+
+    walls = obstacles_of(load_world(CHEMLAB))
+    crossing = [
+        (robot, a, b)
+        for robot, track in log.tracks.items()
+        for a, b in itertools.pairwise(track)
+        if any(segment_hits_box(a[1:], b[1:], wall) for wall in walls)
+    ]
+    assert not crossing
 
 
 def test_replaying_the_recording_reproduces_the_final_readings(recorded, tmp_path):

@@ -58,6 +58,10 @@ TRACE_INTERVAL = 0.25  # seconds of simulated time between recorded path points
 CORNER_TOLERANCE = 0.03
 # Simulated seconds between path searches of a robot backing out of a tight spot.
 HEMMED_REPLAN = 0.2
+# A moving robot that has not come STALL_PROGRESS metres closer to its goal for STALL_TIME
+# simulated seconds (plus a little, different per robot) plans round everyone.
+STALL_PROGRESS = 0.05
+STALL_TIME = 6.0
 
 
 @dataclass
@@ -162,6 +166,8 @@ class PyBulletSimulator:
                 trace=[(0.0, pos[0], pos[1])],
             )
         self._slots = _slot_offsets(len(self._robots), zone_size)
+        # More spots round each region than robots: where to stop when one's own is taken.
+        self._spare_slots = _slot_offsets(2 * len(self._robots) + 12, zone_size)
 
     # --- lifecycle ----------------------------------------------------------------------
     def close(self) -> None:
@@ -632,6 +638,7 @@ class PyBulletSimulator:
             return
         if robot.hemmed and not self._escape(robot, robots, leg, dt):
             return
+        self._unstall(robot, robots, leg, dt)
         target = robot.proposed_step(dt)
         if target is None:
             self._emit(EventKind.ARRIVED, robot=robot.id, task=leg.task, region=leg.region)
@@ -642,7 +649,7 @@ class PyBulletSimulator:
         if blocker is None and robot.detoured:
             # Back on course after sidestepping: the old waypoints may now cut a wall corner.
             robot.detoured = False
-            self._replan(robot, leg)
+            self._replan(robot, leg, only_parked=not robot.around)
             target = robot.proposed_step(dt) or target
             blocker = robot.blocked_by(target, robots, self.clearance_margin)
         if blocker is None:
@@ -667,12 +674,63 @@ class PyBulletSimulator:
         # A parked or broken robot will not make way: go around it at once. A moving one
         # probably will, so give it ``patience`` seconds first.
         parked = blocker.status in (RobotStatus.IDLE, RobotStatus.FAILED) and not blocker.legs
+        if parked and self._retarget(robot, leg):
+            return  # it stood on this robot's spot: stop at another one
         if parked or robot.waited >= self.patience:
             robot.waited = 0.0
             # No way round from here (a robot parked in the middle of a tight row): back out first.
             robot.hemmed = not self._replan_around(robot, robots, leg)
 
+    def _unstall(self, robot: SimRobot, robots: list[SimRobot], leg: Leg, dt: float) -> None:
+        """Two robots dancing round each other (each sidestepping onto the other's way) make no
+        headway: after a while one of them — robots differ in how long they bear it — plans a
+        path round all the others, moving ones included, and keeps to it for the rest of the leg."""
+        d = math.dist(robot.position, leg.goal)
+        if d < robot.best - STALL_PROGRESS:
+            robot.best, robot.stalled = d, 0.0
+            return
+        robot.stalled += dt
+        if robot.stalled < STALL_TIME + 0.3 * (sum(map(ord, robot.id)) % 7):
+            return
+        robot.best, robot.stalled = d, 0.0
+        robot.around, robot.detoured = True, False
+        robot.hemmed = not self._replan_around(robot, robots, leg)
+
+    def _retarget(self, robot: SimRobot, leg: Leg) -> bool:
+        """Move ``leg``'s goal to the nearest clear spot of its region if a parked or broken robot
+        stands on it (it will not make way). True when the goal moved (and the path with it)."""
+        if not leg.region:
+            return False  # beside a broken robot: that spot was chosen clear
+        parked = [
+            o
+            for o in self._robots.values()
+            if o is not robot and not o.legs and o.status in (RobotStatus.IDLE, RobotStatus.FAILED)
+        ]
+
+        # Where the others are heading is taken too, or two robots circle one spot for ever.
+        heading = [(o, o.legs[0].goal) for o in self._robots.values() if o is not robot and o.legs]
+
+        def clear(spot: Point) -> bool:
+            return (
+                self.grid.is_free(spot)
+                and all(math.dist(spot, o.position) >= robot.radius + o.radius + self.clearance_margin for o in parked)
+                and all(math.dist(spot, g) >= robot.radius + o.radius + self.clearance_margin for o, g in heading)
+            )
+
+        if clear(leg.goal):
+            return False
+        cx, cy = self.world.region(leg.region).center
+        spots = [(cx + dx, cy + dy) for dx, dy in self._spare_slots]
+        best = min((q for q in spots if clear(q)), key=lambda q: math.dist(q, leg.goal), default=None)
+        if best is None:
+            return False
+        leg.goal = best
+        self._replan(robot, leg)
+        return True
+
     def _start_leg(self, robot: SimRobot, leg: Leg) -> bool:
+        robot.best, robot.stalled, robot.around = math.inf, 0.0, False
+        self._retarget(robot, leg)
         path = self.grid.plan(robot.position, leg.goal, discs=self._discs(robot, only_parked=True))
         if path is None:
             path = self.grid.plan(robot.position, leg.goal)
@@ -702,8 +760,8 @@ class PyBulletSimulator:
             and not (only_parked and other.status in moving)
         ]
 
-    def _replan(self, robot: SimRobot, leg: Leg) -> None:
-        path = self.grid.plan(robot.position, leg.goal, discs=self._discs(robot, only_parked=True))
+    def _replan(self, robot: SimRobot, leg: Leg, only_parked: bool = True) -> None:
+        path = self.grid.plan(robot.position, leg.goal, discs=self._discs(robot, only_parked=only_parked))
         if path is not None:
             robot.path = path[1:]
 

@@ -57,6 +57,11 @@ class SimRobot:
     detoured: bool = False
     # Boxed in by parked robots with no path round them: backing out until there is one.
     hemmed: bool = False
+    # Closest it came to its goal this leg, and for how long it has not come closer (see _unstall);
+    # ``around``: it gave up on its course and keeps to a path round the moving robots too.
+    best: float = math.inf
+    stalled: float = 0.0
+    around: bool = False
     service_left: float = 0.0
     waited: float = 0.0
     # Task id -> resource -> amount on board for that task.
