@@ -4,13 +4,15 @@ from __future__ import annotations
 
 import io
 import queue
+import tempfile
 import threading
 import time
 from collections import Counter
+from pathlib import Path
 
 from mrta.runtime import messages as m
 from mrta.runtime.keys import Keys
-from mrta.runtime.launchfile import default_launch_path, load_launch_file, override_args
+from mrta.runtime.launchfile import default_launch_path, load_launch_file, override_args, write_json
 from tests.conftest import CHEMLAB
 
 
@@ -28,7 +30,11 @@ class Site:
         for process, flag, value in overrides:
             launch = override_args(launch, process, flag, value)
         self.out = io.StringIO()
-        self.launcher = Launcher(launch, default_launch_path(), out=self.out)
+        # The supervisor starts the processes from the launch file it is given: hand it the
+        # overridden one (as `mrta run` does), or the overrides would never reach them.
+        self._tmp = tempfile.TemporaryDirectory(prefix="mrta-site-")
+        path = write_json(launch, Path(self._tmp.name) / "launch.json")
+        self.launcher = Launcher(launch, path, out=self.out)
         self.keys = Keys("chemlab")
         self.q: queue.Queue = queue.Queue()
         self.seen: list[m.Message] = []
@@ -60,6 +66,7 @@ class Site:
         if self.bus is not None:
             self.bus.close()
         self.launcher.stop()
+        self._tmp.cleanup()
 
     # --- watching ------------------------------------------------------------------
     def mark(self) -> int:
