@@ -26,7 +26,7 @@ PROCESSES = {
     "allocate": ("mrta.runtime.processes.allocate", "allocation: verified tasks → robot plans, reallocation"),
     "sim": (
         "mrta.runtime.processes.sim",
-        "simulator (kinematic or PyBullet engine): executes plans, publishes readings",
+        "simulator (PyBullet engine, or the fast kinematic one): executes plans, publishes readings",
     ),
     "supervise": ("mrta.runtime.processes.supervise", "supervisor: health, restarts, fail-safe"),
 }
