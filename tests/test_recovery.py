@@ -5,6 +5,7 @@ from __future__ import annotations
 import threading
 import time
 
+import msgspec
 import pytest
 
 from mrta.core.issue import describe
@@ -78,10 +79,14 @@ def test_a_restarted_sim_resumes_the_site_and_the_plan_from_its_journal(chemlab,
         assert done.delivered == {"water": 5.0} and done.visited[0] == "p6"
         fresh = [r for r in done.readings if r.region == "p1"]
         assert fresh and all(r.epoch == second.epoch for r in fresh)
-        # The plan again (a resend, a redelivery): acknowledged as over, its end repeated, never run twice.
+        # The plan again, redelivered: acknowledged as over, never run twice.
         n = len(tap.of(m.ExecutionProgress))
         tap.publish(tap.keys.plan("t1"), plan)
         tap.wait(lambda x: isinstance(x, m.PlanAck) and x.status == "ended")
+        tap.drain(0.3)
+        assert not [p for p in tap.of(m.ExecutionProgress)[n:] if p.task_id == "t1"]
+        # Sent again by an allocator that missed the end: the end is repeated for it.
+        tap.publish(tap.keys.plan("t1"), msgspec.structs.replace(plan, sends=2))
         tap.drain(0.5)
         again = [p for p in tap.of(m.ExecutionProgress)[n:] if p.task_id == "t1"]
         assert [p.status for p in again] == ["completed"] and second.engine.amounts()["p1"]["water"] == 8.0
@@ -301,7 +306,8 @@ def test_a_hung_model_gives_each_region_its_failsafe_by_the_deadline(chemlab, wo
                 fs = tap.wait(lambda x, r=region: isinstance(x, m.FailSafe) and x.region == r, timeout=30)
                 assert "deadline" in fs.message
             # Concurrent, one call per region, and nobody answered: the fail-safes came from the deadline.
-            assert backend.most == workers and backend.calls <= len(regions) and backend.in_flight > 0
+            # (An abandoned call hangs on beside the next region's: only live runs are capped.)
+            assert backend.most >= 2 and backend.calls <= len(regions) and backend.in_flight > 0
             assert not tap.of(m.VerifiedTask)
             hung = [t for t in threading.enumerate() if t.name.startswith("infer-")]
             assert hung and all(t.daemon for t in hung)  # they cannot hold up the exit
@@ -309,3 +315,119 @@ def test_a_hung_model_gives_each_region_its_failsafe_by_the_deadline(chemlab, wo
         assert backend.in_flight > 0
     finally:
         backend.release.set()
+
+
+def test_the_run_progress_line_says_what_is_stuck(chemlab):
+    from mrta.runtime.bus import MemoryBus
+    from mrta.runtime.run import RunWatcher
+
+    hub = MemoryHub()
+    watcher, sender = RunWatcher(chemlab, MemoryBus(hub)), MemoryBus(hub)
+    keys = Tap(hub, "chemlab").keys
+    sender.publish(keys.verification(), m.encode(m.VerificationState(verified=False, suffix_cycles=2, pending=["p1"])))
+    sender.publish(keys.health(), m.encode(m.Health(stuck=["allocate: task t1 made no progress for 200 sim s"])))
+    hub.flush()
+    watcher.pump(0.5)
+    assert "STUCK: allocate: task t1 made no progress" in watcher.progress()
+    sender.publish(keys.health(), m.encode(m.Health()))
+    hub.flush()
+    watcher.pump(0.5)
+    assert "STUCK" not in watcher.progress()
+
+
+def test_a_task_no_plan_was_heard_for_is_published_again(chemlab, monkeypatch):
+    from mrta.runtime.processes import infer as inf
+
+    monkeypatch.setattr(inf, "TASK_RESEND", 0.2)
+    hub = MemoryHub()
+    tap = Tap(hub, "chemlab")
+    with running(build("infer", chemlab, hub)):
+        tap.publish(tap.keys.violation("p1"), _violation(chemlab, "p1", "v1"))
+        task = tap.wait(lambda x: isinstance(x, m.VerifiedTask))
+        deadline = time.monotonic() + 20
+        while len(tap.of(m.VerifiedTask)) < 2 and time.monotonic() < deadline:
+            tap.drain(0.1)
+        assert {t.id for t in tap.of(m.VerifiedTask)} == {task.id} and len(tap.of(m.VerifiedTask)) >= 2
+        plan = m.AllocationPlan(task_id=task.id, region="p1", visits=["p1"], robots=["r7"], issue=task.issue)
+        tap.publish(tap.keys.plan(task.id), plan)
+        tap.drain(0.3)
+        n = len(tap.of(m.VerifiedTask))
+        tap.drain(1.0)
+        assert len(tap.of(m.VerifiedTask)) == n
+
+
+def test_a_process_beating_without_its_token_is_restarted(chemlab):
+    import io
+
+    from mrta.runtime.launcher import ProcessGroup
+    from mrta.runtime.launchfile import ProcessSpec
+    from mrta.runtime.processes.supervise import Seen
+
+    hub = MemoryHub()
+    supervise = build("supervise", chemlab, hub)
+    group = supervise.group = ProcessGroup(out=io.StringIO(), grace=0.5)
+    spec = ProcessSpec(id="allocate", command=["x"], restart="never", health_timeout=5.0)
+    child = group.add(spec, ["sleep", "60"])
+    try:
+        group.start()
+        now = time.monotonic()
+        child.started_at = now - 30
+        # Heartbeats arrive, the token is there: healthy.
+        supervise.seen["allocate"] = Seen(alive=True, alive_since=now - 29, pid=child.pid, last_heartbeat=now)
+        supervise._check_health(now)
+        assert child.running
+        # The token went away 10 s ago and never came back, though it still beats.
+        supervise._liveliness("allocate", False)
+        supervise.seen["allocate"].lost_since = now - 10
+        supervise._check_health(now)
+        assert not child.running and "liveliness token gone" in group.out.getvalue()
+    finally:
+        group.stop()
+        supervise.bus.close()
+
+
+# --- copies from a publisher's history (Zenoh recovery) change nothing --------------------------
+def test_a_redelivered_old_state_or_failure_does_not_fail_a_robot_again(chemlab):
+    hub = MemoryHub()
+    allocate = build("allocate", chemlab, hub)
+    old_failure = m.RobotFailure(robot="r1", reason="battery", sent=100.0, source="test")
+    failed = m.RobotState(robot="r1", status="failed", sent=101.0, source="sim", seq=7, epoch=1)
+    repaired = m.RobotState(robot="r1", status="idle", sent=150.0, source="sim", seq=40, epoch=1)
+    allocate.on_robot_state(repaired, "")
+    allocate.on_robot_state(failed, "")  # from history, after the newer one
+    allocate.on_robot_failure(old_failure, "")  # likewise
+    assert not allocate.failed and allocate.robots["r1"].status == "idle"
+    allocate.on_robot_failure(m.RobotFailure(robot="r1", reason="battery", sent=200.0, source="test"), "")
+    assert allocate.failed == {"r1"}
+    allocate.bus.close()
+
+
+def test_the_sim_applies_each_event_once_across_restarts(chemlab, tmp_path):
+    hub = MemoryHub()
+    key = "mrta/chemlab/disturbance/p4"
+    add = m.Disturbance(region="p4", resource="reagent", amount=2.0, mode="add", sent=time.time(), source="test")
+    sim = build("sim", chemlab, hub, state_dir=tmp_path)
+    sim.on_disturbance(add, key)
+    sim.on_disturbance(add, key)  # the same sample again (recovery)
+    assert sim.engine.amounts()["p4"]["reagent"] == 12.0
+    sim.journal.save(sim._journal_state(), force=True)
+    sim.bus.close()
+    again = build("sim", chemlab, hub, state_dir=tmp_path)
+    again._resume()
+    again.on_disturbance(add, key)  # history replayed to the new life
+    assert again.engine.amounts()["p4"]["reagent"] == 12.0
+    later = msgspec.structs.replace(add, sent=add.sent + 1)
+    again.on_disturbance(later, key)
+    assert again.engine.amounts()["p4"]["reagent"] == 14.0
+    again.bus.close()
+
+
+def test_monitor_keeps_the_newer_of_two_unsequenced_readings(chemlab):
+    hub = MemoryHub()
+    monitor = build("monitor", chemlab, hub)
+    new = m.ResourceReading(region="p1", resource="water", amount=9.0, source="sensor", sent=200.0)
+    old = m.ResourceReading(region="p1", resource="water", amount=2.0, source="sensor", sent=100.0)
+    monitor.on_reading(new, "")
+    monitor.on_reading(old, "")  # redelivered from the sensor's history
+    assert monitor.readings["p1"]["water"] == 9.0
+    monitor.bus.close()

@@ -3,8 +3,9 @@
 * Watches every process's liveliness token (``alive/*``, with history) and heartbeat.
 * With ``--launch FILE`` it starts the file's mrta processes itself (``ProcessGroup``),
   restarts them by their policy when they exit, and kills and restarts one that does
-  not show its token within ``health_timeout`` of starting or stops heartbeating for
-  that long (hung). A required process that gives up for good ends the supervisor
+  not show its token within ``health_timeout`` of starting, stops heartbeating for
+  that long (hung), or keeps beating without its token for that long (its session
+  half-restored after a freeze). A required process that gives up for good ends the supervisor
   with exit code 1.
 * Turns an inference ``FailSafe`` into a ``standby`` command for the fleet and a
   ``HumanInterventionRequest``.
@@ -12,13 +13,14 @@
   heartbeat status ``stuck: …``); a process becoming stuck raises an alarm: an error in
   the log and a ``HumanInterventionRequest``.
 
-Its children keep their journals in one state directory (``--state-dir``,
-``$MRTA_STATE_DIR``, or one derived per launcher: ``journal.default_state_dir``), so when
+Its children keep their journals in one state directory (``--state-dir``, or
+``$MRTA_STATE_DIR``, which the launcher sets for every life of its processes), so when
 the supervisor itself dies and its children with it, the next supervisor's children
-resume where they stopped. Its own journal keeps the fail-safes it acted on (each is
-acted on once, by violation id) and the counts; on start it also asks inference for the
-engaged fail-safes (``failsafe/*``) and acts on any it has not seen. A derived state
-directory is removed when the site is shut down in order.
+resume where they stopped. A supervisor started alone makes one of its own. Its own
+journal keeps the fail-safes it acted on (each is acted on once, by violation id) and the
+counts; on start it also asks inference for the engaged fail-safes (``failsafe/*``) and
+acts on any it has not seen. A state directory it made is removed when it is shut down
+in order.
 """
 
 from __future__ import annotations
@@ -53,6 +55,7 @@ class SuperviseJournal(msgspec.Struct, kw_only=True):
 class Seen:
     alive: bool = False
     alive_since: float = 0.0
+    lost_since: float = 0.0  # when its token went away (0: it has it, or never had one)
     last_heartbeat: float = 0.0
     pid: int = 0
     dropped: int = 0
@@ -84,7 +87,7 @@ class SuperviseProcess(Process):
         self._last_health = 0.0
         self._derived_state_dir: Path | None = None
         if launch is not None and state_dir is None:
-            # One directory for every life of this launcher's processes (ours included).
+            # Started alone (no launcher gave one): a directory for this supervisor's children.
             state_dir = self._derived_state_dir = default_state_dir(self.keys.site)
         self.state_dir = state_dir
         self.journal = Journal(state_dir, self.keys.site, self.id)
@@ -133,7 +136,11 @@ class SuperviseProcess(Process):
         seen = self.seen.setdefault(name, Seen())
         if alive and not seen.alive:
             seen.alive_since = time.monotonic()
+        if not alive and seen.alive:
+            seen.lost_since = time.monotonic()
         seen.alive = alive
+        if alive:
+            seen.lost_since = 0.0
         if not alive and name != self.id:
             self.log.warning("%s lost its liveliness token", name)
 
@@ -164,15 +171,15 @@ class SuperviseProcess(Process):
             return  # acted on already (a repeat, a redelivery, the recovery query)
         if f.violation_id:
             self.handled.add(f.violation_id)
-        self.journal.touch()
         self.failsafes += 1
+        self.human_requests += 1
+        self.journal.save(self._journal_state(), force=True)  # before acting: acted on once, restart or not
         region = f.standby or self.world.site.standby
         self.log.warning("fail-safe for %s: %s; fleet to standby %s, asking for a human", f.region, f.message, region)
         self.publish(
             self.keys.command("fleet"),
             m.SupervisorCommand(action="standby", target="fleet", region=region, reason=f.message),
         )
-        self.human_requests += 1
         self.publish(
             self.keys.human(),
             m.HumanInterventionRequest(
@@ -209,6 +216,10 @@ class SuperviseProcess(Process):
                 self.group.kill(child_id, f"no liveliness token {timeout:g} s after start")
             elif not beating:
                 self.group.kill(child_id, f"no heartbeat for {timeout:g} s")
+            elif seen.lost_since and not seen.alive and now - seen.lost_since > timeout:
+                # Heartbeats come, but the router lost its token and it never came back
+                # (a session half-restored after a freeze): a new life, from its journal.
+                self.group.kill(child_id, f"liveliness token gone for {timeout:g} s")
 
     def _publish_health(self) -> None:
         now = time.monotonic()
