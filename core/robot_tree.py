@@ -2,17 +2,26 @@
 
 A node is (automaton state s, task state q, alloc, stage g) with stages pre/suf/end
 (n_s = 1, rule (9)). Children follow the Büchi transitions under one-proposition letters
-(the void letter included: the fleet may idle), minus automaton states already on the
-branch in the same stage (Γ, repeated-state pruning). All propositions of one formula
-share one fleet (the mapping L_F): the ILP (8) is solved at the first task node of a
-branch and reused below it. After a node the allocated fleet stands at that region, so
-the next node's cost (10)–(11) is the slowest allocated robot's travel time from there,
-each robot at its own speed. The search is best-first by cost, so the first accepted
-leaf is the cheapest one (12).
+(the void letter included: the fleet may idle). All propositions of one formula share one
+fleet (the mapping L_F): the ILP (8) is solved at the first task node of a branch and
+reused below it. After a node the allocated fleet stands at that region, so the next
+node's cost (10)–(11) is the slowest allocated robot's travel time from there, each robot
+at its own speed.
 
-The plan's visit list, followed by the fleet resting forever (no proposition), must be
-accepted by the formula — that is how ``mrta solve`` output is checked — so a leaf is
-taken only once Spot accepts that word.
+The search is A* (a consistent lower bound of the rest, ``_to_go``) and exact: the future
+cost of a node depends only on its key — automaton state, stage, the region where the
+fleet stands and the team — so of the nodes with one key only the first popped (the
+cheapest) is expanded. First task nodes wait at a lower bound before their ILP is solved. That subsumes the
+repeated-state pruning Γ (a state revisited in the same stage with the fleet at the same
+place and team is the same key) and, unlike pruning by (state, stage) alone, never drops
+a costlier prefix that leaves the fleet nearer the rest (``F(p7 & F p1) | F(p6 & F p1)``).
+A leaf is a node in stage ``end`` whose automaton state can rest forever on the void
+letter; the first one popped is the cheapest (12). Its visit list, followed by the fleet
+resting (no proposition), is accepted by the formula — how ``mrta solve`` output is checked.
+
+Site rules (``logistics.site_rules``) are enforced here: the tree searches the automaton
+of formula ∧ the rules that bind the formula's regions, so "visit the key cabinet before
+the storeroom" holds on every plan whether or not the formula says so.
 
 Each plan starts the fleet from ``positions`` (``mrta.core.resource_tree.Positions``:
 the robots that stand at a region centre instead of their home position, as earlier
@@ -28,16 +37,18 @@ from __future__ import annotations
 
 import heapq
 import math
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
 
-from mrta.core import ltl
+from mrta.core import logistics, ltl
 from mrta.core.allocation import AllocationProblem, AllocationResult, Allocator, Shortfall
 from mrta.core.errors import LTLError
 from mrta.core.fleet import Fleet, FloatArray, fleet_of
+from mrta.core.logistics import SiteRule
 from mrta.core.resource_tree import HOME, Positions, Stage, partition, stage_label
+from mrta.core.verify import resting_states
 from mrta.core.world import World
 
 AT_HOME = "home"  # ``RobotPlan.starts`` entry of a robot that starts from its home position
@@ -72,6 +83,7 @@ class RobotPlan:
     ilp_calls: int = 0  # ILPs actually solved for this plan (memo hits excluded)
     starts: tuple[str, ...] = ()  # per allocated robot: the region it starts from, or "home"
     start_points: tuple[tuple[float, float], ...] = ()  # per allocated robot: its starting coordinates
+    rules: tuple[str, ...] = ()  # the site rules enforced on the visits, beside the formula (LTL)
 
     @property
     def moved(self) -> tuple[tuple[int, str], ...]:
@@ -79,6 +91,11 @@ class RobotPlan:
         if not self.visits:
             return ()
         return tuple((i, self.visits[-1]) for i in self.robots)
+
+
+# What decides a node's future: automaton state, stage, where the fleet stands, which team.
+_Key = tuple[int, int, str | None, tuple[int, ...] | None]
+_END = 2  # stage index of end with n_s = 1
 
 
 @dataclass
@@ -90,7 +107,22 @@ class _Node:
     parent: int
     alloc: AllocationResult | None
     at: str | None  # region where the allocated fleet stands, None = where the plan started it
-    gamma: frozenset[int]
+    hops: int = 0  # visits on the branch: among equal costs the shorter plan wins
+    # A first task node whose ILP is not solved yet: ``cost`` is a lower bound (the fastest
+    # capable robot's travel time), so the ILP runs only if the node could still be cheapest.
+    pending: bool = False
+
+    @property
+    def key(self) -> _Key:
+        """Two nodes with the same key have the same children at the same extra costs (10)–(11).
+
+        The cost of what follows depends on the automaton state and stage, on where the
+        fleet stands and on which robots it is (their speeds), nothing else: so of the
+        nodes with one key only the cheapest is expanded, and best-first order makes it
+        the first popped. Keying by (state, stage) alone would drop a costlier prefix that
+        leaves the fleet nearer the rest of the task.
+        """
+        return (self.state, self.stage, self.at, self.alloc.chosen if self.alloc is not None else None)
 
 
 @dataclass
@@ -165,86 +197,149 @@ class RoboticPlanningTree:
         return float(math.hypot(a[0] - b[0], a[1] - b[1]) / speeds.min())
 
     # --- search -------------------------------------------------------------------
-    def plan(self, formula: str, required: Mapping[str, float], positions: Positions = HOME) -> RobotPlan:
-        """Search Tree^A for ``formula`` needing ``required`` capability amounts, the fleet at ``positions``."""
+    def plan(
+        self,
+        formula: str,
+        required: Mapping[str, float],
+        positions: Positions = HOME,
+        rules: Sequence[SiteRule] = (),
+    ) -> RobotPlan:
+        """Search Tree^A for ``formula`` needing ``required`` capability amounts, the fleet at ``positions``.
+
+        ``rules`` are the site's ordering rules for this repair (``logistics.site_rules``):
+        the plan satisfies formula ∧ the rules that bind its regions (``logistics.binding``),
+        so the fleet fetches the key before the storeroom even when the formula forgot it.
+        """
         need = {c: float(a) for c, a in required.items()}
         positions = tuple(positions)
-        aut = ltl.translate(formula)
-        unknown = [p for p in aut.alphabet if p not in self.world.region_by_id]
+        own = ltl.translate(formula)
+        unknown = [p for p in own.alphabet if p not in self.world.region_by_id]
         if unknown:
             raise LTLError(f"{formula!r} names {', '.join(unknown)}, which are not regions of {self.world.site.name}")
+        enforced = tuple(logistics.binding(rules, own.alphabet))
+        conjunct = logistics.rules_formula(enforced)
+        aut = own if conjunct is None else ltl.translate(f"({formula}) & {conjunct}")
+        resting = resting_states(aut)
         solved_before = self.stats.ilp_solved
-        nodes: list[_Node] = [_Node(aut.initial, ltl.VOID, 0, 0.0, -1, None, None, frozenset({aut.initial}))]
+        nodes: list[_Node] = [_Node(aut.initial, ltl.VOID, 0, 0.0, -1, None, None)]
         heap: list[tuple[float, int, int]] = [(0.0, 0, 0)]
-        closed: set[tuple[int, int, int, str | None, frozenset[int]]] = set()
+        closed: set[_Key] = set()
         last_failure: AllocationResult | None = None
-        end = 2  # stage index of end with n_s = 1
+        bound, vmax = self._first_leg_bound(aut.alphabet, need, positions)
+        h = self._to_go(aut, resting, vmax)
+
+        def priority(n: _Node) -> float:
+            # A*: the cost so far plus a lower bound of the rest (the fastest capable robot, straight lines).
+            return round(n.cost + (h.get((n.state, n.at), 0.0) if n.at is not None else 0.0), 9)
+
         while heap:
             _, _, index = heapq.heappop(heap)
             node = nodes[index]
-            if node.stage == end:
-                # Termination node: never expanded; take it if the visit word is accepted.
-                visits = self._visits(nodes, index, aut)
-                if self._accepted(aut, tuple(visits)):
-                    return self._result(formula, need, aut, nodes, index, visits, solved_before, positions)
-                self.stats.rejected_leaves += 1
+            if node.pending:
+                # Popped at its lower bound: now solve the ILP (8) for this first task node.
+                real = self._first_task(nodes[node.parent], node, aut, need, positions)
+                if isinstance(real, AllocationResult):
+                    last_failure = real
+                elif real.key not in closed:
+                    nodes.append(real)
+                    heapq.heappush(heap, (priority(real), real.hops, len(nodes) - 1))
                 continue
-            key = (node.state, node.stage, id(node.alloc) if node.alloc else 0, node.at, node.gamma)
+            key = node.key
             if key in closed:
                 self.stats.pruned_cost += 1
                 continue
             closed.add(key)
+            if node.stage == _END and node.state in resting:
+                # A termination node whose fleet can rest forever: the cheapest one, popped first (12).
+                visits = self._visits(nodes, index, aut)
+                if self._accepted(own, tuple(visits)):
+                    return self._result(formula, need, aut, nodes, index, visits, solved_before, positions, enforced)
+                self.stats.rejected_leaves += 1
             self.stats.expanded += 1
-            best: dict[tuple[int, int], _Node] = {}
             for letter in range(len(aut.alphabet) + 1):
                 for succ in aut.successors[node.state][letter]:
-                    stage = _next_stage(node.stage, succ in aut.accepting)
-                    if stage == node.stage and succ in node.gamma:
-                        self.stats.pruned_repeated += 1
-                        continue
-                    child = self._child(node, index, letter, succ, stage, aut, need, positions)
-                    if child is None:
-                        continue
-                    if isinstance(child, AllocationResult):
-                        last_failure = child
-                        continue
-                    # Cost-based pruning among siblings with the same (s, g).
-                    other = best.get((succ, stage))
-                    if other is not None and other.cost <= child.cost:
+                    # Rule (9), with end absorbing: a run may pass acceptance before its last visit.
+                    stage = min(_END, _next_stage(node.stage, succ in aut.accepting))
+                    child = self._child(node, index, letter, succ, stage, aut, bound)
+                    if not child.pending and child.key in closed:
                         self.stats.pruned_cost += 1
                         continue
-                    if other is not None:
-                        self.stats.pruned_cost += 1
-                    best[(succ, stage)] = child
-            for child in best.values():
-                nodes.append(child)
-                heapq.heappush(heap, (child.cost, len(nodes) - 1, len(nodes) - 1))
+                    nodes.append(child)
+                    # Costs rounded so that float noise does not beat the shorter of two equal plans.
+                    pending = h.get((child.state, aut.alphabet[child.letter - 1]), 0.0) if child.pending else 0.0
+                    heapq.heappush(heap, (round(priority(child) + pending, 9), child.hops, len(nodes) - 1))
         return self._failure(formula, need, last_failure, solved_before)
 
     def _child(
-        self,
-        node: _Node,
-        index: int,
-        letter: int,
-        succ: int,
-        stage: int,
-        aut: ltl.Automaton,
-        need: dict[str, float],
-        positions: Positions,
-    ) -> _Node | AllocationResult | None:
-        gamma = node.gamma | {succ} if stage == node.stage else frozenset({succ})
+        self, node: _Node, index: int, letter: int, succ: int, stage: int, aut: ltl.Automaton, bound: dict[str, float]
+    ) -> _Node:
         if letter == ltl.VOID:
             # Idling moves nobody: the cost (10) of every robot stays J(parent).
-            return _Node(succ, letter, stage, node.cost, index, node.alloc, node.at, gamma)
+            return _Node(succ, letter, stage, node.cost, index, node.alloc, node.at, node.hops)
         region = aut.alphabet[letter - 1]
-        alloc = node.alloc
-        if alloc is None:
-            # First task node of this branch: L_F gives the whole formula one fleet, solved here.
-            alloc = self.allocate(region, need, positions)
-            if not alloc.feasible:
-                return alloc
-        cost = node.cost + self._travel(alloc, node.at, region, positions)
-        return _Node(succ, letter, stage, cost, index, alloc, region, gamma)
+        if node.alloc is None:
+            # First task node of this branch: L_F gives the whole formula one fleet, solved
+            # lazily (see ``pending``) so that an ILP is spent only on a branch that can win.
+            return _Node(succ, letter, stage, node.cost + bound[region], index, None, None, node.hops + 1, True)
+        cost = node.cost + self._travel(node.alloc, node.at, region, HOME)
+        return _Node(succ, letter, stage, cost, index, node.alloc, region, node.hops + 1)
+
+    def _first_task(
+        self, parent: _Node, node: _Node, aut: ltl.Automaton, need: dict[str, float], positions: Positions
+    ) -> _Node | AllocationResult:
+        region = aut.alphabet[node.letter - 1]
+        alloc = self.allocate(region, need, positions)
+        if not alloc.feasible:
+            return alloc
+        cost = parent.cost + self._travel(alloc, None, region, positions)
+        return _Node(node.state, node.letter, node.stage, cost, node.parent, alloc, region, node.hops)
+
+    def _first_leg_bound(
+        self, regions: Sequence[str], need: Mapping[str, float], positions: Positions
+    ) -> tuple[dict[str, float], float]:
+        """Per region, a lower bound on the first leg (10) — no team arrives before its fastest
+        capable robot — and the top speed of a capable robot (no team moves faster)."""
+        names = self.fleet.capability_names
+        columns = [names.index(c) for c, a in need.items() if a > 0 and c in names]
+        capable = (
+            (self.fleet.capabilities[:, columns] > 0).any(axis=1) if columns else np.ones(len(self.fleet.ids), bool)
+        )
+        out: dict[str, float] = {}
+        for region in regions:
+            times = self.start_times(region, positions)[capable]
+            out[region] = float(times.min()) if times.size else 0.0
+        speeds = self.fleet.speeds[capable]
+        return out, float(speeds.max()) if speeds.size else math.inf
+
+    def _to_go(self, aut: ltl.Automaton, resting: frozenset[int], vmax: float) -> dict[tuple[int, str], float]:
+        """h(s, at): the cheapest way from automaton state s, the fleet at ``at``, to a state that can rest.
+
+        Straight-line hops at ``vmax`` (a relaxation of (11): the team moves at its slowest
+        robot's speed), by a backward Dijkstra over (state, region); consistent, so A* with
+        it stays exact. Pairs that cannot finish are absent (read as 0: never pruned by it).
+        """
+        regions = aut.alphabet
+        centre = {r: self.world.region(r).center for r in regions}
+        preds: dict[tuple[int, str], list[tuple[tuple[int, str], float]]] = {}
+        for s in range(aut.num_states):
+            for a in regions:
+                for letter in range(len(regions) + 1):
+                    y = a if letter == ltl.VOID else regions[letter - 1]
+                    hop = 0.0 if y == a or vmax == math.inf else math.dist(centre[a], centre[y]) / vmax
+                    for d in aut.successors[s][letter]:
+                        preds.setdefault((d, y), []).append(((s, a), hop))
+        best: dict[tuple[int, str], float] = {}
+        heap = [(0.0, s, a) for s in resting for a in regions]
+        heapq.heapify(heap)
+        while heap:
+            cost, s, a = heapq.heappop(heap)
+            if (s, a) in best:
+                continue
+            best[(s, a)] = cost
+            for (ps, pa), hop in preds.get((s, a), []):
+                if (ps, pa) not in best:
+                    heapq.heappush(heap, (cost + hop, ps, pa))
+        return best
 
     def _branch(self, nodes: list[_Node], index: int) -> list[int]:
         out = []
@@ -274,6 +369,7 @@ class RoboticPlanningTree:
         visits: list[str],
         solved_before: int,
         positions: Positions,
+        enforced: tuple[SiteRule, ...] = (),
     ) -> RobotPlan:
         branch = self._branch(nodes, index)
         steps = tuple(
@@ -306,6 +402,7 @@ class RoboticPlanningTree:
             ilp_calls=self.stats.ilp_solved - solved_before,
             starts=starts,
             start_points=points,
+            rules=tuple(r.formula for r in enforced),
         )
 
     def _failure(
