@@ -90,7 +90,7 @@ def test_the_next_team_recovers_a_broken_robots_cargo_and_no_supplier_is_drained
     # The region got what it lacked, and the suppliers gave it once: nothing was loaded again.
     assert after["p1"]["water"] == pytest.approx(8.0)
     assert after["p7"]["water"] == pytest.approx(0.0) and after["p6"]["wastewater"] == pytest.approx(38.75)
-    assert bridge.sim.robot("r7").cargo == {}
+    assert bridge.sim.robot("r7").cargo == {} and bridge.sim.collisions == 0  # beside it, not into it
     picked = [e for e in bridge.sim.events if e.kind is EventKind.CARGO_RECOVERED]
     assert sum(e.amount for e in picked) == pytest.approx(5.0) and {e.robot for e in picked} <= {"r1", "r2"}
 
