@@ -493,7 +493,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         action="append",
         default=[],
         metavar="KEY=VALUE",
-        help="backend option, e.g. base_url=http://127.0.0.1:8000/v1 (repeatable)",
+        help="backend option, e.g. model=llama3.1 or base_url=http://127.0.0.1:8000/v1 (repeatable; docs/llm.md)",
     )
     parser.add_argument("--prompt-set", default="default", help="prompt set plugin")
     parser.add_argument("--max-regenerations", type=int, default=3, help="N_m, regenerations before the fail-safe")
