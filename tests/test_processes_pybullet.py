@@ -241,3 +241,23 @@ def test_pybullet_is_the_default_of_mrta_sim_mrta_run_and_the_built_in_launch_fi
         assert process.engine.name == "pybullet"
     finally:
         process.engine.close()
+
+
+@pytest.mark.parametrize("engine", ["pybullet", "kinematic"])
+def test_both_engines_refuse_amounts_that_are_not_numbers(chemlab, engine):
+    from mrta.runtime.engine import make_engine
+
+    sim = make_engine(engine, chemlab, speedup=10.0)
+    try:
+        for bad in (float("nan"), float("inf"), -float("inf"), -3.0):
+            sim.set_amount("p2", "water", bad, "test")
+            assert sim.amounts()["p2"]["water"] == 14.0, bad  # (max(0, nan) would have made it 0)
+        sim.set_amount("p2", "water", 9.0, "test")
+        assert sim.amounts()["p2"]["water"] == 9.0
+    finally:
+        sim.close()
+    if engine == "pybullet":
+        from mrta.runtime.pybullet_sim import PyBulletSimulator, SimInputError
+
+        with PyBulletSimulator(chemlab) as raw, pytest.raises(SimInputError, match="not a finite number"):
+            raw.disturb("p2", "water", float("nan"))

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from typing import Protocol
 
 from mrta.core.world import EPSILON, World
@@ -51,6 +52,19 @@ class Engine(Protocol):
     def plans(self) -> list[m.AllocationPlan]: ...
 
     def close(self) -> None: ...
+
+
+def bad_amount(amount: float) -> str | None:
+    """Why ``amount`` cannot be a resource amount in an engine (NaN, infinite, negative), or None.
+
+    The decoder drops such messages already; an engine refuses them too, so a NaN never gets
+    into the site state by another way (a NaN compares false and ``max(0, nan)`` is 0).
+    """
+    if not math.isfinite(amount):
+        return f"{amount} is not a finite number"
+    if amount < -EPSILON:
+        return f"{amount:g} is negative"
+    return None
 
 
 class ReadingTracker:

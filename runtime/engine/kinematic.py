@@ -31,7 +31,7 @@ from mrta.core import logistics
 from mrta.core.fleet import fleet_of
 from mrta.core.world import World
 from mrta.runtime import messages as m
-from mrta.runtime.engine.base import Outgoing, ReadingTracker
+from mrta.runtime.engine.base import Outgoing, ReadingTracker, bad_amount
 from mrta.runtime.keys import Keys
 from mrta.runtime.pybullet_sim.floor import site_floor
 
@@ -131,7 +131,11 @@ class KinematicEngine:
                 robot.status, robot.target = "standby", region
 
     def set_amount(self, region: str, resource: str, amount: float, reason: str = "") -> None:
-        self.state.setdefault(region, {})[resource] = amount
+        problem = bad_amount(amount)
+        if problem is not None:
+            log.warning("%s amount at %s refused (%s): %s", resource, region, reason or "set", problem)
+            return
+        self.state.setdefault(region, {})[resource] = max(0.0, amount)
 
     def restore(self, sim_time: float, robots: list[m.RobotState]) -> None:
         """A restarted simulator's robots stand where the last life left them, on its clock."""

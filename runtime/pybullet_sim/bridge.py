@@ -38,7 +38,7 @@ import msgspec
 from mrta.core.issue import Issue, describe
 from mrta.core.world import World
 from mrta.runtime import messages as m
-from mrta.runtime.engine.base import Outgoing, ReadingTracker
+from mrta.runtime.engine.base import Outgoing, ReadingTracker, bad_amount
 from mrta.runtime.keys import Keys
 from mrta.runtime.pybullet_sim.engine import PyBulletSimulator
 from mrta.runtime.pybullet_sim.records import EventKind, RobotStatus, SimEvent, TaskOutcome, TaskStatus
@@ -149,6 +149,10 @@ class BusBridge:
                 )
 
     def set_amount(self, region: str, resource: str, amount: float, reason: str = "") -> None:
+        problem = bad_amount(amount)
+        if problem is not None:
+            log.warning("%s amount at %s refused (%s): %s", resource, region, reason or "set", problem)
+            return
         held = self.sim.readings().get(region, {}).get(resource, 0.0)
         self.sim.disturb(region, resource, amount - held, reason=reason)
 

@@ -421,6 +421,8 @@ class PyBulletSimulator:
     def disturb(self, region: str, resource: str, delta: float, reason: str = "") -> float:
         """An outside change: ``region`` gains (delta > 0) or loses (< 0) ``resource``; returns the new amount."""
         self._check_region_resource(region, resource)
+        if not math.isfinite(delta):
+            raise SimInputError(f"disturbance of {resource} at {region}: {delta} is not a finite number")
         held = self._state[region]
         new = max(0.0, held.get(resource, 0.0) + delta)
         actual = new - held.get(resource, 0.0)
