@@ -258,7 +258,8 @@ class SimProcess(Process):
         progressed = False
         for key, msg in out:
             if isinstance(msg, m.RobotState):
-                self._send_state(msg, time.monotonic())
+                # A path corner always goes out, so a track drawn from the states follows the path.
+                self._send_state(msg, time.monotonic(), force=msg.waypoint)
             elif isinstance(msg, m.ExecutionProgress):
                 progressed = True
                 self.publish(key, ends.get(id(msg), msg))
@@ -490,8 +491,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--engine",
         choices=ENGINES,
         default=DEFAULT_ENGINE,
-        help=f"pybullet: physics, walls, A* paths, effects per robot; kinematic: straight moves, "
-        f"effects at completion (default {DEFAULT_ENGINE})",
+        help=f"pybullet: physics, walls, A* paths, effects per robot; kinematic: the same paths without "
+        f"physics, effects at completion (default {DEFAULT_ENGINE})",
     )
     add_state_argument(parser)
 
