@@ -10,7 +10,7 @@
     ├── InferenceError        inference could not run at all (not "the formula was rejected")
     ├── AllocationError       an allocator plugin misbehaved (infeasibility is a result, not an error)
     └── BusError              the message bus could not be opened or used (CLI exit code 1)
-        └── BusUnavailable    no router answered at the endpoints within the bounded wait
+        └── BusUnavailable    no router within the bounded wait (``mrta.runtime.bus.base``)
 
 User mistakes are always an ``InputError``: the CLI prints its message and exits 2
 without a traceback. A ``BusError`` is the environment's fault (no router, a port in use,
@@ -66,18 +66,3 @@ class AllocationError(MrtaError):
 
 class BusError(MrtaError):
     """The message bus could not be opened or used."""
-
-
-class BusUnavailable(BusError):
-    """No router could be reached at ``endpoints`` within ``timeout`` seconds."""
-
-    def __init__(self, endpoints: list[str], timeout: float, detail: str = "") -> None:
-        self.endpoints = list(endpoints)
-        self.timeout = timeout
-        where = ", ".join(self.endpoints) or "(no endpoint)"
-        # Zenoh's "Unable to connect to any of [...]" only repeats the endpoints.
-        reason = f" ({detail})" if detail and not detail.startswith("Unable to connect") else ""
-        super().__init__(
-            f"no Zenoh router reachable at {where} within {timeout:g} s{reason}; "
-            "start one with `mrta router` (or `mrta launch`), or pass --connect / set MRTA_CONNECT"
-        )

@@ -25,10 +25,12 @@ from __future__ import annotations
 
 import contextlib
 import os
+import shutil
 import signal
 import socket
 import subprocess
 import sys
+import tempfile
 import threading
 import time
 from collections import deque
@@ -37,8 +39,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO
 
-from mrta.core.errors import BusError, BusUnavailable, InputError
+from mrta.core.errors import BusError, InputError
 from mrta.runtime import lifeline
+from mrta.runtime.bus.base import BusUnavailable
 from mrta.runtime.bus.config import free_port
 from mrta.runtime.launchfile import LaunchFile, ProcessSpec
 
@@ -318,6 +321,10 @@ class Launcher:
         settings = launch.launch
         self.group = ProcessGroup(out=out, grace=settings.grace)
         self.router: Child | None = None
+        # Where every life of this launch's processes keeps its journal (docs/recovery.md):
+        # $MRTA_STATE_DIR if set (kept), else a directory of this launcher's own (removed at stop).
+        self.state_dir = os.environ.get("MRTA_STATE_DIR") or ""
+        self._own_state_dir = False
         if settings.connect:
             self.connect = settings.connect
         elif settings.router:
@@ -329,6 +336,9 @@ class Launcher:
 
     def start(self) -> None:
         settings = self.launch.launch
+        if not self.state_dir:
+            self.state_dir, self._own_state_dir = tempfile.mkdtemp(prefix="mrta-state-"), True
+        state = {"MRTA_STATE_DIR": self.state_dir}
         if settings.router and not settings.connect:
             if self.connect.startswith(("tcp/", "tls/")) and wait_for_port(self.connect, timeout=0.0, tries=1):
                 raise BusError(
@@ -345,7 +355,10 @@ class Launcher:
                 )
         elif not wait_for_port(self.connect, settings.connect_timeout):
             # Better one line now than every process failing to connect, restart after restart.
-            raise BusUnavailable([self.connect], settings.connect_timeout)
+            raise BusUnavailable(
+                f"no Zenoh router reachable at {self.connect} within {settings.connect_timeout:g} s; "
+                "start the site's router (mrta router) or fix [launch] connect"
+            )
         world = settings.world
         if settings.supervised and any(s.kind and s.kind != "supervise" for s in self.launch.process):
             spec = ProcessSpec(id="supervise", kind="supervise", restart="on-failure", max_restarts=3)
@@ -363,13 +376,13 @@ class Launcher:
             if world:
                 argv += ["--launch-world", world]
             # The supervisor prefixes its children's lines itself; its own lines carry its id.
-            self.group.add(spec, argv, env={"MRTA_LOG_PREFIX": "supervise"}, prefix=False)
+            self.group.add(spec, argv, env={"MRTA_LOG_PREFIX": "supervise", **state}, prefix=False)
             for spec in self.launch.process:
                 if not spec.kind:  # plain commands stay with the launcher
                     self.group.add(spec, process_argv(spec, world, self.connect))
         else:
             for spec in self.launch.process:
-                self.group.add(spec, process_argv(spec, world, self.connect))
+                self.group.add(spec, process_argv(spec, world, self.connect), env=state)
         self.group.start()
 
     def step(self) -> int | None:
@@ -388,6 +401,8 @@ class Launcher:
         if self.router is not None:
             order.append("router")
         self.group.stop(order)
+        if self._own_state_dir:
+            shutil.rmtree(self.state_dir, ignore_errors=True)
 
     def run(self, stop: threading.Event) -> int:
         self.start()

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from typing import Protocol
 
 from mrta.core.world import EPSILON, World
@@ -9,11 +10,11 @@ from mrta.runtime import messages as m
 from mrta.runtime.keys import Keys
 
 ENGINES = ("kinematic", "pybullet")
-# PyBullet runs `mrta run examples/chemlab --until-verified` about 0.5 s slower than the
-# kinematic engine (docs/report.md has the numbers), and its physical accounting (cargo
-# stranded on a broken robot is lost) drains a long-running site's supplies faster: the
-# kinematic engine stays the default.
-DEFAULT_ENGINE = "kinematic"
+# The site's simulator is PyBullet (headless, DIRECT): physics, walls, each robot's share
+# applied as it arrives, cargo on a broken robot recovered by the next team. The kinematic
+# engine (the same paths, no physics, effects at completion) is the fast option for tests
+# and large fleets.
+DEFAULT_ENGINE = "pybullet"
 
 # Wall seconds an engine waits for the allocator's next revision of a task whose robots
 # failed before it gives the task up as ``aborted`` (the allocator answers in milliseconds;
@@ -39,6 +40,9 @@ class Engine(Protocol):
 
     def set_amount(self, region: str, resource: str, amount: float, reason: str = "") -> None: ...
 
+    # A new life of the simulator: robots where the last one left them (position, failed), its clock.
+    def restore(self, sim_time: float, robots: list[m.RobotState]) -> None: ...
+
     def pump(self, dt: float) -> Outgoing: ...
 
     def amounts(self) -> dict[str, dict[str, float]]: ...
@@ -48,6 +52,19 @@ class Engine(Protocol):
     def plans(self) -> list[m.AllocationPlan]: ...
 
     def close(self) -> None: ...
+
+
+def bad_amount(amount: float) -> str | None:
+    """Why ``amount`` cannot be a resource amount in an engine (NaN, infinite, negative), or None.
+
+    The decoder drops such messages already; an engine refuses them too, so a NaN never gets
+    into the site state by another way (a NaN compares false and ``max(0, nan)`` is 0).
+    """
+    if not math.isfinite(amount):
+        return f"{amount} is not a finite number"
+    if amount < -EPSILON:
+        return f"{amount:g} is negative"
+    return None
 
 
 class ReadingTracker:
