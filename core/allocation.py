@@ -44,6 +44,9 @@ class AllocationProblem:
     region: str
     times: FloatArray
     required: dict[str, float]
+    # Path length the team drives together after reaching ``region`` (the rest of the
+    # visits, at the slowest chosen robot's speed): read only by the makespan objective.
+    tail: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -68,6 +71,9 @@ class AllocationResult:
     solver: str
     shortfalls: tuple[Shortfall, ...] = ()
     detail: str = ""
+    # Relative optimality gap: 0 when proven optimal. A time-limited solve that stops
+    # early says so here, in ``detail`` and in ``solver``; it is never silent.
+    gap: float = 0.0
 
     @property
     def message(self) -> str:
@@ -181,20 +187,27 @@ def reduce(problem: AllocationProblem, cap_classes: bool = True) -> Reduced:
     _, classes = np.unique(values, axis=0, return_inverse=True)
     classes = classes.reshape(-1).astype(np.int64)
     if cap_classes:
-        keep: list[IntArray] = []
-        for c in range(int(classes.max()) + 1):
-            members = np.flatnonzero(classes == c)
-            vec = values[members[0]]
-            positive = vec > 0
-            bound = int(np.max(np.ceil(needs[positive] / vec[positive] - 1e-9)))
-            if len(members) > bound:
-                # The ``bound`` cheapest of this class; ties broken by index for determinism.
-                order = np.lexsort((members, times[members]))
-                members = members[order[:bound]]
-            keep.append(members)
-        kept = np.sort(np.concatenate(keep))
+        kept = _class_caps(values, needs, times, classes)
         helpful, values, times, classes = helpful[kept], values[kept], times[kept], classes[kept]
     return Reduced(helpful.astype(np.int64), values, needs, times, classes, dropped)
+
+
+def _class_caps(values: FloatArray, needs: FloatArray, times: FloatArray, classes: IntArray) -> IntArray:
+    """Indices kept by the class cap: per class, its ``max_j ceil(need_j / value_j)`` cheapest.
+
+    Vectorised: one sort by (class, time, index) and a rank within each class, so a fleet in
+    which every robot is its own class costs O(n log n), not a pass over the fleet per class.
+    """
+    n = classes.size
+    order = np.lexsort((np.arange(n), times, classes))
+    sorted_classes = classes[order]
+    starts = np.flatnonzero(np.concatenate(([True], sorted_classes[1:] != sorted_classes[:-1])))
+    vectors = values[order[starts]]  # one capability vector per class
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ratio = np.where(vectors > 0, np.ceil(needs / np.where(vectors > 0, vectors, 1.0) - 1e-9), 0.0)
+    bound = ratio.max(axis=1).astype(np.int64)
+    rank = np.arange(n) - np.repeat(starts, np.diff(np.append(starts, n)))
+    return np.sort(order[rank < bound[np.searchsorted(starts, np.arange(n), side="right") - 1]])
 
 
 def enumerate_classes(reduced: Reduced, limit: int = MAX_COMBINATIONS) -> IntArray | None:
@@ -237,3 +250,44 @@ def enumerate_classes(reduced: Reduced, limit: int = MAX_COMBINATIONS) -> IntArr
     picked = [members[c][: best[c]] for c in range(n_classes)]
     local = np.concatenate(picked) if picked else np.zeros(0, dtype=np.int64)
     return reduced.candidates[local]
+
+
+# --- the makespan objective ----------------------------------------------------------------
+def bottleneck(values: FloatArray, needs: FloatArray, times: FloatArray, order: IntArray) -> float | None:
+    """The least T such that the robots of ``order`` (sorted by time) with time <= T cover every row."""
+    if needs.size == 0 or not (needs > EPSILON).any():
+        return 0.0
+    if order.size == 0:
+        return None
+    supplied = np.cumsum(values[order], axis=0) + EPSILON >= needs  # (k, m)
+    if not supplied[-1].all():
+        return None
+    first = supplied.argmax(axis=0)  # per row, the first prefix that covers it
+    return float(times[order[int(first.max())]])
+
+
+def makespan_bound(reduced: Reduced, speeds: FloatArray, tail: float) -> tuple[float, float, float] | None:
+    """Exact least makespan ``max_i t_i + tail / min_i v_i`` over covering teams: (makespan, T, v).
+
+    A team's makespan depends only on its slowest travel time T and its slowest speed v,
+    and covering is monotone (adding robots never uncovers a row), so the best team with
+    thresholds (T, v) is "every robot with t <= T and speed >= v". For each speed
+    threshold, fastest first, the least covering T is a prefix search over the robots
+    sorted by time; the scan stops once even the whole fleet's T plus ``tail / v``
+    cannot beat the best found. Without a tail (or with one speed) it is one prefix search.
+    """
+    order = np.lexsort((np.arange(reduced.times.size), reduced.times)).astype(np.int64)
+    t_all = bottleneck(reduced.values, reduced.needs, reduced.times, order)
+    if t_all is None:
+        return None
+    if tail <= 0 or speeds.size == 0 or np.ptp(speeds) == 0:
+        v = float(speeds.min()) if speeds.size else 1.0
+        return t_all + (tail / v if tail > 0 else 0.0), t_all, v
+    best: tuple[float, float, float] | None = None
+    for v in np.unique(speeds)[::-1].tolist():
+        if best is not None and t_all + tail / v >= best[0]:
+            break  # slower thresholds only add to the tail
+        t = bottleneck(reduced.values, reduced.needs, reduced.times, order[speeds[order] >= v])
+        if t is not None and (best is None or t + tail / v < best[0]):
+            best = (t + tail / v, t, v)
+    return best

@@ -123,7 +123,13 @@ def _translate(text: str, alphabet: tuple[str, ...]) -> Automaton:
     missing = set(propositions(formula)) - set(alphabet)
     if missing:
         raise LTLError(f"{text!r} uses {', '.join(sorted(missing))}, outside the alphabet {', '.join(alphabet)}")
-    twa = spot.translate(formula, "Buchi", "sbacc")
+    waits = _gf_conjuncts(formula)
+    twa = _gf_automaton(waits) if waits else spot.translate(formula, "Buchi", "sbacc")
+    return from_twa(text, alphabet, twa)
+
+
+def from_twa(text: str, alphabet: tuple[str, ...], twa: spot.twa_graph) -> Automaton:
+    """An ``Automaton`` over ``alphabet`` from a state-based Büchi ``twa`` (guards evaluated once)."""
     letters = [_letter_bdd(twa, alphabet, None)] + [_letter_bdd(twa, alphabet, p) for p in alphabet]
     table = []
     for s in range(twa.num_states()):
@@ -142,6 +148,50 @@ def _translate(text: str, alphabet: tuple[str, ...]) -> Automaton:
         successors=tuple(table),
         twa=twa,
     )
+
+
+def _gf_conjuncts(formula: spot.formula) -> list[str] | None:
+    """The propositions of ``GF a1 & … & GF aK``, in the order the automaton waits for them; else None.
+
+    Spot's translation of such a conjunction goes through an intermediate automaton with
+    2^K edges (56–67 s at K = 16, unfinished at K = 20), while its degeneralised Büchi
+    automaton has only K + 1 states; ``_gf_automaton`` builds that directly.
+    """
+    parts = list(formula) if formula.kind() == spot.op_And else [formula]
+    props: list[str] = []
+    for part in parts:
+        if part.kind() != spot.op_G or part[0].kind() != spot.op_F or part[0][0].kind() != spot.op_ap:
+            return None
+        props.append(str(part[0][0]))
+    if len(set(props)) != len(props):
+        return None
+    return props[::-1]  # Spot waits for the last conjunct first; keep its state numbering
+
+
+def _gf_automaton(waits: Sequence[str]) -> spot.twa_graph:
+    """The degeneralised state-based Büchi automaton of ``GF waits[0] & … & GF waits[-1]``.
+
+    States 0 … K, numbered as Spot numbers them: 0 is initial and accepting, 1 is its
+    non-accepting twin, and state s ≥ 1 waits for ``waits[s - 1]``; seeing it moves on to
+    s + 1, and from K back to the accepting 0 (a round that saw every proposition).
+    Other valuations stay (0 goes to 1). Deterministic and complete; the language is the
+    conjunction's over every valuation, not only the one-proposition letters.
+    """
+    k = len(waits)
+    twa = spot.make_twa_graph(spot._bdd_dict)  # the dictionary spot.translate uses: products need one
+    var = {p: buddy.bdd_ithvar(twa.register_ap(p)) for p in sorted(waits)}
+    twa.set_buchi()
+    twa.prop_state_acc(True)
+    twa.new_states(k + 1)
+    twa.set_init_state(0)
+    for s in range(k + 1):
+        wait = var[waits[max(s, 1) - 1]]
+        done = 0 if max(s, 1) == k else max(s, 1) + 1
+        stay = 1 if s == 0 else s
+        mark = [0] if s == 0 else []
+        twa.new_edge(s, done, wait, mark)
+        twa.new_edge(s, stay, buddy.bdd_not(wait), mark)
+    return twa
 
 
 def _letter_bdd(twa: spot.twa_graph, alphabet: Sequence[str], true_prop: str | None) -> buddy.bdd:

@@ -17,6 +17,12 @@ Pruning (the paper's three rules):
   (iii) repeated state: a child whose automaton state is in Γ(v).s with an unchanged
         stage is dropped.
 
+Repairs run when a child is expanded, not when it is generated: a child whose region is
+broken enters the heap at its parent's cost plus c_v (a lower bound, J^A >= 0) and is
+repaired when popped, then pushed back at its true cost with the same tie-break. The
+order of expansions is the one eager repairs give, but a child whose (s, g) is closed
+first is never repaired (K repairs for K broken regions instead of 2K - 1).
+
 A violated region calls ``repair(state, region, positions)`` (Alg. 1 line 9: the Robot
 Module returns the updated resources *and* the updated robot system). The branch state is
 therefore the resources and the robot positions: ``Positions`` lists (robot index,
@@ -224,6 +230,9 @@ class _Node:
     positions: Positions
     repair: Repair | None
     gamma: frozenset[int]
+    # A broken region not yet repaired: the child was generated at its parent's cost plus
+    # c_v (a lower bound, J^A >= 0) and the repair runs only when it is popped.
+    unrepaired: str | None = None
 
 
 class ResourcePlanningTree:
@@ -289,6 +298,17 @@ class ResourcePlanningTree:
             return None
         return repair.cost, after, move(positions, repair.moved), repair
 
+    def _repair_popped(self, node: _Node) -> bool:
+        """Run the deferred repair of a popped child; False when the region cannot be repaired."""
+        assert node.unrepaired is not None
+        inspected = self._inspect(node.resources, node.positions, node.unrepaired)
+        node.unrepaired = None
+        if inspected is None:
+            return False
+        extra, node.resources, node.positions, node.repair = inspected
+        node.cost += extra
+        return True
+
     def search(self, state: State | None = None, positions: Positions = HOME) -> ResourcePlan:
         """Best-first search from ``state`` (default: the world's) with the robots at ``positions``."""
         aut = self.automaton
@@ -302,6 +322,15 @@ class ResourcePlanningTree:
         while heap:
             _, index = heapq.heappop(heap)
             node = nodes[index]
+            if node.unrepaired is not None:
+                if (node.state, node.stage) in closed and node.stage != end:
+                    self.stats.pruned_cost += 1  # (i): never repaired, a cheaper (s, g) was expanded
+                    continue
+                if not self._repair_popped(node):
+                    self.stats.pruned_unrepaired += 1
+                    continue
+                heapq.heappush(heap, (node.cost, index))  # its true cost; same index, same tie-break
+                continue
             if node.stage == end:
                 return self._result(nodes, index, satisfied=True)
             if (node.state, node.stage) in closed:
@@ -320,16 +349,15 @@ class ResourcePlanningTree:
                         continue
                     region = self._region_of(letter)
                     cost = node.cost + self.verification_cost
-                    resources, positions, repair = node.resources, node.positions, None
-                    if region is not None:
-                        inspected = self._inspect(node.resources, node.positions, region)
-                        if inspected is None:
-                            self.stats.pruned_unrepaired += 1
-                            continue
-                        extra, resources, positions, repair = inspected
-                        cost += extra
+                    # Repairs run at expansion, not generation: a broken child waits in the heap
+                    # at a lower bound of its cost, and most are never popped (K repairs, not 2K - 1).
+                    broken = region is not None and bool(
+                        self.world.region(region).violations(node.resources.get(region, {}))
+                    )
                     gamma = node.gamma | {succ} if stage == node.stage else frozenset({succ})
-                    nodes.append(_Node(succ, letter, stage, cost, index, resources, positions, repair, gamma))
+                    child = _Node(succ, letter, stage, cost, index, node.resources, node.positions, None, gamma)
+                    child.unrepaired = region if broken else None
+                    nodes.append(child)
                     self.stats.generated += 1
                     heapq.heappush(heap, (cost, len(nodes) - 1))
         return self._result(nodes, 0, satisfied=False)

@@ -52,7 +52,7 @@ def brute_force(problem: AllocationProblem) -> float:
 def test_exact_fast_path_equals_ilp_and_brute_force(seed: int) -> None:
     problem = random_problem(seed, classes=True)
     fast = registry.create("allocator", "ortools").solve(problem)
-    ilp = registry.create("allocator", "ortools", fast_path=False, reduce_problem=False).solve(problem)
+    ilp = registry.create("allocator", "ortools", backend="SCIP", fast_path=False, reduce_problem=False).solve(problem)
     assert fast.feasible == ilp.feasible
     if fast.feasible:
         assert fast.solver.endswith("exact-classes")

@@ -65,7 +65,11 @@ def test_repairs_memoised_and_local_to_the_branch(chemlab) -> None:
     assert before == chemlab.initial_state()  # the caller's state is never touched
     assert len(calls) == len(set(calls)) == 5  # same region, same values: asked once
     assert plan.final["p1"]["water"] == 8.0 and plan.final["p2"]["water"] == 10.0
-    assert tree.stats.repair_memo_hits > 0
+    # Repairs run at expansion, so one search asks each once; a second search is all memo.
+    assert tree.stats.repair_calls == 5
+    again = tree.search(before)
+    assert len(calls) == 5 and tree.stats.repair_memo_hits >= 5
+    assert again.cost == plan.cost
 
 
 def test_pending_mode_reports_the_violations_on_the_path(chemlab) -> None:
@@ -121,16 +125,15 @@ def test_robot_positions_follow_the_branch_and_key_the_memo(chemlab) -> None:
         assert r.detail == tuple(sorted(where.items()))
         where.update(r.moved)
     assert plan.positions == tuple(sorted(where.items())) and len(where) == 5
-    # Siblings are independent: every region broken at the root is repaired with the fleet
-    # at home, although sibling branches explored before it had already moved robots.
-    assert {key[0] for key, positions in calls if positions == ()} == {"p1", "p2", "p3", "p4", "p5"}
-    # The memo never answers for other positions: the same region and resource values are
-    # asked again when the robots stand elsewhere, and never twice for the same positions.
+    # Siblings are independent: a repair asked with the fleet at home is a child of the root
+    # (repairs run at expansion, so only the root children that get popped are repaired).
+    home = {key[0] for key, positions in calls if positions == ()}
+    assert plan.repairs[0].region in home
+    first = plan.path[plan.repaired_at[0]]
+    assert all(n.region is None for n in plan.path[1 : plan.repaired_at[0]]) and first.region in home
+    # Never twice for the same positions (memo keyed on them: see the next test for a
+    # region asked again with the robots standing elsewhere).
     assert len(calls) == len(set(calls))
-    by_resources: dict[object, set[object]] = {}
-    for key, positions in calls:
-        by_resources.setdefault(key, set()).add(positions)
-    assert any(len(p) > 1 for p in by_resources.values())
     assert tree.stats.repair_calls == len(calls)
 
 

@@ -81,6 +81,14 @@ def test_allocation_infeasibility_is_fed_back_to_inference(chemlab) -> None:
             calls.append((region, tuple(feedback), tuple(rejected)))
             return super().infer(state, region, feedback=feedback, rejected=rejected)
 
+    # The repair of p1 with the site as it starts (on the search's path, earlier repairs may
+    # already have used the suppliers' water, and inference then gives up before allocating).
+    from mrta.core import registry
+    from mrta.core.robot_tree import RoboticPlanningTree
+    from mrta.core.solve import Solver
+
+    solver = Solver(world, Recording(world), RoboticPlanningTree(world, registry.create("allocator", "ortools")), 1)
+    assert solver.repair(world.initial_state(), "p1") is None
     report = solve(world, inference=Recording(world), allocation_retries=1)
     assert not report.satisfied
     retried = [c for c in calls if c[0] == "p1" and c[1]]

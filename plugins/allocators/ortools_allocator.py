@@ -1,29 +1,46 @@
-"""The default allocator: problem (8) as an ILP in OR-Tools, with an exact fast path.
+"""The default allocator: problem (8) solved exactly, with the solver chosen per instance.
 
-SCIP through ``pywraplp`` is the default backend: on these set-cover-like instances it
-was ~15x faster than CP-SAT at 15,000 robots (measured: 1.1 s against 18 s for one
-capability), and CBC is no faster while being less robust on multi-capability rows.
+Before any solver runs the problem is reduced without changing its optimum
+(``mrta.core.allocation.reduce``). Then, per instance:
 
-Before any model is built the problem is reduced without changing its optimum
-(``mrta.core.allocation.reduce``); when the remaining robots fall into a few classes of
-identical capability vectors the optimum is found by enumerating class counts over
-sorted prefix sums, and no solver runs at all. The tests check this path against the
-plain ILP on random instances.
+- robots that fall into a few classes of identical capability vectors: class counts are
+  enumerated over sorted prefix sums (``enumerate_classes``), no solver at all;
+- otherwise the covering ILP goes to ``mrta.core.cover`` (HiGHS): LP relaxation by
+  sifting, reduced-cost fixing against a rounded incumbent, and a MIP over the few
+  robots left, with lazily generated rows when there are thousands of capability rows.
+  Measured on the hard bench families it is 20–100x faster than SCIP on the same ILPs;
+- ``backend="SCIP"`` (or ``"CBC"``, ``"CP-SAT"``) builds the plain ILP in OR-Tools
+  instead, with a relative gap of 0.
+
+Objectives: ``"sum"`` is the paper's (8), the summed travel time. ``"makespan"`` first
+minimises the team's makespan exactly — its slowest robot's travel time to the region,
+plus ``problem.tail`` driven at its slowest robot's speed (costs (10)–(11)) — and then
+the summed travel time among the teams that achieve it (``allocation.makespan_bound``).
+
+Solved problems are memoised on their content (region, needs, travel times, tail), so no
+ILP is solved twice, whatever positions tuple or branch asked for it. ``time_limit_s``
+bounds one solve; a result that is not proven optimal says its gap (``gap``, ``detail``
+and the solver label), it is never returned silently.
 """
 
 from __future__ import annotations
 
+import hashlib
+from collections import OrderedDict
 from collections.abc import Callable
 from typing import Any
 
 import numpy as np
 from ortools.linear_solver import pywraplp
 
+from mrta.core import cover
 from mrta.core.allocation import (
     AllocationProblem,
     AllocationResult,
+    Reduced,
     enumerate_classes,
     infeasible,
+    makespan_bound,
     reduce,
     result_for,
     shortfalls,
@@ -32,33 +49,98 @@ from mrta.core.errors import AllocationError
 from mrta.core.hookspecs import hookimpl
 from mrta.core.world import EPSILON
 
+OBJECTIVES = ("sum", "makespan")
+MEMO_SIZE = 256
+
 
 class OrToolsAllocator:
     name = "ortools"
 
     def __init__(
         self,
-        backend: str = "SCIP",
+        backend: str = "auto",
         fast_path: bool = True,
         reduce_problem: bool = True,
         time_limit_s: float | None = None,
+        objective: str = "sum",
     ) -> None:
+        if objective not in OBJECTIVES:
+            raise AllocationError(f"allocator objective {objective!r} is unknown; use one of {', '.join(OBJECTIVES)}")
         self.backend = backend
         self.fast_path = fast_path
         self.reduce_problem = reduce_problem
         self.time_limit_s = time_limit_s
+        self.objective = objective
+        self.solved = 0  # problems actually solved (memo hits excluded)
+        self.memo_hits = 0
+        self._memo: OrderedDict[tuple[Any, ...], AllocationResult] = OrderedDict()
+
+    def _key(self, problem: AllocationProblem) -> tuple[Any, ...]:
+        digest = hashlib.blake2b(np.ascontiguousarray(problem.times).tobytes(), digest_size=16).digest()
+        needs = tuple(sorted((c, float(a)) for c, a in problem.required.items()))
+        return (id(problem.fleet), problem.region, needs, digest, float(problem.tail))
 
     def solve(self, problem: AllocationProblem) -> AllocationResult:
+        key = self._key(problem)
+        hit = self._memo.get(key)
+        if hit is not None:
+            self.memo_hits += 1
+            self._memo.move_to_end(key)
+            return hit
+        result = self._solve(problem)
+        self.solved += 1
+        self._memo[key] = result
+        if len(self._memo) > MEMO_SIZE:
+            self._memo.popitem(last=False)
+        return result
+
+    def _solve(self, problem: AllocationProblem) -> AllocationResult:
         if shortfalls(problem):
             return infeasible(problem, self.name)
         reduced = reduce(problem, cap_classes=self.reduce_problem)
+        if reduced.needs.size == 0 or not (reduced.needs > EPSILON).any():
+            return result_for(problem, [], f"{self.name}:trivial")
+        if self.objective == "makespan":
+            return self._makespan(problem, reduced)
         if self.fast_path:
             picked = enumerate_classes(reduced)
             if picked is not None:
                 return result_for(problem, picked, f"{self.name}:exact-classes")
-        if reduced.needs.size == 0 or not (reduced.needs > EPSILON).any():
-            return result_for(problem, [], f"{self.name}:trivial")
-        return self._ilp(problem, reduced.candidates, reduced.values, reduced.needs, reduced.times)
+        return self._cover(problem, reduced)
+
+    def _cover(self, problem: AllocationProblem, reduced: Reduced, label: str = "") -> AllocationResult:
+        """The cover ILP over ``reduced`` with the chosen backend."""
+        if self.backend != "auto":
+            return self._ilp(problem, reduced.candidates, reduced.values, reduced.needs, reduced.times)
+        solution = cover.solve_cover(reduced.values, reduced.needs, reduced.times, self.time_limit_s)
+        name = f"{self.name}:{label or 'HiGHS'}"
+        if not solution.feasible:
+            return infeasible(problem, name, detail="HiGHS found no cover")
+        result = result_for(problem, reduced.candidates[solution.chosen], name)
+        if not solution.optimal:
+            return _with_gap(result, solution.gap, solution.bound)
+        return result
+
+    def _makespan(self, problem: AllocationProblem, reduced: Reduced) -> AllocationResult:
+        speeds = problem.fleet.speeds[reduced.candidates]
+        found = makespan_bound(reduced, speeds, problem.tail)
+        if found is None:
+            return infeasible(problem, f"{self.name}:makespan")
+        _, t, v = found
+        # Every team within the bound has the least makespan; of those, the least summed time.
+        inside = np.flatnonzero((reduced.times <= t) & (speeds >= v))
+        sub = Reduced(
+            reduced.candidates[inside],
+            reduced.values[inside],
+            reduced.needs,
+            reduced.times[inside],
+            reduced.classes[inside],
+        )
+        if self.fast_path:
+            picked = enumerate_classes(sub)
+            if picked is not None:
+                return result_for(problem, picked, f"{self.name}:makespan")
+        return self._cover(problem, sub, label="makespan")
 
     def _ilp(
         self,
@@ -70,7 +152,7 @@ class OrToolsAllocator:
     ) -> AllocationResult:
         solver = pywraplp.Solver.CreateSolver(self.backend)
         if solver is None:
-            raise AllocationError(f"OR-Tools has no {self.backend!r} backend in this build; try SCIP or CBC")
+            raise AllocationError(f"OR-Tools has no {self.backend!r} backend in this build; try auto, SCIP or CBC")
         if self.time_limit_s is not None:
             solver.SetTimeLimit(int(self.time_limit_s * 1000))
         x = [solver.BoolVar(f"x{i}") for i in range(len(candidates))]
@@ -84,18 +166,41 @@ class OrToolsAllocator:
             column = values[:, j]
             for i in np.flatnonzero(column > 0).tolist():
                 row.SetCoefficient(x[i], float(column[i]))
-        status = solver.Solve()
+        params = pywraplp.MPSolverParameters()
+        params.SetDoubleParam(pywraplp.MPSolverParameters.RELATIVE_MIP_GAP, 0.0)
+        status = solver.Solve(params)
         label = f"{self.name}:{self.backend}"
         if status not in (pywraplp.Solver.OPTIMAL, pywraplp.Solver.FEASIBLE):
             return infeasible(problem, label, detail=f"{self.backend} status {status}")
         picked = [int(candidates[i]) for i, var in enumerate(x) if var.solution_value() > 0.5]
-        return result_for(problem, picked, label)
+        result = result_for(problem, picked, label)
+        if status == pywraplp.Solver.FEASIBLE:
+            bound = solver.Objective().BestBound()
+            return _with_gap(result, max(0.0, (result.objective - bound) / max(result.objective, EPSILON)), bound)
+        return result
+
+
+def _with_gap(result: AllocationResult, gap: float, bound: float) -> AllocationResult:
+    """``result`` marked as not proven optimal (time limit): its gap in the label and the detail."""
+    from dataclasses import replace
+
+    return replace(
+        result,
+        gap=gap,
+        solver=f"{result.solver} (gap {gap:.2%})",
+        detail=f"time limit reached: not proven optimal, gap {gap:.2%} (bound {bound:.6g})",
+    )
 
 
 def factory(**config: Any) -> OrToolsAllocator:
     return OrToolsAllocator(**config)
 
 
+def makespan_factory(**config: Any) -> OrToolsAllocator:
+    return OrToolsAllocator(**{"objective": "makespan", **config})
+
+
 @hookimpl
 def register_allocators(register: Callable[..., None]) -> None:
     register("ortools", factory)
+    register("makespan", makespan_factory)

@@ -1,0 +1,339 @@
+"""Exact covering ILPs of problem (8) with HiGHS: LP bound, reduced-cost fixing, a small MIP.
+
+Problem (8) after reduction is ``min t·x  s.t.  V^T x >= b, x in {0,1}^k``: k candidate
+robots (up to 10^5), m capability rows (usually <= 10, up to 10^4). A MIP solver spends
+its time on the k columns, yet almost all of them are provably out of every optimum:
+
+1. **LP bound by sifting.** The LP relaxation is solved on a few columns (per row, the
+   robots with the best time per unit until three times the need), priced on all
+   columns with one matrix product (``d = t - V y``), and columns with negative reduced
+   cost are added until none is left: that is the LP optimum of the whole problem.
+2. **Incumbent.** Rounding the LP solution up is feasible (values are non-negative);
+   dropping chosen robots that are not needed, slowest first, improves it: cost UB.
+3. **Reduced-cost fixing, exactly.** For *any* y >= 0 and any feasible x,
+   ``t·x >= b·y + sum_j d_j x_j >= LB := b·y + sum_j min(0, d_j)``. So a solution no
+   worse than the incumbent has ``d_j <= UB - LB`` for each chosen j: every robot with a
+   larger reduced cost is fixed to 0, and every robot with ``-d_j > UB - LB`` to 1. The
+   bound is recomputed here in float64 from y, so it does not depend on the LP solver's
+   tolerances.
+4. **MIP on what is left** (HiGHS, relative gap 0), started from the incumbent.
+
+With many rows (10^4 resource types) the rows are generated lazily instead: solve on a
+subset of rows, add the rows the solution violates, repeat. The solution of a relaxation
+that satisfies every row is optimal for the whole problem.
+
+A time limit is allowed; a solution that is not proven optimal carries its gap.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+
+import highspy
+import numpy as np
+import numpy.typing as npt
+
+from mrta.core.world import EPSILON
+
+FloatArray = npt.NDArray[np.float64]
+IntArray = npt.NDArray[np.int64]
+
+ROWS_AT_ONCE = 64  # above this many rows, rows are generated lazily
+_SIFT_COVER = 3.0  # initial LP columns per row: the best-ratio robots covering 3x the need
+
+
+@dataclass
+class CoverStats:
+    lps: int = 0
+    mips: int = 0
+    columns: int = 0  # candidate columns
+    lp_columns: int = 0  # columns in the last LP (sifting)
+    free: int = 0  # columns left for the MIP after reduced-cost fixing
+    rows: int = 0  # rows in the last solve (row generation)
+    seconds: float = 0.0
+
+
+@dataclass(frozen=True)
+class CoverSolution:
+    feasible: bool
+    chosen: IntArray  # local column indices, ascending
+    objective: float
+    bound: float  # a proven lower bound on the optimum
+    stats: CoverStats
+
+    @property
+    def gap(self) -> float:
+        """Relative gap (objective - bound) / objective; 0 when proven optimal."""
+        if not self.feasible or self.objective <= 0:
+            return 0.0
+        return max(0.0, (self.objective - self.bound) / self.objective)
+
+    @property
+    def optimal(self) -> bool:
+        return self.feasible and self.objective - self.bound <= _tol(self.objective)
+
+
+def _tol(value: float) -> float:
+    return 1e-9 * max(1.0, abs(value))
+
+
+def _highs(time_limit: float | None) -> highspy.Highs:
+    h = highspy.Highs()
+    h.setOptionValue("output_flag", False)
+    h.setOptionValue("threads", 1)
+    if time_limit is not None:
+        h.setOptionValue("time_limit", max(0.01, float(time_limit)))
+    return h
+
+
+def _model(values: FloatArray, rhs: FloatArray, times: FloatArray, integer: bool) -> highspy.HighsLp:
+    k, m = values.shape
+    lp = highspy.HighsLp()
+    lp.num_col_ = k
+    lp.num_row_ = m
+    lp.col_cost_ = np.ascontiguousarray(times, dtype=np.float64)
+    lp.col_lower_ = np.zeros(k)
+    lp.col_upper_ = np.ones(k)
+    lp.row_lower_ = np.ascontiguousarray(rhs, dtype=np.float64)
+    lp.row_upper_ = np.full(m, highspy.kHighsInf)
+    mask = values > 0
+    lp.a_matrix_.format_ = highspy.MatrixFormat.kColwise
+    lp.a_matrix_.start_ = np.concatenate(([0], np.cumsum(mask.sum(axis=1)))).astype(np.int32)
+    lp.a_matrix_.index_ = np.nonzero(mask)[1].astype(np.int32)
+    lp.a_matrix_.value_ = np.ascontiguousarray(values[mask], dtype=np.float64)
+    if integer:
+        lp.integrality_ = [highspy.HighsVarType.kInteger] * k
+    return lp
+
+
+def lp_relaxation(
+    values: FloatArray, rhs: FloatArray, times: FloatArray, time_limit: float | None = None
+) -> tuple[FloatArray, FloatArray] | None:
+    """LP relaxation with HiGHS on all given columns: (x, y >= 0), or None when infeasible."""
+    h = _highs(time_limit)
+    h.passModel(_model(values, rhs, times, integer=False))
+    h.run()
+    if h.getModelStatus() != highspy.HighsModelStatus.kOptimal:
+        return None
+    sol = h.getSolution()
+    return np.asarray(sol.col_value, dtype=np.float64), np.maximum(np.asarray(sol.row_dual, dtype=np.float64), 0.0)
+
+
+def _initial_columns(values: FloatArray, rhs: FloatArray, times: FloatArray) -> IntArray:
+    picks = []
+    for j in range(values.shape[1]):
+        col = values[:, j]
+        has = np.flatnonzero(col > 0)
+        if has.size == 0:
+            continue
+        order = has[np.argsort(times[has] / col[has], kind="stable")]
+        enough = int(np.searchsorted(np.cumsum(col[order]), _SIFT_COVER * max(rhs[j], 0.0))) + 1
+        picks.append(order[:enough])
+    if not picks:
+        return np.zeros(0, dtype=np.int64)
+    return np.unique(np.concatenate(picks)).astype(np.int64)
+
+
+def _sifted_lp(
+    values: FloatArray, rhs: FloatArray, times: FloatArray, stats: CoverStats, deadline: float | None
+) -> tuple[FloatArray, FloatArray] | None:
+    """The LP optimum over all columns, solved on a growing subset of them."""
+    k = values.shape[0]
+    cols = _initial_columns(values, rhs, times) if k > 4 * ROWS_AT_ONCE else np.arange(k, dtype=np.int64)
+    while True:
+        left = None if deadline is None else deadline - time.perf_counter()
+        stats.lps += 1
+        stats.lp_columns = int(cols.size)
+        got = lp_relaxation(values[cols], rhs, times[cols], left)
+        if got is None:
+            if cols.size == k:
+                return None
+            cols = np.arange(k, dtype=np.int64)  # the subset cannot cover: take them all
+            continue
+        x_sub, y = got
+        d = times - values @ y
+        inside = np.zeros(k, dtype=bool)
+        inside[cols] = True
+        entering = np.flatnonzero((d < -1e-9) & ~inside)
+        if entering.size == 0:
+            x = np.zeros(k)
+            x[cols] = x_sub
+            return x, y
+        entering = entering[np.argsort(d[entering])[: max(64, cols.size)]]
+        cols = np.union1d(cols, entering).astype(np.int64)
+
+
+def _incumbent(values: FloatArray, rhs: FloatArray, times: FloatArray, x: FloatArray) -> IntArray:
+    """Round the LP solution up, then drop chosen robots that are not needed, slowest first."""
+    chosen = np.flatnonzero(x > 1e-9)
+    supply = values[chosen].sum(axis=0)
+    keep = np.ones(chosen.size, dtype=bool)
+    for pos in np.argsort(-times[chosen], kind="stable"):
+        v = values[chosen[pos]]
+        if (supply - v >= rhs).all():
+            supply = supply - v
+            keep[pos] = False
+    return np.sort(chosen[keep]).astype(np.int64)
+
+
+def _swaps(values: FloatArray, rhs: FloatArray, times: FloatArray, best: IntArray, pool: IntArray) -> IntArray:
+    """Local search on a cover: replace one chosen robot by a cheaper one of ``pool`` while it still covers."""
+    chosen = np.zeros(times.size, dtype=bool)
+    chosen[best] = True
+    supply = values[best].sum(axis=0)
+    for _ in range(4 * best.size + 8):
+        ins, outs = pool[~chosen[pool]], np.flatnonzero(chosen)
+        if ins.size == 0 or outs.size == 0:
+            break
+        # supply - v_out + v_in >= rhs for every row, over all (out, in) pairs at once.
+        after = supply[None, None, :] - values[outs][:, None, :] + values[ins][None, :, :]
+        ok = (after >= rhs).all(axis=2)
+        saving = np.where(ok, times[outs][:, None] - times[ins][None, :], 0.0)
+        o, i = np.unravel_index(int(np.argmax(saving)), saving.shape)
+        if saving[o, i] <= _tol(float(times[best].sum())):
+            break
+        chosen[outs[o]], chosen[ins[i]] = False, True
+        supply = supply - values[outs[o]] + values[ins[i]]
+    kept = np.flatnonzero(chosen)
+    return _incumbent(values, rhs, times, np.where(chosen, 1.0, 0.0)) if kept.size else kept.astype(np.int64)
+
+
+def _mip(
+    values: FloatArray,
+    rhs: FloatArray,
+    times: FloatArray,
+    start: IntArray,
+    upper: float,
+    time_limit: float | None,
+) -> tuple[IntArray, float, float] | None:
+    """HiGHS MIP (relative gap 0) from the incumbent ``start``: (chosen, objective, bound) or None."""
+    h = _highs(time_limit)
+    h.setOptionValue("mip_rel_gap", 0.0)
+    h.setOptionValue("mip_abs_gap", _tol(upper))
+    h.passModel(_model(values, rhs, times, integer=True))
+    guess = np.zeros(values.shape[0])
+    guess[start] = 1.0
+    sol = highspy.HighsSolution()
+    sol.col_value = guess.tolist()
+    sol.value_valid = True
+    h.setSolution(sol)
+    h.run()
+    status = h.getModelStatus()
+    if status not in (highspy.HighsModelStatus.kOptimal, highspy.HighsModelStatus.kTimeLimit):
+        return None
+    info = h.getInfo()
+    if info.primal_solution_status < 1:  # no feasible point found
+        return None
+    x = np.asarray(h.getSolution().col_value)
+    chosen = np.flatnonzero(x > 0.5).astype(np.int64)
+    bound = float(info.mip_dual_bound) if status == highspy.HighsModelStatus.kTimeLimit else float(times[chosen].sum())
+    return chosen, float(times[chosen].sum()), bound
+
+
+def _covers(values: FloatArray, rhs: FloatArray, chosen: IntArray) -> bool:
+    return bool((values[chosen].sum(axis=0) >= rhs - 1e-12).all())
+
+
+def _restricted(
+    values: FloatArray,
+    rhs: FloatArray,
+    times: FloatArray,
+    cols: IntArray,
+    best: IntArray,
+    upper: float,
+    stats: CoverStats,
+    deadline: float | None,
+    ones: IntArray | None = None,
+) -> tuple[IntArray, float, float] | None:
+    """The MIP over columns ``cols`` (plus ``ones`` forced in), started from ``best``: (chosen, objective, bound).
+
+    None when it finds nothing that covers (a HiGHS answer within its feasibility tolerance
+    but not a true cover is not taken) or nothing better than ``upper``.
+    """
+    forced = np.zeros(0, dtype=np.int64) if ones is None else ones
+    fixed = float(times[forced].sum())
+    rest = rhs - values[forced].sum(axis=0)
+    start = np.searchsorted(cols, np.intersect1d(best, cols)).astype(np.int64)
+    left = None if deadline is None else max(0.01, deadline - time.perf_counter())
+    stats.mips += 1
+    got = _mip(values[cols], rest, times[cols], start, upper - fixed, left)
+    if got is None:
+        return None
+    local, _, bound = got
+    chosen = np.sort(np.concatenate((cols[local], forced))).astype(np.int64)
+    objective = float(times[chosen].sum())
+    if not _covers(values, rhs, chosen) or objective > upper:
+        return None
+    return chosen, objective, bound + fixed
+
+
+def _solve_rows(
+    values: FloatArray, rhs: FloatArray, times: FloatArray, stats: CoverStats, deadline: float | None
+) -> CoverSolution:
+    """All rows at once: sifted LP, incumbent, reduced-cost fixing, MIP on the free columns."""
+    stats.rows = int(rhs.size)
+    got = _sifted_lp(values, rhs, times, stats, deadline)
+    if got is None:
+        return CoverSolution(False, np.zeros(0, dtype=np.int64), math.inf, math.inf, stats)
+    x, y = got
+    best = _incumbent(values, rhs, times, x)
+    upper = float(times[best].sum())
+    d = times - values @ y
+    lower = float(rhs @ y + np.minimum(d, 0.0).sum())
+    gap = upper - lower
+    if gap <= _tol(upper):
+        return CoverSolution(True, best, upper, min(lower, upper), stats)
+    # A small core first (the incumbent and the columns of least |reduced cost|): its optimum
+    # is a far better incumbent, which halves the columns that survive the fixing below.
+    # A better incumbent shrinks the columns that survive the fixing: swap robots, one for one.
+    best = _swaps(values, rhs, times, best, np.flatnonzero(d <= gap + _tol(upper)))
+    upper = float(times[best].sum())
+    gap = upper - lower
+    if gap <= _tol(upper):
+        return CoverSolution(True, best, upper, min(lower, upper), stats)
+    slack = gap + _tol(upper)
+    ones = np.flatnonzero(d < -slack)
+    free = np.setdiff1d(np.flatnonzero(d <= slack), ones).astype(np.int64)
+    stats.free = int(free.size)
+    rest = rhs - values[ones].sum(axis=0)
+    if (rest <= 0).all():  # the forced robots cover alone; times are >= 0, so nothing else helps
+        forced = float(times[ones].sum())
+        return CoverSolution(True, np.sort(ones), forced, forced, stats)
+    got = _restricted(values, rhs, times, free, best, upper, stats, deadline, ones)
+    if got is not None:
+        chosen, objective, bound = got
+        return CoverSolution(True, chosen, objective, min(max(lower, bound), objective), stats)
+    return CoverSolution(True, best, upper, min(lower, upper), stats)
+
+
+def solve_cover(
+    values: FloatArray, needs: FloatArray, times: FloatArray, time_limit: float | None = None
+) -> CoverSolution:
+    """Exact ``min times·x  s.t.  values^T x >= needs - EPSILON`` over binary x (see the module docstring)."""
+    started = time.perf_counter()
+    deadline = None if time_limit is None else started + time_limit
+    values = np.asarray(values, dtype=np.float64)
+    rhs = np.asarray(needs, dtype=np.float64) - EPSILON
+    times = np.asarray(times, dtype=np.float64)
+    stats = CoverStats(columns=int(values.shape[0]))
+    if rhs.size <= ROWS_AT_ONCE:
+        out = _solve_rows(values, rhs, times, stats, deadline)
+        stats.seconds = time.perf_counter() - started
+        return out
+    # Row generation: the rows hardest to cover first (need against the best robots' values).
+    top = np.sort(values, axis=0)[-3:].sum(axis=0)
+    active = np.argsort(-(rhs / np.maximum(top, 1e-12)), kind="stable")[:ROWS_AT_ONCE]
+    while True:
+        out = _solve_rows(values[:, active], rhs[active], times, stats, deadline)
+        if not out.feasible:
+            stats.seconds = time.perf_counter() - started
+            return out
+        supply = values[out.chosen].sum(axis=0)
+        short = np.flatnonzero(supply < rhs - 1e-12)
+        if short.size == 0:
+            stats.seconds = time.perf_counter() - started
+            return out
+        worst = short[np.argsort((supply[short] - rhs[short]) / np.maximum(rhs[short], 1e-12))][:ROWS_AT_ONCE]
+        active = np.union1d(active, worst)
