@@ -378,11 +378,14 @@ def run(
     allocator: str = "ortools",
     baseline: str | None = None,
     progress: Callable[[Point], None] | None = None,
+    starting: Callable[[str], None] | None = None,
 ) -> list[Point]:
     out = []
     for sweep in sweeps:
         sizes = [p for p in default_points(sweep) if points is None or p in points] if points else default_points(sweep)
         for size in sizes:
+            if starting is not None:
+                starting(f"{sweep} {size}: warm-up and {repeat} timed run(s)")
             point = run_point(sweep, size, repeat=repeat, allocator=allocator, baseline=baseline)
             out.append(point)
             if progress is not None:

@@ -19,7 +19,9 @@ import queue
 import statistics
 import subprocess
 import sys
+import tempfile
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 from mrta.core.loader import load_world
@@ -137,6 +139,27 @@ def run(
         router.close()
 
 
+def run_large(
+    n: int = 200, regions: int = 10, robots: int = 3000, say: Callable[[str], None] | None = None
+) -> dict[str, float]:
+    """``run`` on a generated large site: ``regions`` watched regions, ``robots`` real-valued carriers.
+
+    The site (``mrta.core.instances.latency_raw``) is written to a temporary folder, since
+    every process loads it from disk. Each disturbance empties region o1 of r1, a need of
+    500 units that takes about 90 of the 3,000 robots: every plan is a real cover ILP.
+    """
+    from mrta.core import instances
+
+    with tempfile.TemporaryDirectory(prefix="mrta-latency-") as folder:
+        path = instances.write_toml(instances.latency_raw(regions, robots), folder)
+        if say is not None:
+            say(f"latency on {regions} regions x {robots} robots: starting a router and the processes")
+        result = run(n, world_path=path, region="o1", resource="r1")
+    result["regions"] = float(regions)
+    result["robots"] = float(robots)
+    return result
+
+
 def _drain_plans(inbox: queue.Queue[m.Message], publish, keys: Keys, seconds: float) -> None:
     """Complete whatever the initial violations produced, so the bench starts from a quiet site."""
     deadline = time.monotonic() + seconds
@@ -157,8 +180,9 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--n", type=int, default=200)
     parser.add_argument("--world", default=str(CHEMLAB))
+    parser.add_argument("--large", action="store_true", help="a generated site: 10 regions x 3,000 robots")
     args = parser.parse_args(argv)
-    print(json.dumps(run(args.n, args.world), indent=2))
+    print(json.dumps(run_large(args.n) if args.large else run(args.n, args.world), indent=2))
     return 0
 
 

@@ -73,7 +73,8 @@ class OrToolsAllocator:
         self.objective = objective
         self.solved = 0  # problems actually solved (memo hits excluded)
         self.memo_hits = 0
-        self._memo: OrderedDict[tuple[Any, ...], AllocationResult] = OrderedDict()
+        # Values hold the fleet too, so its id() in the key cannot be reused while the entry lives.
+        self._memo: OrderedDict[tuple[Any, ...], tuple[Any, AllocationResult]] = OrderedDict()
 
     def _key(self, problem: AllocationProblem) -> tuple[Any, ...]:
         digest = hashlib.blake2b(np.ascontiguousarray(problem.times).tobytes(), digest_size=16).digest()
@@ -86,10 +87,10 @@ class OrToolsAllocator:
         if hit is not None:
             self.memo_hits += 1
             self._memo.move_to_end(key)
-            return hit
+            return hit[1]
         result = self._solve(problem)
         self.solved += 1
-        self._memo[key] = result
+        self._memo[key] = (problem.fleet, result)
         if len(self._memo) > MEMO_SIZE:
             self._memo.popitem(last=False)
         return result
@@ -134,7 +135,7 @@ class OrToolsAllocator:
             reduced.values[inside],
             reduced.needs,
             reduced.times[inside],
-            reduced.classes[inside],
+            np.unique(reduced.classes[inside], return_inverse=True)[1].reshape(-1).astype(np.int64),
         )
         if self.fast_path:
             picked = enumerate_classes(sub)

@@ -154,7 +154,8 @@ class AllocateProcess(Process):
 
     def _subfleet(self, ids: list[str]) -> Fleet:
         """The given robots as a fleet standing where they last reported."""
-        index = [self.fleet.ids.index(r) for r in ids]
+        position = self.__dict__.setdefault("_index_of", {r: i for i, r in enumerate(self.fleet.ids)})
+        index = [position[r] for r in ids]  # a dict: ``ids.index`` per robot is quadratic at 10^3 robots
         return Fleet(
             ids=tuple(ids),
             classes=tuple(self.fleet.classes[i] for i in index),
@@ -173,7 +174,8 @@ class AllocateProcess(Process):
         for task_id in list(self.queue):
             job = self.jobs[task_id]
             working = [r for r in self.fleet.ids if r not in self.failed]
-            free = [r for r in working if r not in self._busy()]
+            busy = self._busy()  # once per task, not once per robot
+            free = [r for r in working if r not in busy]
             plan = self._plan(job.task.formula, job.task.required, free) if free else None
             if plan is not None and plan.feasible:
                 self.queue.remove(task_id)
