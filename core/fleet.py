@@ -7,6 +7,7 @@ robotic planning tree computes travel times and capability sums over every robot
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -29,12 +30,15 @@ class Fleet:
     def __len__(self) -> int:
         return len(self.ids)
 
+    @functools.cached_property
+    def column_of(self) -> dict[str, int]:
+        """Capability name -> column (one dict: ``names.index`` per lookup is quadratic at 10^4 types)."""
+        return {name: j for j, name in enumerate(self.capability_names)}
+
     def column(self, capability: str) -> FloatArray:
         """Each robot's value of ``capability`` (zeros when no robot has it)."""
-        try:
-            return self.capabilities[:, self.capability_names.index(capability)]
-        except ValueError:
-            return np.zeros(len(self.ids))
+        j = self.column_of.get(capability)
+        return np.zeros(len(self.ids)) if j is None else self.capabilities[:, j]
 
     def totals(self) -> dict[str, float]:
         """Summed value of every capability over the whole fleet."""
@@ -67,7 +71,7 @@ class Fleet:
                 caps[i, column[name]] = value
         matrices = [caps]
         for spec in world.fleets:
-            fids, fpos, fspeed, fcaps = _generate(spec, names)
+            fids, fpos, fspeed, fcaps = _generate(spec, column)
             ids.extend(fids)
             classes.extend([spec.robot_class] * spec.count)
             positions.append(fpos)
@@ -83,16 +87,16 @@ class Fleet:
         )
 
 
-def _generate(spec: FleetSpec, names: list[str]) -> tuple[list[str], FloatArray, FloatArray, FloatArray]:
-    """Draw one seeded fleet; the same seed always gives the same robots."""
+def _generate(spec: FleetSpec, column: dict[str, int]) -> tuple[list[str], FloatArray, FloatArray, FloatArray]:
+    """Draw one seeded fleet; the same seed always gives the same robots (``column``: name -> index)."""
     rng = np.random.default_rng(spec.seed)
     n = spec.count
     low, high = np.array(spec.spawn.min, dtype=float), np.array(spec.spawn.max, dtype=float)
     positions = rng.uniform(low, high, size=(n, 2))
     speeds = rng.uniform(spec.speed[0], spec.speed[1], size=n)
-    caps = np.zeros((n, len(names)))
+    caps = np.zeros((n, len(column)))
     for name, (lo, hi) in spec.capabilities.items():
-        j = names.index(name)
+        j = column[name]
         if spec.integer:
             caps[:, j] = rng.integers(int(round(lo)), int(round(hi)) + 1, size=n)
         else:

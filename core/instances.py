@@ -44,7 +44,13 @@ def _site(count: int) -> tuple[list[tuple[float, float]], dict[str, float]]:
 
 
 def fleet_raw(
-    robots: int, types: int = 5, broken: int = 5, per_region: int = 3, seed: int = 0, regions: int | None = None
+    robots: int,
+    types: int = 5,
+    broken: int = 5,
+    per_region: int = 3,
+    seed: int = 0,
+    regions: int | None = None,
+    needs: tuple[float, float] = (40.0, 400.0),
 ) -> dict[str, Any]:
     """The ``fleet`` family as a world dictionary (see the module docstring)."""
     rng = np.random.default_rng(seed)
@@ -82,9 +88,11 @@ def fleet_raw(
     thresholds: dict[str, dict[str, float]] = {}
     for b in range(broken):
         short = sorted(rng.choice(types, size=min(per_region, types), replace=False).tolist())
-        needs = rng.uniform(40.0, 400.0, size=len(short))
+        amounts = rng.uniform(needs[0], needs[1], size=len(short))
         thresholds[f"o{b + 1}"] = {names[j]: 500.0 for j in short}
-        resources[f"o{b + 1}"] = {names[j]: round(500.0 - float(need), 3) for j, need in zip(short, needs, strict=True)}
+        resources[f"o{b + 1}"] = {
+            names[j]: round(500.0 - float(need), 3) for j, need in zip(short, amounts, strict=True)
+        }
     regions_out = [
         {
             "id": f"o{i + 1}",
@@ -110,8 +118,16 @@ def fleet_raw(
     }
 
 
-def fleet_world(robots: int, types: int = 5, broken: int = 5, per_region: int = 3, seed: int = 0) -> World:
-    return world_from_dict(fleet_raw(robots, types, broken, per_region, seed), source=f"<hard fleet {robots}>")
+def fleet_world(
+    robots: int,
+    types: int = 5,
+    broken: int = 5,
+    per_region: int = 3,
+    seed: int = 0,
+    needs: tuple[float, float] = (40.0, 400.0),
+) -> World:
+    raw = fleet_raw(robots, types, broken, per_region, seed, needs=needs)
+    return world_from_dict(raw, source=f"<hard fleet {robots}>")
 
 
 def types_raw(types: int, robots: int = 300, seed: int = 0) -> dict[str, Any]:

@@ -1,0 +1,269 @@
+"""Issue 11 and 12.3: exact allocation on the hard families, the makespan objective, the GF automaton.
+
+Every check compares against something independent: the plain ILP (SCIP over every robot,
+no reduction, relative gap 0), brute force over subsets, or Spot's own translation.
+"""
+
+from __future__ import annotations
+
+import itertools
+import json
+
+import numpy as np
+import pytest
+import spot
+from ortools.linear_solver import pywraplp
+
+from mrta.core import bench, cover, hard_bench, instances, ltl, registry
+from mrta.core.allocation import AllocationProblem, covers, reduce
+from mrta.core.fleet import Fleet, fleet_of
+from mrta.core.loader import load_world
+from mrta.core.resource_tree import ResourcePlanningTree
+from mrta.core.robot_tree import RoboticPlanningTree
+from mrta.core.solve import Solver, make_inference, solve
+from mrta.core.world import EPSILON
+
+
+def plain_ilp(problem: AllocationProblem) -> float:
+    """Problem (8) as one SCIP ILP over every robot of the fleet: no reduction, no fixing, gap 0."""
+    fleet = problem.fleet
+    solver = pywraplp.Solver.CreateSolver("SCIP")
+    x = [solver.BoolVar(f"x{i}") for i in range(len(fleet))]
+    solver.Minimize(sum(float(t) * v for t, v in zip(problem.times, x, strict=True)))
+    for capability, need in problem.required.items():
+        col = fleet.column(capability)
+        solver.Add(sum(float(col[i]) * x[i] for i in np.flatnonzero(col > 0)) >= need - EPSILON)
+    params = pywraplp.MPSolverParameters()
+    params.SetDoubleParam(pywraplp.MPSolverParameters.RELATIVE_MIP_GAP, 0.0)
+    status = solver.Solve(params)
+    return solver.Objective().Value() if status == pywraplp.Solver.OPTIMAL else np.inf
+
+
+def captured_problems(world) -> list[AllocationProblem]:
+    """The allocation problems one offline solve of ``world`` asks."""
+    recorder = hard_bench.Recording(registry.create("allocator", "ortools"))
+    solver = Solver(world, make_inference(world), RoboticPlanningTree(world, recorder))
+    plan = ResourcePlanningTree(world, repair=solver.repair).search()
+    assert plan.satisfied
+    return recorder.problems
+
+
+SMALL_FAMILIES = {
+    "fleet": lambda: instances.fleet_world(150, types=5, broken=2, per_region=3, seed=1, needs=(10.0, 80.0)),
+    "fleet10": lambda: instances.fleet_world(200, types=10, broken=2, per_region=4, seed=2, needs=(10.0, 60.0)),
+    "types": lambda: instances.types_world(80, robots=14, seed=3),
+    "regions": lambda: instances.regions_world(4, seed=4),
+    "robots-real": lambda: bench.robots_world(60, integer=False),
+    "resources": lambda: bench.resources_world(20),
+}
+
+
+@pytest.mark.parametrize("family", sorted(SMALL_FAMILIES))
+def test_allocation_is_the_plain_ilp_optimum_on_every_bench_family(family: str) -> None:
+    problems = captured_problems(SMALL_FAMILIES[family]())
+    assert problems
+    allocator = registry.create("allocator", "ortools")
+    for problem in problems:
+        ours = allocator.solve(problem)
+        assert ours.feasible and ours.gap == 0.0
+        assert covers(problem, ours.chosen)
+        assert ours.objective == pytest.approx(plain_ilp(problem), rel=1e-9, abs=1e-9)
+
+
+def _random_cover(seed: int, rows: int, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    rng = np.random.default_rng(seed)
+    values = rng.uniform(0.5, 4.0, size=(n, rows)) * (rng.random((n, rows)) < 0.7)
+    times = rng.uniform(0.0, 10.0, size=n)
+    needs = values.sum(axis=0) * rng.uniform(0.1, 0.5, size=rows)
+    return values, needs, times
+
+
+def _brute(values: np.ndarray, needs: np.ndarray, times: np.ndarray) -> float:
+    best = np.inf
+    for mask in itertools.product((0, 1), repeat=len(times)):
+        x = np.array(mask, dtype=bool)
+        if (values[x].sum(axis=0) + EPSILON >= needs).all():
+            best = min(best, float(times[x].sum()))
+    return best
+
+
+@pytest.mark.parametrize("seed", range(10))
+def test_cover_solver_matches_brute_force(seed: int) -> None:
+    values, needs, times = _random_cover(seed, rows=1 + seed % 4, n=13)
+    got = cover.solve_cover(values, needs, times)
+    assert got.optimal
+    assert got.objective == pytest.approx(_brute(values, needs, times), abs=1e-9)
+
+
+def test_cover_row_generation_with_thousands_of_rows_matches_brute_force() -> None:
+    values, needs, times = _random_cover(7, rows=400, n=12)
+    got = cover.solve_cover(values, needs, times)
+    assert got.stats.rows < 400  # rows were generated, not all given at once
+    assert got.optimal and got.objective == pytest.approx(_brute(values, needs, times), abs=1e-9)
+
+
+def test_cover_sifting_and_fixing_on_a_tall_cover_match_scip() -> None:
+    values, needs, times = _random_cover(11, rows=3, n=3000)
+    needs = needs / 10.0
+    got = cover.solve_cover(values, needs, times)
+    assert got.stats.lp_columns < 3000 and got.stats.free < 3000  # most columns never reached a solver
+    fleet = Fleet(
+        ids=tuple(f"r{i}" for i in range(3000)),
+        classes=("robot",) * 3000,
+        positions=np.zeros((3000, 2)),
+        speeds=np.ones(3000),
+        capability_names=("a", "b", "c"),
+        capabilities=values,
+    )
+    problem = AllocationProblem(fleet, "o1", times, dict(zip(("a", "b", "c"), needs.tolist(), strict=True)))
+    assert got.objective == pytest.approx(plain_ilp(problem), rel=1e-9)
+
+
+def test_a_time_limited_answer_is_never_silent() -> None:
+    values, needs, times = _random_cover(5, rows=3, n=4000)
+    fleet = Fleet(
+        ids=tuple(f"r{i}" for i in range(4000)),
+        classes=("robot",) * 4000,
+        positions=np.zeros((4000, 2)),
+        speeds=np.ones(4000),
+        capability_names=("a", "b", "c"),
+        capabilities=values,
+    )
+    problem = AllocationProblem(fleet, "o1", times, dict(zip(("a", "b", "c"), (needs / 3).tolist(), strict=True)))
+    result = registry.create("allocator", "ortools", time_limit_s=0.001).solve(problem)
+    assert result.feasible and covers(problem, result.chosen)
+    if result.gap > 0:  # stopped early: the label and the detail both say so
+        assert "gap" in result.solver and "not proven optimal" in result.detail
+    else:
+        assert result.objective == pytest.approx(plain_ilp(problem), rel=1e-9)
+
+
+def test_class_caps_keep_the_cheapest_per_class() -> None:
+    rng = np.random.default_rng(3)
+    kinds = rng.integers(1, 4, size=(6, 2)).astype(float)
+    caps = kinds[rng.integers(0, 6, size=300)]
+    fleet = Fleet(
+        ids=tuple(f"r{i}" for i in range(300)),
+        classes=("robot",) * 300,
+        positions=rng.uniform(0, 10, (300, 2)),
+        speeds=np.ones(300),
+        capability_names=("a", "b"),
+        capabilities=caps,
+    )
+    problem = AllocationProblem(fleet, "o1", fleet.travel_times((5.0, 5.0)), {"a": 7.0, "b": 5.0})
+    reduced = reduce(problem)
+    for c in range(int(reduced.classes.max()) + 1):
+        members = reduced.candidates[reduced.classes == c]
+        vec = caps[members[0]]
+        bound = int(max(np.ceil(7.0 / vec[0] - 1e-9), np.ceil(5.0 / vec[1] - 1e-9)))
+        same = np.flatnonzero((caps == vec).all(axis=1))
+        cheapest = same[np.lexsort((same, problem.times[same]))][:bound]
+        assert sorted(members.tolist()) == sorted(cheapest.tolist())
+
+
+# --- the makespan objective ---------------------------------------------------------------
+def _makespan_problem(seed: int, tail: float) -> AllocationProblem:
+    rng = np.random.default_rng(seed)
+    n = int(rng.integers(4, 11))
+    caps = rng.uniform(0.5, 3.0, size=(n, 2)) * (rng.random((n, 2)) < 0.7)
+    fleet = Fleet(
+        ids=tuple(f"r{i}" for i in range(n)),
+        classes=("robot",) * n,
+        positions=rng.uniform(0, 10, (n, 2)),
+        speeds=rng.uniform(0.5, 1.5, n),
+        capability_names=("a", "b"),
+        capabilities=caps,
+    )
+    required = {c: float(t * rng.uniform(0.2, 0.6)) for c, t in zip(("a", "b"), caps.sum(axis=0), strict=True) if t}
+    return AllocationProblem(fleet, "o1", fleet.travel_times((5.0, 5.0)), required, tail=tail)
+
+
+def _brute_makespan(problem: AllocationProblem) -> tuple[float, float]:
+    """(least makespan, least summed time among teams with it) over every subset."""
+    n = len(problem.fleet)
+    best = (np.inf, np.inf)
+    for mask in range(1, 1 << n):
+        team = tuple(i for i in range(n) if mask >> i & 1)
+        if not covers(problem, team):
+            continue
+        idx = list(team)
+        span = float(problem.times[idx].max() + problem.tail / problem.fleet.speeds[idx].min())
+        total = float(problem.times[idx].sum())
+        if span < best[0] - 1e-9 or (abs(span - best[0]) <= 1e-9 and total < best[1]):
+            best = (span, total)
+    return best
+
+
+@pytest.mark.parametrize("seed", range(12))
+@pytest.mark.parametrize("tail", [0.0, 6.0])
+def test_makespan_objective_matches_brute_force(seed: int, tail: float) -> None:
+    problem = _makespan_problem(seed, tail)
+    result = registry.create("allocator", "makespan").solve(problem)
+    span, total = _brute_makespan(problem)
+    assert result.feasible == np.isfinite(span)
+    if result.feasible:
+        idx = list(result.chosen)
+        got = float(problem.times[idx].max() + tail / problem.fleet.speeds[idx].min()) if idx else 0.0
+        assert got == pytest.approx(span, abs=1e-9)
+        if tail == 0.0:  # without a tail the bound is one threshold, so the tie-break is exact too
+            assert result.objective == pytest.approx(total, abs=1e-9)
+
+
+def test_makespan_never_slower_than_the_summed_time_team() -> None:
+    for seed in range(20):
+        problem = _makespan_problem(100 + seed, tail=0.0)
+        by_sum = registry.create("allocator", "ortools").solve(problem)
+        by_span = registry.create("allocator", "makespan").solve(problem)
+        if by_sum.feasible:
+            assert by_span.makespan <= by_sum.makespan + 1e-9
+            assert by_span.objective >= by_sum.objective - 1e-9
+
+
+def test_objective_comparison_reports_shares() -> None:
+    result = hard_bench.compare_objectives(plans=30, seed=1)
+    assert result["plans"] > 0
+    for key in ("route", "first_hop"):
+        assert 0.0 <= result[key]["shorter_share"] <= 1.0
+    assert result["route"]["longer"] == 0  # with the route known, the makespan team is never slower
+
+
+# --- many regions -------------------------------------------------------------------------
+@pytest.mark.parametrize("k", range(1, 8))
+def test_gf_conjunction_is_built_as_spot_builds_it(k: int) -> None:
+    props = [f"pi{i + 1}" for i in range(k)]
+    formula = " & ".join(f"GF {p}" for p in props)
+    ours = ltl.translate(formula, props)
+    theirs = ltl.from_twa(formula, tuple(props), spot.translate(formula, "Buchi", "sbacc"))
+    assert ours.num_states == k + 1 == theirs.num_states
+    assert (ours.initial, ours.accepting, ours.successors) == (theirs.initial, theirs.accepting, theirs.successors)
+    assert spot.are_equivalent(ours.twa, spot.formula(formula))
+
+
+def test_other_formulas_still_go_through_spot() -> None:
+    assert ltl._gf_conjuncts(spot.formula("GF pi1 & G !pi2")) is None
+    aut = ltl.translate("F(p7 & F p1)")
+    assert aut.accepts(["p7", "p1"]) and not aut.accepts(["p1"])
+
+
+def test_fifty_regions_all_broken_one_repair_each() -> None:
+    world = instances.regions_world(50)
+    report = solve(world)
+    assert report.satisfied and len(report.repairs) == 50
+    assert report.plan.stats.repair_calls == 50  # repairs at expansion: K repairs, not 2K - 1
+
+
+def test_generated_site_round_trips_through_toml(tmp_path) -> None:
+    raw = instances.latency_raw(regions=4, robots=50)
+    world = load_world(instances.write_toml(raw, tmp_path))
+    assert len(fleet_of(world)) == 50 and len(world.environment.propositions) == 4
+    assert not any(world.region(r).violations() for r in world.environment.propositions.values())
+
+
+def test_cli_bench_hard_and_objectives(cli) -> None:
+    out = cli("bench", "hard-regions", "--points", "10", "--repeat", "1", "--no-cold", "--json")
+    assert out.code == 0, out.err
+    (row,) = json.loads(out.out)["hard"]
+    assert row["family"] == "regions" and row["satisfied"] and row["ilps"] >= 10
+    assert row["lp_floor_s"] is not None and "warm run" in out.err  # progress on stderr
+    obj = cli("bench", "objectives", "--plans", "10", "--json")
+    assert obj.code == 0, obj.err and "route" in json.loads(obj.out)["objectives"]
