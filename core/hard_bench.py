@@ -205,7 +205,8 @@ def run_point(
         point.repairs = len(plan.repairs)
         point.ilps = int(getattr(recorder.inner, "solved", len(recorder.problems)))
         point.gaps = sum(1 for r in recorder.results if r.gap > 0)
-        point.floor_s.append(lp_floor(_distinct(recorder.problems)))
+        if k == 0 or point.floor_s[0] < 2.0:  # a slow floor (HiGHS on 10^5 columns) is taken once
+            point.floor_s.append(lp_floor(_distinct(recorder.problems)))
     if not cold:
         point.peak_rss_bytes = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
     return point
