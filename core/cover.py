@@ -28,6 +28,8 @@ A time limit is allowed; a solution that is not proven optimal carries its gap.
 from __future__ import annotations
 
 import math
+import os
+import sys
 import time
 from dataclasses import dataclass
 
@@ -80,8 +82,30 @@ def _tol(value: float) -> float:
     return 1e-9 * max(1.0, abs(value))
 
 
+_quiet = False
+
+
+def _first_highs() -> highspy.Highs:
+    """The first ``Highs()`` of a process prints a banner on file descriptor 1; keep it off stdout.
+
+    ``mrta solve --json`` writes its document there. Later instances print nothing.
+    """
+    global _quiet
+    sys.stdout.flush()
+    saved = os.dup(1)
+    try:
+        with open(os.devnull, "wb") as null:
+            os.dup2(null.fileno(), 1)
+            h = highspy.Highs()  # type: ignore[no-untyped-call]
+    finally:
+        os.dup2(saved, 1)
+        os.close(saved)
+    _quiet = True
+    return h
+
+
 def _highs(time_limit: float | None) -> highspy.Highs:
-    h = highspy.Highs()
+    h = highspy.Highs() if _quiet else _first_highs()  # type: ignore[no-untyped-call]
     h.setOptionValue("output_flag", False)
     h.setOptionValue("threads", 1)
     if time_limit is not None:
@@ -313,9 +337,9 @@ def _solve_rows(
     if (rest <= 0).all():  # the forced robots cover alone; times are >= 0, so nothing else helps
         forced = float(times[ones].sum())
         return CoverSolution(True, np.sort(ones), forced, forced, stats)
-    got = _restricted(values, rhs, times, free, best, upper, stats, deadline, ones)
-    if got is not None:
-        chosen, objective, bound = got
+    found = _restricted(values, rhs, times, free, best, upper, stats, deadline, ones)
+    if found is not None:
+        chosen, objective, bound = found
         return CoverSolution(True, chosen, objective, min(max(lower, bound), objective), stats)
     return CoverSolution(True, best, upper, min(lower, upper), stats)
 

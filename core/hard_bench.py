@@ -17,6 +17,7 @@ For each point (``mrta.core.instances`` builds the world from a seed):
 
 from __future__ import annotations
 
+import functools
 import gc
 import json
 import os
@@ -47,7 +48,7 @@ FAMILIES: dict[str, dict[int, Callable[[], World]]] = {
     },
     "fleet10": {15_000: lambda: instances.fleet_world(15_000, types=10, broken=6, per_region=4)},
     "types": {10_000: lambda: instances.types_world(10_000, robots=300)},
-    "regions": {k: (lambda k=k: instances.regions_world(k)) for k in (10, 20, 50)},
+    "regions": {k: functools.partial(instances.regions_world, k) for k in (10, 20, 50)},
 }
 DESCRIPTION = {
     "fleet": "robots, 5 real-valued types (1–3 per robot), 5 regions x 3 resources, needs 40–400",
