@@ -175,12 +175,14 @@ def reduce(problem: AllocationProblem, cap_classes: bool = True) -> Reduced:
     # Identical constraint rows (same coefficient on every helpful robot): keep the largest need.
     dropped = 0
     if values.shape[1] > 1:
-        uniq, inverse = np.unique(values.T, axis=0, return_inverse=True)
-        inverse = inverse.reshape(-1)
-        merged = np.full(len(uniq), -np.inf)
+        rows = np.ascontiguousarray(values.T)
+        inverse = _row_classes(rows)
+        first = np.full(int(inverse.max()) + 1, -1, dtype=np.int64)
+        first[inverse[::-1]] = np.arange(inverse.size)[::-1]  # the first row of each group
+        merged = np.full(first.size, -np.inf)
         np.maximum.at(merged, inverse, needs)
-        dropped = values.shape[1] - len(uniq)
-        values, needs = np.ascontiguousarray(uniq.T), merged
+        dropped = values.shape[1] - first.size
+        values, needs = np.ascontiguousarray(rows[first].T), merged
     times = problem.times[helpful]
     if len(helpful) == 0:
         return Reduced(helpful.astype(np.int64), values, needs, times, np.zeros(0, dtype=np.int64), dropped)
@@ -192,7 +194,18 @@ def reduce(problem: AllocationProblem, cap_classes: bool = True) -> Reduced:
 
 
 def _row_classes(values: FloatArray) -> IntArray:
-    """Class id per row of identical rows, numbered in lexicographic order (as ``np.unique(axis=0)``, 3x faster)."""
+    """Class id per row, equal for identical rows (ids 0 … C-1).
+
+    Few columns: one lexsort (ids in lexicographic order, as ``np.unique(axis=0)``, 3x
+    faster). Many columns (10^4 resource types): a dictionary on each row's bytes, since a
+    lexsort over 10^4 keys costs more than hashing the rows.
+    """
+    if values.shape[1] > 16:
+        ids: dict[bytes, int] = {}
+        data = np.ascontiguousarray(values)
+        return np.fromiter(
+            (ids.setdefault(row.tobytes(), len(ids)) for row in data), dtype=np.int64, count=data.shape[0]
+        )
     order = np.lexsort(values.T[::-1]) if values.shape[1] else np.arange(values.shape[0])
     ordered = values[order]
     new = np.ones(values.shape[0], dtype=bool)

@@ -209,7 +209,7 @@ def run_point(
         if k == 0 or point.floor_s[0] < 2.0:  # a slow floor (HiGHS on 10^5 columns) is taken once
             point.floor_s.append(lp_floor(_distinct(recorder.problems)))
     if not cold:
-        point.peak_rss_bytes = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
+        point.peak_rss_bytes = peak_rss()  # of this bench process (no cold run to ask)
     return point
 
 
@@ -326,6 +326,22 @@ def _plan_makespan(fleet: Any, times: Any, chosen: tuple[int, ...], tail: float)
     return float(times[idx].max() + tail / fleet.speeds[idx].min())
 
 
+def peak_rss() -> int:
+    """This process's peak resident set in bytes: VmHWM (Linux), else ru_maxrss.
+
+    ``ru_maxrss`` of a child started by fork + exec also counts the parent's image it was
+    forked from (a bench process holding a 10^5-robot world), VmHWM only its own.
+    """
+    try:
+        with open("/proc/self/status", encoding="ascii") as status:
+            for line in status:
+                if line.startswith("VmHWM:"):
+                    return int(line.split()[1]) * 1024
+    except OSError:
+        pass
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
+
+
 def _cold_main(family: str, size: int, allocator: str) -> int:
     from mrta.core.solve import solve
 
@@ -335,7 +351,7 @@ def _cold_main(family: str, size: int, allocator: str) -> int:
         "satisfied": report.satisfied,
         "repairs": len(report.repairs),
         "total_s": report.timings["total"],
-        "maxrss_bytes": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024,
+        "maxrss_bytes": peak_rss(),
     }
     print(json.dumps(doc))
     return 0

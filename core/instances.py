@@ -134,16 +134,17 @@ def types_raw(types: int, robots: int = 300, seed: int = 0) -> dict[str, Any]:
     """The ``types`` family: every robot carries every type, its value its own (1–4, real)."""
     rng = np.random.default_rng(seed)
     names = [f"res{j + 1}" for j in range(types)]
-    values = rng.uniform(1.0, 4.0, size=(robots, types))
-    positions = rng.uniform(0.0, 30.0, size=(robots, 2))
-    speeds = rng.uniform(0.8, 1.2, size=robots)
+    values = np.round(rng.uniform(1.0, 4.0, size=(robots, types)), 4).tolist()
+    positions = np.round(rng.uniform(0.0, 30.0, size=(robots, 2)), 3).tolist()
+    speeds = np.round(rng.uniform(0.8, 1.2, size=robots), 3).tolist()
+    carry = [f"carry_{n}" for n in names]
     robots_out = [
         {
             "id": f"r{i + 1}",
             "class": "carrier",
-            "position": [round(float(positions[i, 0]), 3), round(float(positions[i, 1]), 3)],
-            "speed": round(float(speeds[i]), 3),
-            "capabilities": {f"carry_{n}": round(float(v), 4) for n, v in zip(names, values[i], strict=True)},
+            "position": positions[i],
+            "speed": speeds[i],
+            "capabilities": dict(zip(carry, values[i], strict=True)),
         }
         for i in range(robots)
     ]

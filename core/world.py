@@ -214,11 +214,26 @@ class World(_Base, frozen=True, kw_only=True, dict=True):
     def capability_for(self, resource: str) -> str:
         return self.resource_by_name[resource].capability_name
 
+    # Indexed once: a scan of every supplier per resource is quadratic at 10^4 resource types.
+    @functools.cached_property
+    def _suppliers_by_resource(self) -> dict[str, list[Supplier]]:
+        out: dict[str, list[Supplier]] = {}
+        for s in self.suppliers:
+            out.setdefault(s.resource, []).append(s)
+        return out
+
+    @functools.cached_property
+    def _acceptors_by_resource(self) -> dict[str, list[Acceptor]]:
+        out: dict[str, list[Acceptor]] = {}
+        for a in self.acceptors:
+            out.setdefault(a.resource, []).append(a)
+        return out
+
     def suppliers_of(self, resource: str) -> list[Supplier]:
-        return [s for s in self.suppliers if s.resource == resource]
+        return list(self._suppliers_by_resource.get(resource, ()))
 
     def acceptors_of(self, resource: str) -> list[Acceptor]:
-        return [a for a in self.acceptors if a.resource == resource]
+        return list(self._acceptors_by_resource.get(resource, ()))
 
     def converters_to(self, resource: str) -> list[Converter]:
         return [c for c in self.converters if c.output == resource]
