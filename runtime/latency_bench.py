@@ -23,6 +23,7 @@ import tempfile
 import time
 from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 from mrta.core.loader import load_world
 from mrta.runtime import messages as m
@@ -34,7 +35,7 @@ CHEMLAB = Path(__file__).resolve().parent.parent / "examples" / "chemlab" / "wor
 
 def run(
     n: int = 200, world_path: str | Path = CHEMLAB, region: str = "p1", resource: str = "water"
-) -> dict[str, float]:
+) -> dict[str, Any]:
     """Measure ``n`` disturbances; returns milliseconds: median, p99, max, and the model time excluded."""
     from mrta.runtime.bus.zenoh_bus import Router, ZenohBus
 
@@ -118,8 +119,11 @@ def run(
                 m.ExecutionProgress(task_id=plan.task_id, region=region, status="completed", readings=[restore]),
             )
             time.sleep(0.02)
+        first = latencies[0]
         latencies.sort()
         return {
+            "first_ms": first,
+            "slowest_ms": latencies[-5:],
             "n": float(n),
             "median_ms": statistics.median(latencies),
             "p99_ms": latencies[min(len(latencies) - 1, int(round(0.99 * len(latencies))) - 1)],
@@ -141,7 +145,7 @@ def run(
 
 def run_large(
     n: int = 200, regions: int = 10, robots: int = 3000, say: Callable[[str], None] | None = None
-) -> dict[str, float]:
+) -> dict[str, Any]:
     """``run`` on a generated large site: ``regions`` watched regions, ``robots`` real-valued carriers.
 
     The site (``mrta.core.instances.latency_raw``) is written to a temporary folder, since
