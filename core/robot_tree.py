@@ -33,7 +33,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from mrta.core import ltl
+from mrta.core import ltl, makespan
 from mrta.core.allocation import AllocationProblem, AllocationResult, Allocator, Shortfall
 from mrta.core.errors import LTLError
 from mrta.core.fleet import Fleet, FloatArray, fleet_of
@@ -186,7 +186,9 @@ class RoboticPlanningTree:
                 # Termination node: never expanded; take it if the visit word is accepted.
                 visits = self._visits(nodes, index, aut)
                 if self._accepted(aut, tuple(visits)):
-                    return self._result(formula, need, aut, nodes, index, visits, solved_before, positions)
+                    found = self._result(formula, need, aut, nodes, index, visits, solved_before, positions)
+                    refitted: RobotPlan = makespan.refit(self, found, positions)  # makespan: team for the route
+                    return refitted
                 self.stats.rejected_leaves += 1
                 continue
             key = (node.state, node.stage, id(node.alloc) if node.alloc else 0, node.at, node.gamma)

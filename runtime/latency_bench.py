@@ -33,9 +33,7 @@ from mrta.runtime.keys import Keys
 CHEMLAB = Path(__file__).resolve().parent.parent / "examples" / "chemlab" / "world.toml"
 
 
-def run(
-    n: int = 200, world_path: str | Path = CHEMLAB, region: str = "p1", resource: str = "water"
-) -> dict[str, Any]:
+def run(n: int = 200, world_path: str | Path = CHEMLAB, region: str = "p1", resource: str = "water") -> dict[str, Any]:
     """Measure ``n`` disturbances; returns milliseconds: median, p99, max, and the model time excluded."""
     from mrta.runtime.bus.zenoh_bus import Router, ZenohBus
 

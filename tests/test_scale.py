@@ -267,3 +267,20 @@ def test_cli_bench_hard_and_objectives(cli) -> None:
     assert row["lp_floor_s"] is not None and "warm run" in out.err  # progress on stderr
     obj = cli("bench", "objectives", "--plans", "10", "--json")
     assert obj.code == 0, obj.err and "route" in json.loads(obj.out)["objectives"]
+
+
+def test_makespan_plan_refits_the_team_for_its_whole_route(chemlab) -> None:
+    """Tree^A allocates before the route is known; the makespan objective refits the team to it."""
+    import math
+
+    fleet = fleet_of(chemlab)
+    need = {"carry_water": 5.0}
+    plan = RoboticPlanningTree(chemlab, registry.create("allocator", "makespan")).plan("F(p7 & F p1)", need)
+    assert plan.feasible and plan.visits == ("p7", "p1")
+    tail = math.dist(chemlab.region("p7").center, chemlab.region("p1").center)
+    times = fleet.travel_times(chemlab.region("p7").center)
+    problem = AllocationProblem(fleet, "p7", times, need, tail=tail)
+    span, _ = _brute_makespan(problem)
+    assert plan.cost == pytest.approx(span, abs=1e-9)
+    by_sum = RoboticPlanningTree(chemlab, registry.create("allocator", "ortools")).plan("F(p7 & F p1)", need)
+    assert plan.cost <= by_sum.cost + 1e-9
