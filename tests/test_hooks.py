@@ -46,7 +46,7 @@ def test_builtin_defaults_exist():
 def test_unknown_names_list_what_is_installed():
     with pytest.raises(InputError, match=r"unknown backend 'gpt9'; installed: .*symbolic"):
         registry.lookup("backend", "gpt9")
-    with pytest.raises(InputError, match=r"unknown allocator 'magic'; installed: greedy, ortools"):
+    with pytest.raises(InputError, match=r"unknown allocator 'magic'; installed: greedy, makespan, ortools"):
         registry.create("allocator", "magic")
 
 
