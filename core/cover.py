@@ -168,10 +168,10 @@ def _sifted_lp(
     k = values.shape[0]
     cols = _initial_columns(values, rhs, times) if k > 4 * ROWS_AT_ONCE else np.arange(k, dtype=np.int64)
     while True:
-        left = None if deadline is None else deadline - time.perf_counter()
+        # No time limit on the LP: it takes milliseconds, and a stopped LP would read as infeasible.
         stats.lps += 1
         stats.lp_columns = int(cols.size)
-        got = lp_relaxation(values[cols], rhs, times[cols], left)
+        got = lp_relaxation(values[cols], rhs, times[cols])
         if got is None:
             if cols.size == k:
                 return None

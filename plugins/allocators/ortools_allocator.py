@@ -189,7 +189,7 @@ def _with_gap(result: AllocationResult, gap: float, bound: float) -> AllocationR
         result,
         gap=gap,
         solver=f"{result.solver} (gap {gap:.2%})",
-        detail=f"time limit reached: not proven optimal, gap {gap:.2%} (bound {bound:.6g})",
+        detail=f"not proven optimal (time limit or solver tolerance): gap {gap:.2%}, bound {bound:.6g}",
     )
 
 
