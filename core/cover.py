@@ -305,6 +305,39 @@ def _restricted(
     return chosen, objective, bound + fixed
 
 
+NEIGHBOURHOOD = 32  # free columns of the neighbourhood MIP
+NEIGHBOURHOOD_FROM = 200  # run it only when more columns than this survive the fixing (measured)
+
+
+def _neighbourhood(
+    values: FloatArray,
+    rhs: FloatArray,
+    times: FloatArray,
+    d: FloatArray,
+    best: IntArray,
+    upper: float,
+    lower: float,
+    stats: CoverStats,
+    deadline: float | None,
+) -> tuple[IntArray, float]:
+    """A better incumbent: the MIP over the robots of least |reduced cost|, the rest of the incumbent kept.
+
+    Small (``NEIGHBOURHOOD`` free columns) and so fast. It pays only when many columns
+    survive the fixing: on the 10-type fleet (4 rows, 220–320 free columns) it cut them to
+    150–290 and the CPU of the MIPs by a third; below 200 it costs more than it saves.
+    """
+    slack = upper - lower + _tol(upper)
+    free = np.flatnonzero(np.abs(d) <= slack)
+    if free.size <= NEIGHBOURHOOD_FROM:  # the MIP on these is cheaper than the search for a better start
+        return best, upper
+    near = np.sort(free[np.argsort(np.abs(d[free]), kind="stable")[:NEIGHBOURHOOD]]).astype(np.int64)
+    kept = np.setdiff1d(best, near).astype(np.int64)
+    found = _restricted(values, rhs, times, near, best, upper, stats, deadline, kept)
+    if found is not None and found[1] < upper:
+        return found[0], found[1]
+    return best, upper
+
+
 def _solve_rows(
     values: FloatArray, rhs: FloatArray, times: FloatArray, stats: CoverStats, deadline: float | None
 ) -> CoverSolution:
@@ -326,6 +359,8 @@ def _solve_rows(
     # A better incumbent shrinks the columns that survive the fixing: swap robots, one for one.
     best = _swaps(values, rhs, times, best, np.flatnonzero(d <= gap + _tol(upper)))
     upper = float(times[best].sum())
+    if NEIGHBOURHOOD:
+        best, upper = _neighbourhood(values, rhs, times, d, best, upper, lower, stats, deadline)
     gap = upper - lower
     if gap <= _tol(upper):
         return CoverSolution(True, best, upper, min(lower, upper), stats)
