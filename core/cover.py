@@ -9,7 +9,9 @@ its time on the k columns, yet almost all of them are provably out of every opti
    columns with one matrix product (``d = t - V y``), and columns with negative reduced
    cost are added until none is left: that is the LP optimum of the whole problem.
 2. **Incumbent.** Rounding the LP solution up is feasible (values are non-negative);
-   dropping chosen robots that are not needed, slowest first, improves it: cost UB.
+   dropping chosen robots that are not needed, slowest first, and one-for-one swaps
+   improve it; when many robots would survive step 3, a small MIP over the 32 robots of
+   least |reduced cost| (the rest of the incumbent kept) improves it again: cost UB.
 3. **Reduced-cost fixing, exactly.** For *any* y >= 0 and any feasible x,
    ``t·x >= b·y + sum_j d_j x_j >= LB := b·y + sum_j min(0, d_j)``. So a solution no
    worse than the incumbent has ``d_j <= UB - LB`` for each chosen j: every robot with a
