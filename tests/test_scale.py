@@ -53,6 +53,7 @@ SMALL_FAMILIES = {
     "fleet10": lambda: instances.fleet_world(200, types=10, broken=2, per_region=4, seed=2, needs=(10.0, 60.0)),
     "types": lambda: instances.types_world(80, robots=14, seed=3),
     "regions": lambda: instances.regions_world(4, seed=4),
+    "robots": lambda: bench.robots_world(60),
     "robots-real": lambda: bench.robots_world(60, integer=False),
     "resources": lambda: bench.resources_world(20),
 }
