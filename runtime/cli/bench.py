@@ -147,7 +147,10 @@ def _hard(families: list[str], points: list[int] | None, args: argparse.Namespac
 
 def _objectives_text(result: dict[str, Any]) -> str:
     lines = [f"objectives on {result['plans']} random plans: makespan team against the summed-time team (8)"]
-    for key, what in (("route", "route known to the allocator"), ("first_hop", "as Tree^A allocates (first hop)")):
+    for key, what in (
+        ("route", "route known to the allocator"),
+        ("first_hop", "first hop only, before the route refit"),
+    ):
         r = result[key]
         lines.append(
             f"  {what}: finishes sooner in {r['shorter_share']:.0%} of plans (median {r['makespan_saved_median']:.1%}, "
