@@ -23,14 +23,14 @@ def verify(cli, formula, *extra):
 def test_verify_accepts_with_exit_0_and_json_shape(cli):
     r = verify(cli, "F (p7 & F (p2 & F (p4)))", "--json")
     assert r.code == 0
-    assert json.loads(r.out) == {"ok": True, "reasons": [], "counterexample": []}
+    assert json.loads(r.out) == {"ok": True, "reasons": [], "counterexample": [], "rules": []}
 
 
 def test_verify_rejects_with_exit_1_and_reasons(cli):
     r = verify(cli, "F (p7 & F p4)", "--json")
     assert r.code == 1
     doc = json.loads(r.out)
-    assert set(doc) == {"ok", "reasons", "counterexample"}
+    assert set(doc) == {"ok", "reasons", "counterexample", "rules"}
     assert doc["ok"] is False and any("p2" in reason for reason in doc["reasons"])
     assert doc["counterexample"] == ["p7", "p4"]
 
@@ -106,3 +106,27 @@ def test_infer_fail_safe_exits_1(cli, tmp_path):
     assert r.code == 1
     assert "FAIL-SAFE" in r.out and "p0 Standby Area" in r.out
     assert "reagent supplier p2" in r.out and "mutual exclusion" in r.out
+
+
+def test_every_verify_example_in_help_and_docs_gets_the_verdict_it_claims(cli):
+    import re
+
+    from mrta.runtime.cli import EXAMPLES
+
+    from .conftest import ROOT
+
+    help_text = cli("verify", "--help").out
+    sources = [
+        help_text,
+        EXAMPLES,
+        *(p.read_text() for p in (ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md")))),
+    ]
+    pattern = re.compile(r'mrta verify (\S+) --region (\S+) --ltl "([^"]+)"([^\n]*)')
+    found = 0
+    for text in sources:
+        for world, region, formula, rest in pattern.findall(text):
+            r = cli("verify", str(ROOT / world), "--region", region, "--ltl", formula)
+            expected = 1 if "rejected" in rest else 0
+            assert r.code == expected, (world, region, formula, r.out)
+            found += 1
+    assert found >= 4
