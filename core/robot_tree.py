@@ -43,7 +43,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from mrta.core import logistics, ltl, makespan
-from mrta.core.allocation import AllocationProblem, AllocationResult, Allocator, Shortfall
+from mrta.core.allocation import AllocationProblem, AllocationResult, Allocator, Shortfall, bottleneck
 from mrta.core.errors import LTLError
 from mrta.core.fleet import Fleet, FloatArray, fleet_of
 from mrta.core.logistics import SiteRule
@@ -299,17 +299,23 @@ class RoboticPlanningTree:
     def _first_leg_bound(
         self, regions: Sequence[str], need: Mapping[str, float], positions: Positions
     ) -> tuple[dict[str, float], float]:
-        """Per region, a lower bound on the first leg (10) — no team arrives before its fastest
-        capable robot — and the top speed of a capable robot (no team moves faster)."""
-        names = self.fleet.capability_names
-        columns = [names.index(c) for c, a in need.items() if a > 0 and c in names]
+        """Per region, a lower bound on the first leg (10) — no covering team arrives before the
+        least T such that the capable robots within T cover the need (``allocation.bottleneck``;
+        at least its fastest capable robot) — and the top speed of a capable robot (no team
+        moves faster)."""
+        column = self.fleet.column_of  # a dict: ``names.index`` per need is quadratic at 10^4 types
+        columns = [column[c] for c, a in need.items() if a > 0 and c in column]
         capable = (
             (self.fleet.capabilities[:, columns] > 0).any(axis=1) if columns else np.ones(len(self.fleet.ids), bool)
         )
+        values = self.fleet.capabilities[np.ix_(capable, columns)]
+        needs = np.array([need[self.fleet.capability_names[j]] for j in columns], dtype=float)
         out: dict[str, float] = {}
         for region in regions:
             times = self.start_times(region, positions)[capable]
-            out[region] = float(times.min()) if times.size else 0.0
+            order = np.argsort(times, kind="stable").astype(np.int64)
+            least = bottleneck(values, needs, times, order) if times.size else None
+            out[region] = least if least is not None else (float(times.min()) if times.size else 0.0)
         speeds = self.fleet.speeds[capable]
         return out, float(speeds.max()) if speeds.size else math.inf
 
