@@ -307,6 +307,7 @@ def _restricted(
     return chosen, objective, bound + fixed
 
 
+SWAP_POOL = 512  # unchosen robots of least reduced cost tried in one-for-one swaps
 NEIGHBOURHOOD = 32  # free columns of the neighbourhood MIP
 NEIGHBOURHOOD_FROM = 200  # run it only when more columns than this survive the fixing (measured)
 
@@ -359,7 +360,9 @@ def _solve_rows(
     # A small core first (the incumbent and the columns of least |reduced cost|): its optimum
     # is a far better incumbent, which halves the columns that survive the fixing below.
     # A better incumbent shrinks the columns that survive the fixing: swap robots, one for one.
-    best = _swaps(values, rhs, times, best, np.flatnonzero(d <= gap + _tol(upper)))
+    pool = np.flatnonzero(d <= gap + _tol(upper))
+    pool = pool[np.argsort(d[pool], kind="stable")[:SWAP_POOL]]  # bounded: pairs x rows are materialised
+    best = _swaps(values, rhs, times, best, np.sort(pool))
     upper = float(times[best].sum())
     if NEIGHBOURHOOD:
         best, upper = _neighbourhood(values, rhs, times, d, best, upper, lower, stats, deadline)
