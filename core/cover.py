@@ -18,7 +18,8 @@ its time on the k columns, yet almost all of them are provably out of every opti
    larger reduced cost is fixed to 0, and every robot with ``-d_j > UB - LB`` to 1. The
    bound is recomputed here in float64 from y, so it does not depend on the LP solver's
    tolerances.
-4. **MIP on what is left** (CBC, relative gap 0), hinted with the incumbent.
+4. **MIP on what is left** (CBC, relative gap 0), hinted with the incumbent; at most 14
+   columns left are enumerated instead (2^14 subsets in one matrix product).
 
 With many rows (10^4 resource types) the rows are generated lazily instead: solve on a
 subset of rows, add the rows the solution violates, repeat. The solution of a relaxation
@@ -227,6 +228,20 @@ def _swaps(values: FloatArray, rhs: FloatArray, times: FloatArray, best: IntArra
     return _incumbent(values, rhs, times, np.where(chosen, 1.0, 0.0)) if kept.size else kept.astype(np.int64)
 
 
+def _enumerate(values: FloatArray, rhs: FloatArray, times: FloatArray) -> tuple[IntArray, float, float] | None:
+    """Every subset of at most ``ENUMERATE`` columns at once: exact, and cheaper than a MIP solver's setup."""
+    k = values.shape[0]
+    masks = ((np.arange(1 << k, dtype=np.int64)[:, None] >> np.arange(k, dtype=np.int64)) & 1).astype(np.float64)
+    ok = (masks @ values >= rhs).all(axis=1)
+    if not ok.any():
+        return None
+    cost = np.where(ok, masks @ times, np.inf)
+    best = int(np.argmin(cost))  # the first of the cheapest: deterministic
+    chosen = np.flatnonzero(masks[best] > 0.5).astype(np.int64)
+    value = float(times[chosen].sum())
+    return chosen, value, value
+
+
 def _mip(
     values: FloatArray,
     rhs: FloatArray,
@@ -296,7 +311,10 @@ def _restricted(
     start = np.searchsorted(cols, np.intersect1d(best, cols)).astype(np.int64)
     left = None if deadline is None else max(0.01, deadline - time.perf_counter())
     stats.mips += 1
-    got = _mip(values[cols], rest, times[cols], start, upper - fixed, left)
+    if cols.size <= ENUMERATE:
+        got = _enumerate(values[cols], rest, times[cols])
+    else:
+        got = _mip(values[cols], rest, times[cols], start, upper - fixed, left)
     if got is None:
         return None
     local, _, bound = got
@@ -307,6 +325,7 @@ def _restricted(
     return chosen, objective, bound + fixed
 
 
+ENUMERATE = 14  # at most this many free columns: enumerate the 2^14 subsets instead of a MIP
 SWAP_POOL = 512  # unchosen robots of least reduced cost tried in one-for-one swaps
 NEIGHBOURHOOD = 32  # free columns of the neighbourhood MIP
 NEIGHBOURHOOD_FROM = 200  # run it only when more columns than this survive the fixing (measured)
