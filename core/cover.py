@@ -59,6 +59,7 @@ class CoverStats:
     free: int = 0  # columns left for the MIP after reduced-cost fixing
     rows: int = 0  # rows in the last solve (row generation)
     seconds: float = 0.0
+    mip: str = "cbc"  # the solver the residue goes to: "cbc" (default) or "highs"
 
 
 @dataclass(frozen=True)
@@ -285,6 +286,39 @@ def _mip(
     return chosen, value, bound
 
 
+def _mip_highs(
+    values: FloatArray,
+    rhs: FloatArray,
+    times: FloatArray,
+    start: IntArray,
+    upper: float,
+    time_limit: float | None,
+) -> tuple[IntArray, float, float] | None:
+    """The residual MIP with HiGHS (relative gap 0) from the incumbent ``start``."""
+    active = rhs > 0
+    h = _highs(time_limit)
+    h.setOptionValue("mip_rel_gap", 0.0)
+    h.setOptionValue("mip_abs_gap", _tol(upper))
+    h.passModel(_model(values[:, active], rhs[active], times, integer=True))
+    guess = np.zeros(values.shape[0])
+    guess[start] = 1.0
+    sol = highspy.HighsSolution()
+    sol.col_value = guess.tolist()
+    sol.value_valid = True
+    h.setSolution(sol)
+    h.run()
+    status = h.getModelStatus()
+    if status not in (highspy.HighsModelStatus.kOptimal, highspy.HighsModelStatus.kTimeLimit):
+        return None
+    info = h.getInfo()
+    if info.primal_solution_status < 1:  # no feasible point
+        return None
+    chosen = np.flatnonzero(np.asarray(h.getSolution().col_value) > 0.5).astype(np.int64)
+    value = float(times[chosen].sum())
+    bound = value if status == highspy.HighsModelStatus.kOptimal else float(info.mip_dual_bound)
+    return chosen, value, bound
+
+
 def _covers(values: FloatArray, rhs: FloatArray, chosen: IntArray) -> bool:
     return bool((values[chosen].sum(axis=0) >= rhs - 1e-12).all())
 
@@ -313,6 +347,8 @@ def _restricted(
     stats.mips += 1
     if cols.size <= ENUMERATE:
         got = _enumerate(values[cols], rest, times[cols])
+    elif stats.mip == "highs":
+        got = _mip_highs(values[cols], rest, times[cols], start, upper - fixed, left)
     else:
         got = _mip(values[cols], rest, times[cols], start, upper - fixed, left)
     if got is None:
@@ -404,15 +440,19 @@ def _solve_rows(
 
 
 def solve_cover(
-    values: FloatArray, needs: FloatArray, times: FloatArray, time_limit: float | None = None
+    values: FloatArray, needs: FloatArray, times: FloatArray, time_limit: float | None = None, mip: str = "cbc"
 ) -> CoverSolution:
-    """Exact ``min times·x  s.t.  values^T x >= needs - EPSILON`` over binary x (see the module docstring)."""
+    """Exact ``min times·x  s.t.  values^T x >= needs - EPSILON`` over binary x (see the module docstring).
+
+    ``mip`` picks the solver of the residue left after fixing: ``"cbc"`` (measured fastest on
+    the hard families) or ``"highs"``.
+    """
     started = time.perf_counter()
     deadline = None if time_limit is None else started + time_limit
     values = np.asarray(values, dtype=np.float64)
     rhs = np.asarray(needs, dtype=np.float64) - EPSILON
     times = np.asarray(times, dtype=np.float64)
-    stats = CoverStats(columns=int(values.shape[0]))
+    stats = CoverStats(columns=int(values.shape[0]), mip=mip)
     if rhs.size <= ROWS_AT_ONCE:
         out = _solve_rows(values, rhs, times, stats, deadline)
         stats.seconds = time.perf_counter() - started

@@ -71,6 +71,12 @@ def test_allocation_is_the_plain_ilp_optimum_on_every_bench_family(family: str) 
         assert ours.objective == pytest.approx(plain_ilp(problem), rel=1e-9, abs=1e-9)
 
 
+def test_the_highs_plugin_is_exact_too() -> None:
+    allocator = registry.create("allocator", "highs")
+    for problem in captured_problems(SMALL_FAMILIES["fleet"]()):
+        assert allocator.solve(problem).objective == pytest.approx(plain_ilp(problem), rel=1e-9, abs=1e-9)
+
+
 def _random_cover(seed: int, rows: int, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     rng = np.random.default_rng(seed)
     values = rng.uniform(0.5, 4.0, size=(n, rows)) * (rng.random((n, rows)) < 0.7)
@@ -118,6 +124,8 @@ def test_cover_sifting_and_fixing_on_a_tall_cover_match_scip() -> None:
     )
     problem = AllocationProblem(fleet, "o1", times, dict(zip(("a", "b", "c"), needs.tolist(), strict=True)))
     assert got.objective == pytest.approx(plain_ilp(problem), rel=1e-9)
+    by_highs = cover.solve_cover(values, needs, times, mip="highs")
+    assert by_highs.optimal and by_highs.objective == pytest.approx(got.objective, rel=1e-9)
 
 
 def test_a_time_limited_answer_is_never_silent() -> None:

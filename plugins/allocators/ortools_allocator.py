@@ -10,7 +10,8 @@ Before any solver runs the problem is reduced without changing its optimum
   robots left, with lazily generated rows when there are thousands of capability rows.
   Measured on the hard bench families it is 20–100x faster than SCIP on the same ILPs;
 - ``backend="SCIP"`` (or ``"CBC"``, ``"CP-SAT"``) builds the plain ILP in OR-Tools
-  instead, with a relative gap of 0.
+  instead, with a relative gap of 0; the ``highs`` plugin sends the residue to HiGHS's
+  MIP instead of CBC (CBC was 3–10x faster on it, measured on the hard families).
 
 Objectives: ``"sum"`` is the paper's (8), the summed travel time. ``"makespan"`` first
 minimises the team's makespan exactly — its slowest robot's travel time to the region,
@@ -63,6 +64,7 @@ class OrToolsAllocator:
         reduce_problem: bool = True,
         time_limit_s: float | None = None,
         objective: str = "sum",
+        mip: str = "cbc",
     ) -> None:
         if objective not in OBJECTIVES:
             raise AllocationError(f"allocator objective {objective!r} is unknown; use one of {', '.join(OBJECTIVES)}")
@@ -71,6 +73,7 @@ class OrToolsAllocator:
         self.reduce_problem = reduce_problem
         self.time_limit_s = time_limit_s
         self.objective = objective
+        self.mip = mip
         self.solved = 0  # problems actually solved (memo hits excluded)
         self.memo_hits = 0
         # Values hold the fleet too, so its id() in the key cannot be reused while the entry lives.
@@ -113,8 +116,8 @@ class OrToolsAllocator:
         """The cover ILP over ``reduced`` with the chosen backend."""
         if self.backend != "auto":
             return self._ilp(problem, reduced.candidates, reduced.values, reduced.needs, reduced.times)
-        solution = cover.solve_cover(reduced.values, reduced.needs, reduced.times, self.time_limit_s)
-        name = f"{self.name}:{label or 'HiGHS'}"
+        solution = cover.solve_cover(reduced.values, reduced.needs, reduced.times, self.time_limit_s, self.mip)
+        name = f"{self.name}:{label or ('HiGHS' if self.mip == 'cbc' else 'HiGHS-MIP')}"
         if not solution.feasible:
             return infeasible(problem, name, detail="HiGHS found no cover")
         result = result_for(problem, reduced.candidates[solution.chosen], name)
@@ -201,7 +204,13 @@ def makespan_factory(**config: Any) -> OrToolsAllocator:
     return OrToolsAllocator(**{"objective": "makespan", **config})
 
 
+def highs_factory(**config: Any) -> OrToolsAllocator:
+    """HiGHS alone: the LP and the residual MIP (the default sends the residue to CBC)."""
+    return OrToolsAllocator(**{"mip": "highs", **config})
+
+
 @hookimpl
 def register_allocators(register: Callable[..., None]) -> None:
     register("ortools", factory)
     register("makespan", makespan_factory)
+    register("highs", highs_factory)
