@@ -29,7 +29,7 @@ import msgspec
 
 from mrta.core.issue import Issue
 
-SCHEMA = 1
+SCHEMA = 3
 # Larger payloads are dropped before decoding: no message of ours comes near this.
 MAX_SIZE = 1 << 20
 
@@ -85,6 +85,10 @@ class ResourceReading(_Msg, frozen=True, kw_only=True):
     # so a reading can be overtaken by a later message on another key; the sequence lets
     # the monitor ignore a reading older than one it already applied from the same source.
     seq: int = 0
+    # The life of the source that numbered it (``new_epoch``: larger in every later life), so
+    # a restarted simulator's readings, whose ``seq`` starts again, are not taken for old ones.
+    # Readings are ordered by (epoch, seq) per source.
+    epoch: int = 0
 
 
 class Disturbance(_Msg, frozen=True, kw_only=True):
@@ -184,6 +188,23 @@ class AllocationPlan(_Msg, frozen=True, kw_only=True):
     task_visits: list[str] = []
     reason: str = "initial"
     detected: float = 0.0
+    # How often the allocator has sent this revision: above 1 it heard neither an ack nor
+    # an end, so an executor for which the task is over repeats its final progress.
+    sends: int = 1
+
+
+class PlanAck(_Msg, frozen=True, kw_only=True):
+    """The executor's answer to every plan it receives, repeats included.
+
+    ``running`` (it follows this revision or a later one), ``ended`` (the task is over: its
+    final progress is published again), ``rejected`` (names unknown robots or regions). A
+    plan without an ack within a bound is sent again by the allocator.
+    """
+
+    task_id: str
+    revision: int = 0
+    status: Literal["running", "ended", "rejected"] = "running"
+    executing: int = 0  # the revision the executor follows
 
 
 class RobotState(_Msg, frozen=True, kw_only=True):
@@ -192,6 +213,17 @@ class RobotState(_Msg, frozen=True, kw_only=True):
     position: tuple[float, float] = (0.0, 0.0)
     task_id: str = ""
     sim_time: float = 0.0
+    # Numbered like readings (per source, (epoch, seq)), so a state redelivered from a
+    # publisher's history never overrides a later one.
+    seq: int = 0
+    epoch: int = 0
+    # --- cargo and paths (issue 14; docs/semantics.md "Cargo on a robot that breaks down") ---
+    # Resource -> amount on board. A failed robot's cargo is stranded at ``position`` until
+    # its task's next team recovers it or the task writes it off as lost.
+    cargo: dict[str, float] = {}
+    # A corner of the robot's path, passed at ``sim_time``: the simulator publishes every one,
+    # whatever its rate limit, so a track drawn from the states follows the path.
+    waypoint: bool = False
 
 
 class ExecutionProgress(_Msg, frozen=True, kw_only=True):
@@ -204,7 +236,7 @@ class ExecutionProgress(_Msg, frozen=True, kw_only=True):
     visited: list[str] = []
     remaining: list[str] = []
     robots: list[str] = []
-    # Resource -> amount delivered to / removed from the region at completion.
+    # Resource -> amount delivered to / removed from the region (so far; at completion, in all).
     delivered: dict[str, float] = {}
     removed: dict[str, float] = {}
     sim_time: float = 0.0
@@ -212,6 +244,15 @@ class ExecutionProgress(_Msg, frozen=True, kw_only=True):
     # At completion: the readings the repair changed, so the monitor sees the effect
     # together with the completion whatever order the separate keys arrive in.
     readings: list[ResourceReading] = []
+    # --- cargo accounting (issue 14; docs/semantics.md "Cargo on a robot that breaks down") ---
+    # Resource -> amount, over all revisions of the task so far: taken on board (at suppliers,
+    # converters, or the region's surplus), moved from a broken robot to the new team, written
+    # off with a broken robot, and on board now (stranded cargo included). They balance:
+    # loaded = delivered + removed + lost + carried.
+    loaded: dict[str, float] = {}
+    recovered: dict[str, float] = {}
+    lost: dict[str, float] = {}
+    carried: dict[str, float] = {}
 
 
 class RobotFailure(_Msg, frozen=True, kw_only=True):
@@ -265,6 +306,8 @@ class Health(_Msg, frozen=True, kw_only=True):
     processes: dict[str, ProcessHealth] = {}
     failsafes: int = 0
     human_requests: int = 0
+    # What a process reports stuck ("allocate: task p1-… no progress for 60 sim s"), one line each.
+    stuck: list[str] = []
 
 
 Message = (
@@ -276,6 +319,7 @@ Message = (
     | TaskFailed
     | FailSafe
     | AllocationPlan
+    | PlanAck
     | RobotState
     | ExecutionProgress
     | RobotFailure
@@ -286,6 +330,22 @@ Message = (
 )
 
 _encoder = msgspec.msgpack.Encoder()
+
+
+def newer(msg: ResourceReading | RobotState, last: ResourceReading | RobotState | None) -> bool:
+    """Is ``msg`` newer than ``last`` (the one applied for the same cell or robot)?
+
+    From one sequenced source: by (epoch, seq), so a restarted source (a new epoch, seq
+    from 1) is newer and a repeat is not. Otherwise by ``sent``: a sample redelivered
+    from a publisher's history (Zenoh's recovery) is older than what was applied since.
+    """
+    if last is None:
+        return True
+    if msg.source == last.source and msg.seq and last.seq:
+        return (msg.epoch, msg.seq) > (last.epoch, last.seq)
+    if msg.sent and last.sent:
+        return msg.sent >= last.sent
+    return True
 
 
 def encode(message: _Msg) -> bytes:

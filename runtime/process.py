@@ -33,6 +33,8 @@ from mrta.runtime.bus.base import Bus, Handle, Sample
 from mrta.runtime.keys import Keys
 
 HEARTBEAT_PERIOD = 1.0
+# A loop turn this late means the process was stopped, not busy (a tick is 50 ms).
+FROZEN_AFTER = 3.0
 _STOP = object()
 
 
@@ -109,18 +111,33 @@ class Process:
         # On the bus thread: enqueue and return, nothing else.
         self._inbox.put(sample)
 
-    def stop(self) -> None:
-        """Ask ``run`` to end; safe from signal handlers and any thread."""
+    def stop(self, wake: bool = True) -> None:
+        """Ask ``run`` to end, from any thread.
+
+        A signal handler passes ``wake=False``: it runs on the main thread between two
+        bytecodes, maybe inside ``Queue.get`` holding the inbox's lock, and putting on the
+        inbox then deadlocks (the process never exits). ``run`` sees the flag within a tick.
+        """
         self._stopping.set()
-        self._inbox.put(_STOP)
+        if wake:
+            self._inbox.put(_STOP)
 
     @property
     def stopping(self) -> bool:
         return self._stopping.is_set()
 
     def run(self) -> None:
+        last = time.monotonic()
         while not self._stopping.is_set():
             now = time.monotonic()
+            if now - last > FROZEN_AFTER:
+                # SIGSTOP, a suspended VM, a debugger: the router has dropped our session by
+                # now; the bus reconnects and recovers what we missed, and handlers take the
+                # repeats. Worth a line in the log, since health saw us as gone meanwhile.
+                self.log.warning(
+                    "%s was frozen (or blocked) for %.1f s; catching up from the bus", self.name, now - last
+                )
+            last = now
             if now - self._last_heartbeat >= HEARTBEAT_PERIOD:
                 self._last_heartbeat = now
                 self._heartbeat(now)
@@ -200,7 +217,7 @@ def install_signal_handlers(process: Process) -> None:
     """SIGINT and SIGTERM end ``run`` cleanly (then ``shutdown`` and close follow)."""
 
     def handler(signum: int, _frame: object) -> None:
-        process.stop()
+        process.stop(wake=False)  # never the inbox's lock: see ``Process.stop``
 
     signal.signal(signal.SIGINT, handler)
     signal.signal(signal.SIGTERM, handler)

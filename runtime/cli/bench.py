@@ -23,11 +23,15 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
             "figure. 'hard' (or one hard-* family) times seeded hard instances cold (a fresh process, Spot "
             "included) and warm, beside the LP-relaxation floor of the same ILPs. 'objectives' compares the "
             "summed-travel-time and makespan objectives on random plans. 'inference' times the Inference "
-            "Module; 'latency' the live loop over a router (--large: 10 regions x 3,000 robots)."
+            "Module; 'latency' the live loop over a router (--large: 10 regions x 3,000 robots); 'faults' the "
+            "fault matrix."
         ),
     )
     parser.add_argument(
-        "sweep", nargs="?", default="all", choices=[*SWEEPS, *HARD, "hard", "objectives", "inference", "latency", "all"]
+        "sweep",
+        nargs="?",
+        default="all",
+        choices=[*SWEEPS, *HARD, "hard", "objectives", "inference", "latency", "faults", "all"],
     )
     parser.add_argument("--repeat", type=int, default=3, metavar="N", help="runs per point; the median is shown")
     parser.add_argument("--points", default="", metavar="N,N,...", help="only these sizes (e.g. 6,60)")
@@ -48,6 +52,9 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
         "--large", action="store_true", help="latency: a generated site of 10 regions x 3,000 real-valued robots"
     )
     parser.add_argument("--plans", type=int, default=300, metavar="N", help="objectives: random plans (default 300)")
+    parser.add_argument(
+        "--only", default="", metavar="FAULT,...", help="'faults': only these (see mrta.runtime.fault_bench)"
+    )
     parser.add_argument("--json", action="store_true", help="print results as JSON")
     parser.set_defaults(handler=run)
 
@@ -122,6 +129,11 @@ def run(args: argparse.Namespace) -> int:
                 f"excluded): median {latency['median_ms']:.1f} ms, p99 {latency['p99_ms']:.1f} ms "
                 f"(target p99 < 50 ms), max {latency['max_ms']:.1f} ms"
             )
+    if args.sweep == "faults":
+        # Not part of "all" either: each try is a whole `mrta run` with a fault injected.
+        from mrta.runtime import fault_bench
+
+        return fault_bench.main(args, doc)
     if args.json:
         print_json(doc)
     return 0

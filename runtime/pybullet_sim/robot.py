@@ -55,11 +55,22 @@ class SimRobot:
     target: Point | None = None
     # Took a sidestep around another robot since the path was planned.
     detoured: bool = False
+    # Boxed in by parked robots with no path round them: backing out until there is one.
+    hemmed: bool = False
+    # Closest it came to its goal this leg, and for how long it has not come closer (see _unstall);
+    # ``around``: it gave up on its course and keeps to a path round the moving robots too.
+    best: float = math.inf
+    stalled: float = 0.0
+    around: bool = False
     service_left: float = 0.0
     waited: float = 0.0
     # Task id -> resource -> amount on board for that task.
     cargo: dict[str, dict[str, float]] = field(default_factory=dict)
     trace: list[tuple[float, float, float]] = field(default_factory=list)
+    # The last corner of the robot's track and where it was one tick ago (see ``turned``).
+    anchor: Point | None = None
+    ray: tuple[float, float] | None = None
+    previous: Point | None = None
 
     @property
     def radius(self) -> float:
@@ -80,6 +91,32 @@ class SimRobot:
                 if amount > EPSILON:
                     out[res] = out.get(res, 0.0) + amount
         return out
+
+    def turned(self, tolerance: float) -> Point | None:
+        """Where the robot turned a corner, if it did in the last tick.
+
+        From the last corner the track runs along a ray (the direction of its first few
+        centimetres); once the robot is more than ``tolerance`` off that ray (a waypoint, a
+        replan, a sidestep, a push), the point one tick ago is the next corner. Joining the
+        corners (and any points between them) with straight lines stays that close to the track.
+        """
+        before, self.previous = self.previous, self.position
+        if self.anchor is None or before is None:
+            self.anchor, self.ray = self.position, None
+            return None
+        (ax, ay), (x, y) = self.anchor, self.position
+        if self.ray is None:
+            far = math.hypot(x - ax, y - ay)
+            if far >= 2 * tolerance:
+                self.ray = ((x - ax) / far, (y - ay) / far)
+            return None
+        ux, uy = self.ray
+        off = abs(ux * (y - ay) - uy * (x - ax))
+        along = ux * (x - ax) + uy * (y - ay)
+        if off <= tolerance and along >= -tolerance:
+            return None
+        self.anchor, self.ray = before, None
+        return before
 
     def proposed_step(self, dt: float) -> Point | None:
         """Where the controller would like to be after ``dt``, or ``None`` at the path's end."""
