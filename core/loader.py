@@ -21,7 +21,7 @@ import msgspec
 
 from mrta.core import ltl
 from mrta.core.errors import LTLError, OverrideError, WorldError
-from mrta.core.world import World, value_problem
+from mrta.core.world import World, all_good, value_problem
 
 WORLD_FILE = "world.toml"
 
@@ -281,6 +281,8 @@ def _numbers(obj: object, where: str) -> Iterable[tuple[str, float]]:
             if name not in _UNBOUNDED:
                 yield from _numbers(getattr(obj, name), f"{where}.{spelled}" if where else spelled)
     elif isinstance(obj, dict):
+        if all_good(obj.values()):
+            return  # a large table (10^4 capabilities per robot) is checked in one pass
         for key, value in obj.items():
             yield from _numbers(value, f"{where}.{key}")
     elif isinstance(obj, list | tuple):

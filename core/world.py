@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import functools
 import math
-from collections.abc import Mapping
+from collections.abc import Collection, Mapping
 
 import msgspec
 
@@ -49,6 +49,24 @@ def value_problem(value: float, *, non_negative: bool = False) -> str | None:
     if non_negative and value < -EPSILON:
         return f"{value:g} is negative; an amount is 0 or more"
     return None
+
+
+def all_good(values: Collection[float], *, non_negative: bool = False) -> bool:
+    """True when no number of ``values`` has a ``value_problem``; fast (C loops), for large tables.
+
+    A NaN or ±inf makes the sum NaN or infinite; with none present, ``min`` and ``max`` are
+    exact. False also for anything that is not a plain collection of numbers: the caller
+    then looks at the values one by one to say which is wrong.
+    """
+    if not values:
+        return True
+    try:
+        total, low, high = sum(values), min(values), max(values)
+    except TypeError:
+        return False
+    if isinstance(total, bool) or not isinstance(total, int | float) or not math.isfinite(total):
+        return False
+    return low >= -MAX_MAGNITUDE and high <= MAX_MAGNITUDE and (not non_negative or low >= -EPSILON)
 
 
 def check_value(value: float, what: str, *, non_negative: bool = False) -> float:

@@ -24,7 +24,7 @@ from typing import Any
 
 import msgspec
 
-from mrta.core.world import EPSILON, MAX_MAGNITUDE, value_problem
+from mrta.core.world import EPSILON, MAX_MAGNITUDE, all_good, value_problem
 
 # Field names whose floats (at any depth below them) are resource amounts.
 AMOUNTS = frozenset(
@@ -73,6 +73,8 @@ def _value(value: Any, where: str, rule: str) -> str | None:
     if isinstance(value, msgspec.Struct):
         return _struct(value, where)
     if isinstance(value, dict):
+        if rule != "finite" and all_good(value.values(), non_negative=rule == "amount"):
+            return None  # a table of plain numbers, all good: checked in one pass
         for key, item in value.items():
             problem = _value(item, f"{where}.{key}", rule)
             if problem is not None:

@@ -229,3 +229,14 @@ def test_float_rounding_below_zero_is_not_a_bad_value():
     assert rounding < 0 and value_problem(rounding, non_negative=True) is None
     progress = m.ExecutionProgress(task_id="t1", status="completed", removed={"water": rounding})
     assert m.Decoder().decode(m.encode(progress)) is not None
+
+
+@pytest.mark.parametrize("non_negative", [False, True])
+def test_the_fast_table_check_agrees_with_the_one_by_one_check(non_negative):
+    from mrta.core.world import all_good
+
+    pool = [0.0, 1.5, -2.0, 7, NAN, INF, -INF, 1e308, -1e12, MAX_MAGNITUDE, -1e-12]
+    tables = [[a, b, c] for a in pool for b in pool[:4] for c in pool[::3]] + [[]]
+    for values in tables:
+        one_by_one = all(value_problem(v, non_negative=non_negative) is None for v in values)
+        assert all_good(values, non_negative=non_negative) == one_by_one, values
