@@ -34,7 +34,8 @@ class QoS:
     cache: int = 16  # samples kept per key for late joiners and recovery
 
 
-DECISIVE = QoS(block=True, cache=8)
+# ``express``: sent at once rather than batched (order within the priority is kept).
+DECISIVE = QoS(block=True, express=True, cache=8)
 # Completions and robot states: state that matters, published a few times per second at most.
 STATE = QoS(block=True, cache=16)
 # Readings may come fast from real sensors; a gap is recovered from the cache, never blocks the sender.

@@ -226,7 +226,9 @@ class ZenohBus(Bus):
                 replies_config=zext.RepliesConfig(congestion_control=congestion, priority=priority),
             ),
             sample_miss_detection=zext.MissDetectionConfig(heartbeat=HEARTBEAT, sporadic_heartbeat=None),
-            publisher_detection=True,
+            # No liveliness token per publisher: subscribers do not detect late publishers
+            # (see ``subscribe``), and a token is one more declaration on every new key.
+            publisher_detection=False,
         )
 
     def publish(self, key: str, payload: bytes) -> None:
