@@ -27,6 +27,7 @@ from mrta.runtime.launcher import Launcher
 from mrta.runtime.launchfile import LaunchFile, write_json
 
 PROGRESS_PERIOD = 5.0  # wall seconds between progress lines
+STUCK_GRACE = 3.0  # wall seconds the fail-safe state must hold before --until-verified gives up
 
 
 @dataclass
@@ -59,7 +60,7 @@ class RunWatcher:
         self.state_sample: Sample | None = None  # as heard, for the recorder
         self.verified_at: float | None = None
         self.failsafes: list[m.FailSafe] = []
-        self.stuck: list[str] = []  # what the supervisor's health reports stuck
+        self.stuck_reports: list[str] = []  # what the supervisor's health says is stuck
         k = self.keys
         for key in (k.verification(), k.task(), k.plan(), k.progress(), k.failsafe(), k.health()):
             bus.subscribe(key, self.inbox.put)
@@ -105,11 +106,20 @@ class RunWatcher:
         elif isinstance(msg, m.FailSafe):
             self.failsafes.append(msg)
         elif isinstance(msg, m.Health):
-            self.stuck = list(msg.stuck)
+            self.stuck_reports = list(msg.stuck)
 
     @property
     def verified(self) -> bool:
         return self.state is not None and self.state.verified
+
+    def stuck(self) -> list[str]:
+        """The broken regions, when every one is in the fail-safe and no task runs: nothing can change any more."""
+        if self.state is None or self.state.verified:
+            return []
+        broken = sorted(set(self.state.violated) | set(self.state.pending))
+        failed = {f.region for f in self.failsafes}
+        running = any(r.status in {"inferred", "allocated"} for r in self.repairs.values())
+        return broken if broken and set(broken) <= failed and not running else []
 
     def broken(self) -> list[str]:
         if self.state is None:
@@ -132,8 +142,8 @@ class RunWatcher:
         else:
             broken = sorted(set(self.state.violated) | set(self.state.pending))
             state = f"broken: {', '.join(broken)}" if broken else "checking"
-        if self.stuck:
-            state += f"  |  STUCK: {'; '.join(self.stuck)}"
+        if self.stuck_reports:
+            state += f"  |  STUCK: {'; '.join(self.stuck_reports)}"
         return (
             f"[run] {time.monotonic() - self.started:5.1f} s  repairs done {counts.get('completed', 0)}, "
             f"running {running}, failed {counts.get('aborted', 0) + len(self.failsafes)}  |  {state}"
@@ -167,7 +177,7 @@ class RunWatcher:
                 held = self.state.readings.get(region.id, {})
                 cells = ", ".join(f"{res}={held.get(res, 0.0):g}" for res in region.thresholds)
                 lines.append(f"    {region.id:<4} {region.name:<34} {cells}")
-        for f in self.failsafes:
+        for f in {f.region: f for f in self.failsafes}.values():  # the latest per region
             lines.append(f"  fail-safe at {f.region}: {f.message}")
         return "\n".join(lines)
 
@@ -204,6 +214,7 @@ def run(
                 recorder.seed()
             watcher = RunWatcher(world, bus)
             next_progress = time.monotonic() + PROGRESS_PERIOD
+            stuck_since: float | None = None
             while not stop.is_set():
                 watcher.pump(0.1)
                 if time.monotonic() >= next_progress:
@@ -217,6 +228,15 @@ def run(
                     break
                 if until_verified and watcher.verified:
                     code = 0
+                    break
+                # Every broken region in the fail-safe and no task running: waiting cannot verify.
+                stuck = watcher.stuck() if until_verified else []
+                stuck_since = (stuck_since or time.monotonic()) if stuck else None
+                if stuck_since is not None and time.monotonic() - stuck_since >= STUCK_GRACE:
+                    launcher.group.say(
+                        f"[run] nothing can change any more: {', '.join(stuck)} in the fail-safe, no task running"
+                    )
+                    code = 1
                     break
                 if deadline is not None and time.monotonic() > deadline:
                     launcher.group.say(

@@ -431,3 +431,64 @@ def test_monitor_keeps_the_newer_of_two_unsequenced_readings(chemlab):
     monitor.on_reading(old, "")  # redelivered from the sensor's history
     assert monitor.readings["p1"]["water"] == 9.0
     monitor.bus.close()
+
+
+def test_a_signal_arriving_inside_the_inbox_lock_still_stops_the_process(chemlab):
+    """SIGINT landing while the main thread holds the inbox's lock (inside ``Queue.get``) must not deadlock."""
+    import signal
+
+    from mrta.runtime.process import install_signal_handlers
+
+    hub = MemoryHub()
+    monitor = build("monitor", chemlab, hub)
+    before = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        install_signal_handlers(monitor)
+        handler = signal.getsignal(signal.SIGINT)
+        done = threading.Event()
+
+        def land() -> None:
+            with monitor._inbox.mutex:  # as if the signal interrupted Queue.get
+                handler(signal.SIGINT, None)
+            done.set()
+
+        threading.Thread(target=land, daemon=True).start()
+        assert done.wait(10.0) and monitor.stopping
+    finally:
+        for s, h in before.items():
+            signal.signal(s, h)
+        monitor.bus.close()
+
+
+def test_a_restarted_allocator_does_not_serve_a_task_finished_in_its_last_life(chemlab, tmp_path):
+    hub = MemoryHub()
+    tap = Tap(hub, "chemlab")
+    task = _task(chemlab, "p1", "F(p6 & F(p7 & F p1))")
+    first = build("allocate", chemlab, hub, state_dir=tmp_path, silence_timeout=60.0)
+    with running(first):
+        tap.publish(tap.keys.task("t1"), task)
+        tap.wait(lambda x: isinstance(x, m.AllocationPlan))
+        tap.publish(tap.keys.progress("t1"), m.ExecutionProgress(task_id="t1", region="p1", status="completed"))
+        assert _until(lambda: first.jobs["t1"].finished)
+    second = build("allocate", chemlab, hub, state_dir=tmp_path, silence_timeout=60.0)
+    with running(second):
+        n = len(tap.of(m.AllocationPlan))
+        tap.publish(tap.keys.task("t1"), task)  # redelivered
+        tap.drain(1.0)
+        assert "t1" in second.ended_ids and len(tap.of(m.AllocationPlan)) == n
+
+
+def test_a_violation_no_task_takes_up_is_reported_stuck(chemlab):
+    hub = MemoryHub()
+    tap = Tap(hub, "chemlab")
+    monitor = build("monitor", chemlab, hub, stuck_after=0.5, republish=60.0)
+    with running(monitor):
+        tap.wait(lambda x: isinstance(x, m.Violation))
+        beat = tap.wait(lambda x: isinstance(x, m.Heartbeat) and x.status.startswith("stuck: "), timeout=20)
+        assert "has had no task" in beat.status
+        # A task for it: no longer stuck.
+        v = next(x for x in tap.of(m.Violation) if x.region == "p1")
+        tap.publish(
+            tap.keys.task("t1"), m.VerifiedTask(id="t1", violation_id=v.id, region="p1", formula="F p1", issue=v.issue)
+        )
+        assert _until(lambda: "p1 has" not in monitor.status())

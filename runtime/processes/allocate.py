@@ -45,10 +45,10 @@ from dataclasses import dataclass, field
 import msgspec
 import numpy as np
 
-from mrta.core import registry
+from mrta.core import logistics, registry
 from mrta.core.fleet import Fleet, fleet_of
 from mrta.core.robot_tree import RoboticPlanningTree, RobotPlan
-from mrta.core.world import World
+from mrta.core.world import EPSILON, World
 from mrta.runtime import messages as m
 from mrta.runtime.bus.base import Bus
 from mrta.runtime.process import Process
@@ -71,6 +71,9 @@ class Job:
     done: list[str] = field(default_factory=list)
     finished: bool = False
     waiting_since: float = 0.0
+    # Resource -> amount the executor reports delivered to / removed from the region so far,
+    # so a reallocation plans only for what is still needed (issue 14).
+    moved: dict[str, float] = field(default_factory=dict)
     acked: int = -1  # the highest revision the executor acknowledged
     sent_at: float = 0.0  # wall monotonic of the last send of the plan
     resends: int = 0
@@ -89,7 +92,8 @@ class JobEntry(msgspec.Struct, kw_only=True):
 
 
 class AllocateJournal(msgspec.Struct, kw_only=True):
-    jobs: list[JobEntry] = []
+    jobs: list[JobEntry] = []  # running or waiting
+    finished: list[str] = []  # ids of the latest finished tasks (a redelivered one is not served again)
     failed: list[str] = []
     robots: list[m.RobotState] = []
 
@@ -148,6 +152,7 @@ class AllocateProcess(Process):
             for rid, p in zip(self.fleet.ids, self.fleet.positions, strict=True)
         }
         self.failed: set[str] = set()
+        self.ended_ids: dict[str, None] = {}  # finished in an earlier life (from the journal), in order
 
     def on_setup(self) -> None:
         k = self.keys
@@ -199,9 +204,10 @@ class AllocateProcess(Process):
         return m.RobotState(robot=rid, status=status, position=v.position, task_id=v.task_id, sim_time=self.sim_clock)  # type: ignore[arg-type]
 
     def _journal_state(self) -> AllocateJournal:
-        finished = [j for j in self.jobs.values() if j.finished][-FINISHED_KEPT:]
-        kept = [j for j in self.jobs.values() if not j.finished] + finished
+        kept = [j for j in self.jobs.values() if not j.finished]
+        finished = [t for t, j in self.jobs.items() if j.finished][-FINISHED_KEPT:]
         return AllocateJournal(
+            finished=list(dict.fromkeys([*self.ended_ids, *finished]))[-FINISHED_KEPT:],
             jobs=[
                 JobEntry(
                     task=j.task,
@@ -234,6 +240,7 @@ class AllocateProcess(Process):
             )
             if e.queued:
                 self.queue.append(e.task.id)
+        self.ended_ids = dict.fromkeys(saved.finished)
         self.failed = {r for r in saved.failed if r in self.robots}
         for s in saved.robots:
             view = self.robots.get(s.robot)
@@ -297,6 +304,8 @@ class AllocateProcess(Process):
 
     # --- tasks ------------------------------------------------------------------------
     def on_task(self, task: m.VerifiedTask, _key: str) -> None:
+        if task.id in self.ended_ids:
+            return  # finished in an earlier life: a copy from history or a late answer
         if task.id in self.jobs:
             if not self.jobs[task.id].task.violation_id:
                 self.jobs[task.id].task = task  # recovered from a plan: now with its violation
@@ -327,9 +336,16 @@ class AllocateProcess(Process):
             capabilities=self.fleet.capabilities[index] if index else np.zeros((0, len(self.fleet.capability_names))),
         )
 
-    def _plan(self, formula: str, required: dict[str, float], candidates: list[str]) -> RobotPlan:
+    def _plan(
+        self, formula: str, required: dict[str, float], candidates: list[str], task: m.VerifiedTask | None = None
+    ) -> RobotPlan:
         tree = RoboticPlanningTree(self.world, self.allocator, fleet=self._subfleet(candidates))
-        return tree.plan(formula, required)
+        # A new task's plan respects the site's ordering rules (formula ∧ rules); a
+        # reallocation replans the rest of a plan that already did.
+        if task is None:
+            return tree.plan(formula, required)
+        rules = logistics.site_rules(self.world, task.state or self.world.initial_state(), task.issue.to_issue())
+        return tree.plan(formula, required, rules=rules)
 
     def _dispatch(self) -> None:
         """Serve waiting tasks in arrival order with the robots free now."""
@@ -342,12 +358,12 @@ class AllocateProcess(Process):
                 continue
             working = [r for r in self.fleet.ids if r not in self.failed]
             free = [r for r in working if r not in self._busy()]
-            plan = self._plan(job.task.formula, job.task.required, free) if free else None
+            plan = self._plan(job.task.formula, job.task.required, free, job.task) if free else None
             if plan is not None and plan.feasible:
                 self.queue.remove(task_id)
                 self._publish_plan(job, plan, revision=0, done=[], reason="initial")
                 continue
-            whole = self._plan(job.task.formula, job.task.required, working)
+            whole = self._plan(job.task.formula, job.task.required, working, job.task)
             if not whole.feasible:
                 self.queue.remove(task_id)
                 job.finished = True
@@ -413,6 +429,9 @@ class AllocateProcess(Process):
         job.progress_sim, job.free_since, job.stuck = max(self.sim_clock, p.sim_time), 0.0, ""
         if job.plan is not None and p.revision >= 0:
             job.acked = max(job.acked, p.revision)  # progress of a revision acknowledges it too
+        if p.status in {"started", "visited"}:  # what the executor moved so far (issue 14); never less
+            for r in {*p.delivered, *p.removed}:
+                job.moved[r] = max(job.moved.get(r, 0.0), p.delivered.get(r, 0.0) + p.removed.get(r, 0.0))
         if p.status == "visited" and len(p.visited) >= len(job.done):  # never back to an older account
             job.done = list(p.visited)
             self._changed()
@@ -477,7 +496,10 @@ class AllocateProcess(Process):
         free = [r for r in self.fleet.ids if r not in self.failed and r not in self._busy()]
         candidates = survivors + [r for r in free if r not in survivors]
         formula = sequence_formula(remaining)
-        plan = self._plan(formula, job.task.required, candidates) if candidates else None
+        needed = self._still_needed(job)
+        if not needed:
+            return  # what the task needs is at the region already: the survivors finish it
+        plan = self._plan(formula, needed, candidates) if candidates else None
         self.log.warning("robot %s lost on %s (%s); reallocating %s", robot, job.task.id, why, " → ".join(remaining))
         if plan is None or not plan.feasible:
             # Not coverable now: hand the task back to inference and let the executor stop it.
@@ -496,6 +518,15 @@ class AllocateProcess(Process):
             )
             return
         self._publish_plan(job, plan, revision=job.plan.revision + 1, done=done, reason=f"reallocation: {robot} {why}")
+
+    def _still_needed(self, job: Job) -> dict[str, float]:
+        """Capability -> amount the task still needs: its requirement less what was moved (issue 14)."""
+        need = dict(job.task.required)
+        for resource, amount in job.moved.items():
+            capability = self.world.capability_for(resource)
+            if capability in need:
+                need[capability] -= amount
+        return {c: a for c, a in need.items() if a > EPSILON}
 
     def _reconcile(self, s: m.RobotState, now: float) -> None:
         """Robots we hold busy against what the executor says they do."""

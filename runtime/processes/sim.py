@@ -44,7 +44,7 @@ ALL_STATES_PERIOD = 1.0  # wall seconds between publications of every robot's st
 READINGS_PERIOD = 2.0  # wall seconds between full republications of the readings
 MAX_STEP = 0.5  # wall seconds one tick may advance at most (a stalled process does not leap)
 REPEAT_END_EVERY = 2.0  # wall seconds between repeats of one ended task's final progress
-ENDED_KEPT = 1000  # ended tasks remembered (a late or repeated plan of one is answered, not run)
+ENDED_KEPT = 200  # ended tasks remembered (a late or repeated plan of one is answered, not run)
 
 
 class SimJournal(msgspec.Struct, kw_only=True):
@@ -258,7 +258,8 @@ class SimProcess(Process):
         progressed = False
         for key, msg in out:
             if isinstance(msg, m.RobotState):
-                self._send_state(msg, time.monotonic())
+                # A path corner always goes out, so a track drawn from the states follows the path.
+                self._send_state(msg, time.monotonic(), force=msg.waypoint)
             elif isinstance(msg, m.ExecutionProgress):
                 progressed = True
                 self.publish(key, ends.get(id(msg), msg))
@@ -490,8 +491,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--engine",
         choices=ENGINES,
         default=DEFAULT_ENGINE,
-        help=f"pybullet: physics, walls, A* paths, effects per robot; kinematic: straight moves, "
-        f"effects at completion (default {DEFAULT_ENGINE})",
+        help=f"pybullet: physics, walls, A* paths, effects per robot; kinematic: the same paths without "
+        f"physics, effects at completion (default {DEFAULT_ENGINE})",
     )
     add_state_argument(parser)
 
