@@ -191,3 +191,9 @@ def test_the_memory_bus_keeps_the_same_history_semantics() -> None:
     late = _collect(b, "mrta/t/task/*")
     hub.flush()
     assert late == []
+
+
+def test_bench_faults_names_an_unknown_fault(cli) -> None:
+    result = cli("bench", "faults", "--only", "sigkill-nothing")
+    assert result.code == 2
+    assert "unknown fault sigkill-nothing" in result.err and "sigkill-router" in result.err
