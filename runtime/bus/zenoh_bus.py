@@ -132,9 +132,10 @@ class ZenohBus(Bus):
             if bus.wait_for_router(max(0.0, deadline - time.monotonic())):
                 return bus
             bus.close()
-        why = f" ({last})" if last else ""
+        # Zenoh's own error names its source file; the log has it, the message does not.
+        log.debug("last Zenoh error: %s", last)
         raise BusUnavailable(
-            f"no Zenoh router reachable at {', '.join(endpoints)} within {timeout:g} s{why}; "
+            f"no Zenoh router reachable at {', '.join(endpoints)} within {timeout:g} s; "
             "start the site (mrta run / mrta launch / mrta router) or pass --connect"
         )
 
