@@ -7,8 +7,8 @@ injects the fault, and reads the run's summary:
 * **verified** — the run ended with the environment LTL verified;
 * **final readings** — equal to a fault-free run's (the chemlab ends exactly at its
   thresholds, so a second repair of any region shows);
-* **tasks lost** — regions broken at the start that ended with neither a completed repair
-  nor a fail-safe; **tasks duplicated** — completed repairs beyond one per region;
+* **tasks lost** — regions broken at the start that ended with neither a repair (listed
+  completed, or the fault-free final readings) nor a fail-safe; **tasks duplicated** — completed repairs beyond one per region;
 * **time to recover** — from the injection to the end of the run.
 
 The faults are the rows of the table in issue 9. The child processes of ``mrta run``
@@ -62,8 +62,20 @@ class Outcome:
     check: str = ""  # the fault's own verdict ("" when it has none, else what went wrong)
     output: list[str] = field(default_factory=list)
 
-    def lost(self, broken: set[str]) -> int:
-        return sum(1 for r in broken if not self.completed.get(r) and r not in self.failsafes)
+    def lost(self, broken: set[str], baseline: Outcome | None = None) -> int:
+        """Regions broken at the start that were neither repaired nor sent to the fail-safe.
+
+        A repair counts when the summary lists it completed, or when the region ends with a
+        fault-free run's readings: ``mrta run`` may stop on verification a moment before it
+        hears the last completion (the readings that verify come first).
+        """
+        return sum(
+            1
+            for r in broken
+            if not self.completed.get(r)
+            and r not in self.failsafes
+            and (baseline is None or r not in baseline.final or self.final.get(r) != baseline.final[r])
+        )
 
     def duplicated(self) -> int:
         return sum(max(0, n - 1) for n in self.completed.values())
@@ -376,8 +388,8 @@ def problems(outcome: Outcome, baseline: Outcome | None, broken: set[str]) -> li
         found.append(f"run not verified (exit {outcome.exit_code})")
     if baseline is not None and outcome.final != baseline.final:
         found.append(f"final readings {outcome.final} differ from a fault-free run's {baseline.final}")
-    if outcome.lost(broken):
-        found.append(f"{outcome.lost(broken)} region(s) neither repaired nor sent to the fail-safe")
+    if outcome.lost(broken, baseline):
+        found.append(f"{outcome.lost(broken, baseline)} region(s) neither repaired nor sent to the fail-safe")
     if outcome.duplicated():
         found.append(f"{outcome.duplicated()} repair(s) done twice: {outcome.completed}")
     return found
@@ -429,7 +441,7 @@ def bench(
             row.tries += 1
             ok = not found
             row.verified += int(ok if fault.ends_run else outcome.verified)
-            row.lost += 0 if fault.ends_run else outcome.lost(broken)
+            row.lost += 0 if fault.ends_run else outcome.lost(broken, baseline)
             row.duplicated += 0 if fault.ends_run else outcome.duplicated()
             if outcome.recover_s is not None and ok:
                 row.recover.append(outcome.recover_s)

@@ -44,5 +44,7 @@ def test_a_summary_with_a_second_repair_is_caught(baseline: fault_bench.Outcome,
     twice.completed = {**baseline.completed, "p1": 2}
     found = fault_bench.problems(twice, baseline, broken)
     assert any("differ" in f for f in found) and any("twice" in f for f in found)
-    lost = fault_bench.Outcome("sigkill-sim", 1, False, True, final=baseline.final, completed={"p1": 1})
-    assert any("neither repaired" in f for f in fault_bench.problems(lost, baseline, broken))
+    still_broken = {**baseline.final, "p3": {"water": 8.0, "reagent": 8.0}}
+    lost = fault_bench.Outcome("sigkill-sim", 1, False, True, final=still_broken, completed={"p1": 1})
+    assert fault_bench.problems(lost, baseline, broken)
+    assert lost.lost(broken, baseline) == 1 and lost.lost(broken) == len(broken) - 1
