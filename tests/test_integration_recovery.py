@@ -54,8 +54,15 @@ def test_a_process_killed_at_the_first_plan_is_resumed_and_nothing_is_repaired_t
         state = site.verified(timeout=90)
         for region, held in FINAL.items():
             assert {r: state.readings[region][r] for r in held} == held, (region, state.readings[region])
+        # One repair per region: one task completed each; another only after one was aborted
+        # (PyBullet gives a task up when a supplier it shares runs short, and the monitor
+        # then reports what is still missing).
         tasks = Counter(region for region, _ in {(x.region, x.id) for x in site.after(0, m.VerifiedTask)})
-        assert set(tasks) == set(FINAL) and all(n == 1 for n in tasks.values()), tasks
+        ends = {(x.task_id, x.status): x.region for x in site.after(0, m.ExecutionProgress) if x.status != "started"}
+        completed = Counter(r for (_, status), r in ends.items() if status == "completed")
+        aborted = Counter(r for (_, status), r in ends.items() if status == "aborted")
+        assert set(tasks) == set(FINAL) and all(completed[r] == 1 for r in FINAL), (tasks, completed)
+        assert all(tasks[r] == 1 + aborted[r] for r in FINAL), (tasks, aborted)
         assert "resumed from the journal" in site.out.getvalue()
     finally:
         site.close()
