@@ -16,10 +16,12 @@ from __future__ import annotations
 
 import contextlib
 import os
+import shutil
 import signal
 import socket
 import subprocess
 import sys
+import tempfile
 import threading
 import time
 from collections.abc import Callable, Sequence
@@ -30,6 +32,12 @@ from typing import IO
 from mrta.core.errors import InputError
 from mrta.runtime.bus.config import free_port
 from mrta.runtime.launchfile import LaunchFile, ProcessSpec
+from mrta.runtime.security.credentials import (
+    ENV_CREDENTIALS,
+    ENV_CREDENTIALS_DIR,
+    Credentials,
+    credentials_for_child,
+)
 
 MAX_BACKOFF = 10.0
 MRTA = [sys.executable, "-m", "mrta.runtime"]
@@ -65,11 +73,17 @@ class ProcessGroup:
         self._write_lock = threading.Lock()
         self._stopping = False
         self.on_event: Callable[[str, str], None] = lambda child_id, event: None
+        self.credentials_dir: str | None = None  # else $MRTA_CREDENTIALS_DIR, if set
 
     def add(self, spec: ProcessSpec, argv: list[str], env: dict[str, str] | None = None, prefix: bool = True) -> Child:
         # MRTA_PARENT_PID: a child that outlives us (we were SIGKILLed) stops by itself.
         base = {**os.environ, "MRTA_PARENT_PID": str(os.getpid()), "PYTHONUNBUFFERED": "1"}
         base.pop("MRTA_LOG_PREFIX", None)  # ours, not the child's
+        # Each child gets the path of its own credentials file (by its id), never a password.
+        if self.credentials_dir:
+            base[ENV_CREDENTIALS_DIR] = self.credentials_dir
+        base.pop(ENV_CREDENTIALS, None)
+        base.update(credentials_for_child(spec.id, base))
         child = Child(spec, argv, {**base, **(env or {}), **spec.env}, prefix)
         self.children[spec.id] = child
         return child
@@ -220,6 +234,7 @@ class Launcher:
         settings = launch.launch
         self.group = ProcessGroup(out=out, grace=settings.grace)
         self.router: Child | None = None
+        self.credentials: Credentials | None = None
         if settings.connect:
             self.connect = settings.connect
         elif settings.router:
@@ -232,8 +247,14 @@ class Launcher:
     def start(self) -> None:
         settings = self.launch.launch
         if settings.router and not settings.connect:
+            # Our own router: per-run credentials and an ACL, so no other client can join.
+            self.credentials = self._make_credentials()
+            self.group.credentials_dir = str(self.credentials.folder)
             spec = ProcessSpec(id="router", command=["x"], restart="on-failure", max_restarts=3)
-            self.router = self.group.add(spec, [*MRTA, "router", "--listen", self.connect])
+            argv = [*MRTA, "router", "--listen", self.connect, "--zenoh-config", str(self.credentials.router_config)]
+            if settings.allow_remote:
+                argv.append("--allow-remote")
+            self.router = self.group.add(spec, argv)
             self.group.start()
             wait_for_port(self.connect)
         world = settings.world
@@ -262,6 +283,27 @@ class Launcher:
                 self.group.add(spec, process_argv(spec, world, self.connect))
         self.group.start()
 
+    def _make_credentials(self) -> Credentials:
+        from mrta.runtime.security.policy import role_of
+
+        world = self.launch.launch.world
+        site = None
+        if world:
+            from mrta.core.loader import load_world
+
+            site = load_world(world).site.name
+        identities = {spec.id: role_of(spec.kind) for spec in self.launch.process}
+        if self.launch.launch.supervised:
+            identities.setdefault("supervise", "supervise")
+        # ``run``: mrta run's watcher and recorder; ``sensor``: mrta publish during a run.
+        identities.setdefault("run", "observer")
+        identities.setdefault("sensor", "sensor")
+        return Credentials.create(tempfile.mkdtemp(prefix="mrta-credentials-"), site, identities)
+
+    def credentials_file(self, identity: str) -> str | None:
+        """The credentials file of ``identity`` on our router (None when we started no router)."""
+        return str(self.credentials.file(identity)) if self.credentials is not None else None
+
     def step(self) -> int | None:
         """Poll once; an exit code when the launch is over (a required process gave up, or all ended)."""
         self.group.poll()
@@ -278,6 +320,8 @@ class Launcher:
         if self.router is not None:
             order.append("router")
         self.group.stop(order)
+        if self.credentials is not None:
+            shutil.rmtree(self.credentials.folder, ignore_errors=True)
 
     def run(self, stop: threading.Event) -> int:
         self.start()

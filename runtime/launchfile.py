@@ -5,6 +5,7 @@
     router = "tcp/127.0.0.1:0"      # start the site router here (port 0: a free one); "" for none
     connect = ""                    # or: use an existing router instead of starting one
     supervised = true               # processes run under `mrta supervise` (restarts + health)
+    allow_remote = false            # true: the router may listen beyond loopback (a warning names it)
 
     [[process]]
     id = "infer"                    # unique; names the liveliness token and log prefix
@@ -53,6 +54,8 @@ class LaunchSettings(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_f
     router: str = "tcp/127.0.0.1:0"
     connect: str = ""
     supervised: bool = True
+    # A router endpoint beyond loopback (e.g. "tcp/0.0.0.0:0") needs this explicit opt-in.
+    allow_remote: bool = False
     # Seconds between SIGINT and SIGTERM, and between SIGTERM and SIGKILL, on shutdown.
     grace: float = 3.0
 
@@ -130,6 +133,10 @@ def check(launch: LaunchFile) -> None:
             raise InputError(f"{where}: unknown kind {spec.kind!r}; one of {', '.join(PROCESS_KINDS)}")
         if spec.max_restarts < 0 or spec.backoff < 0 or spec.health_timeout <= 0:
             raise InputError(f"{where}: max_restarts and backoff must be >= 0, health_timeout > 0")
+    if launch.launch.router:
+        from mrta.runtime.security.exposure import check_listen
+
+        check_listen([launch.launch.router], launch.launch.allow_remote, f"{src}: [launch] router")
     if launch.launch.router and launch.launch.connect:
         raise InputError(f"{src}: [launch] gives both router and connect; a site has one router")
     if any(s.kind for s in launch.process) and not launch.launch.world:

@@ -193,7 +193,8 @@ def run(
         deadline = time.monotonic() + timeout if timeout else None
         try:
             launcher.start()
-            bus = ZenohBus.open([launcher.connect], timeout=15.0)
+            # The watcher is an identity of its own (``run``, read-only) on the run's router.
+            bus = ZenohBus.open([launcher.connect], timeout=15.0, config_file=launcher.credentials_file("run"))
             if record is not None:
                 recorder = Recorder(bus, world.site.name, record, world=world.source)
                 recorder.seed()

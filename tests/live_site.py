@@ -34,9 +34,10 @@ class Site:
         self.seen: list[m.Message] = []
         self.stop_event = threading.Event()
         self.bus = None
+        self.clients: dict = {}
         self.thread: threading.Thread | None = None
         self.launcher.start()
-        self.bus = ZenohBus.open([self.launcher.connect], timeout=15)
+        self.bus = ZenohBus.open([self.launcher.connect], timeout=15, config_file=self.launcher.credentials_file("run"))
         decoder = m.Decoder()
 
         def on(sample):
@@ -57,6 +58,8 @@ class Site:
         self.stop_event.set()
         if self.thread is not None:
             self.thread.join(timeout=5)
+        for client in self.clients.values():
+            client.close()
         if self.bus is not None:
             self.bus.close()
         self.launcher.stop()
@@ -97,8 +100,21 @@ class Site:
         return self.wait(lambda x: isinstance(x, m.Heartbeat) and x.process == process and pred(x), since)
 
     def publish(self, key: str, msg: m.Message) -> None:
-        assert self.bus is not None
-        self.bus.publish(key, m.encode(m.stamp(msg, "test")))
+        self.publish_raw(key, m.encode(m.stamp(msg, "test")))
+
+    def publish_raw(self, key: str, payload: bytes) -> None:
+        """Publish as an identity the ACL lets put ``key`` (the run's own bus only reads)."""
+        self.client(writer_of(self.keys, key)).publish(key, payload)
+
+    def client(self, identity: str):
+        """A session of the run's router, authenticated as ``identity`` (kept until close)."""
+        from mrta.runtime.bus.zenoh_bus import ZenohBus
+
+        if identity not in self.clients:
+            self.clients[identity] = ZenohBus.open(
+                [self.launcher.connect], timeout=15, config_file=self.launcher.credentials_file(identity)
+            )
+        return self.clients[identity]
 
     def check_no_task_lost_or_done_twice(self) -> None:
         self._pump(0.0)
@@ -108,6 +124,17 @@ class Site:
         assert all(n == 1 for n in done.values()), done
         first_plans = Counter(x.task_id for x in self.seen if isinstance(x, m.AllocationPlan) and x.revision == 0)
         assert all(n == 1 for n in first_plans.values()), first_plans
+
+
+def writer_of(keys: Keys, key: str) -> str:
+    """The identity (of the built-in launch file) that may put ``key``: sensors first."""
+    from mrta.runtime.keys import matches
+    from mrta.runtime.security.policy import KEY_POLICY
+
+    for name, policy in KEY_POLICY.items():
+        if policy.put and matches(getattr(keys, name)(), key):
+            return "sensor" if "sensor" in policy.put else policy.put[0]
+    return "sensor"  # heartbeats: nobody else's to forge, so the router drops them
 
 
 def running_site(*overrides: tuple[str, str, str]):

@@ -64,7 +64,7 @@ def test_garbage_on_every_key_is_counted_and_survived(site):
             os.urandom(64),
             b"\x00" * (m.MAX_SIZE + 16),
         ):
-            site.bus.publish(key, junk)
+            site.publish_raw(key, junk)
     for kind in KINDS:
         hb = site.heartbeat(kind, since, lambda h, k=kind: h.dropped > before[k].dropped)
         assert hb.pid == before[kind].pid, f"{kind} was restarted"
@@ -137,7 +137,7 @@ def test_a_disturbance_triggers_a_new_repair(site):
     from mrta.runtime.sensor import Sensor
 
     mark = site.mark()
-    with Sensor("chemlab", site.launcher.connect, name="test-sensor") as sensor:
+    with Sensor("chemlab", name="test-sensor", bus=site.client("sensor")) as sensor:
         sensor.publish("p1", "water", 2.5, "L")
     v = site.wait(lambda x: isinstance(x, m.Violation) and x.region == "p1", mark)
     assert v.issue.deficits == {"water": 5.5}

@@ -90,7 +90,44 @@ def build(settings: dict[str, Any], config_file: str | None = None) -> Any:
         config = zenoh.Config()
     for key, value in settings.items():
         config.insert_json5(key, json.dumps(value))
+    if settings.get("mode") == "client":
+        for key, value in client_auth().items():
+            config.insert_json5(key, json.dumps(value))
     return config
+
+
+def client_auth(credentials: str | None = None) -> dict[str, Any]:
+    """User/password settings from ``credentials`` or ``$MRTA_CREDENTIALS`` (a file path); none if unset.
+
+    The password is read from the file here, in the process that uses it, so it never
+    appears on a command line or in a child's environment.
+    """
+    from mrta.runtime.security.credentials import ENV_CREDENTIALS, read_usrpwd
+
+    path = credentials or os.environ.get(ENV_CREDENTIALS)
+    if not path:
+        return {}
+    user, password = read_usrpwd(path)
+    return {"transport/auth/usrpwd/user": user, "transport/auth/usrpwd/password": password}
+
+
+def listen_endpoints(config: Any) -> list[str]:
+    """The listen endpoints a ``zenoh.Config`` holds (a list, or per-mode lists: the router's)."""
+    endpoints = json.loads(str(config)).get("listen", {}).get("endpoints") or []
+    if isinstance(endpoints, dict):
+        endpoints = endpoints.get("router") or []
+    return [str(e) for e in endpoints]
+
+
+def file_listen_endpoints(config_file: str) -> list[str]:
+    """The listen endpoints ``config_file`` itself sets (not Zenoh's all-interfaces default)."""
+    import zenoh
+
+    config = build({}, config_file)
+    given = json.loads(str(config)).get("listen", {}).get("endpoints")
+    if given == json.loads(str(zenoh.Config())).get("listen", {}).get("endpoints"):
+        return []
+    return listen_endpoints(config)
 
 
 def default_connect() -> list[str]:

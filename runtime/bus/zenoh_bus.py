@@ -169,9 +169,11 @@ class Router:
     ) -> None:
         import zenoh
 
-        self.listen = list(listen or ["(from the config file)"])
+        # ``listen=None``: the config file's own endpoints stand (multi-host deployments).
+        config = zconfig.build(zconfig.router_settings(listen, connect), config_file)
+        self.listen = zconfig.listen_endpoints(config) if listen is None else list(listen)
         try:
-            self.session = zenoh.open(zconfig.build(zconfig.router_settings(self.listen, connect), config_file))
+            self.session = zenoh.open(config)
         except zenoh.ZError as exc:
             raise BusError(f"cannot open a Zenoh router on {', '.join(self.listen)}: {exc}") from None
 

@@ -63,7 +63,16 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
         metavar="ENDPOINT",
         help="another site router to link to (multi-host sites; repeatable)",
     )
-    router.add_argument("--zenoh-config", metavar="FILE", help="a zenohd-style JSON5 config to start from")
+    router.add_argument(
+        "--zenoh-config",
+        metavar="FILE",
+        help="a zenohd-style JSON5 config to start from (its listen endpoints stand unless --listen is given)",
+    )
+    router.add_argument(
+        "--allow-remote",
+        action="store_true",
+        help="allow listening beyond loopback (a warning names each such endpoint)",
+    )
     router.set_defaults(handler=run_router)
 
 
@@ -116,19 +125,23 @@ def run_process(module_name: str, args: argparse.Namespace) -> int:
 
 
 def run_router(args: argparse.Namespace) -> int:
+    from mrta.runtime.bus import config as zconfig
     from mrta.runtime.bus.zenoh_bus import Router
     from mrta.runtime.process import configure_logging
+    from mrta.runtime.security.exposure import check_listen
 
     configure_logging()
-    # With a config file and no flags, its own endpoints stand (multi-host deployments).
-    from_file = args.zenoh_config and not args.listen
+    # With a config file that names its own endpoints and no flags, the file's stand
+    # (multi-host deployments); a file without any falls back to loopback, never to
+    # Zenoh's all-interfaces default.
+    from_file = zconfig.file_listen_endpoints(args.zenoh_config) if args.zenoh_config and not args.listen else []
     listen = None if from_file else (args.listen or [DEFAULT_ENDPOINT])
+    check_listen(from_file or listen or [], args.allow_remote, "the router")
     connect = None if args.zenoh_config and not args.connect else args.connect
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
     with Router(listen, connect, config_file=args.zenoh_config) as router:
-        listen = router.listen
-        print(f"router listening on {', '.join(listen)}", flush=True)
+        print(f"router listening on {', '.join(router.listen)}", flush=True)
         stop.wait()
     return 0

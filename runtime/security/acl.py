@@ -1,0 +1,113 @@
+"""The router's ``access_control`` block, generated from the key policy (never hand-kept).
+
+Everything is denied unless a rule allows it (``default_permission: "deny"``):
+
+* every identity may subscribe to, query and watch the liveliness of every key of the
+  site, and the router delivers (egress) everything of the site to it;
+* each role may put (and answer queries) only on the keys ``policy.KEY_POLICY`` gives it;
+* heartbeats and liveliness tokens only under the identity's own id;
+* a linked router (multi-host) may forward everything of the site: it enforced the same
+  ACL on its own clients.
+
+Identities are told apart by their user name (``transport.auth.usrpwd``). Zenoh's
+advanced publishers keep their caches and detection tokens under ``<key>/@adv/…``, a
+verbatim chunk that ``**`` does not cross, so each owned key is allowed with that suffix
+too.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+from mrta.runtime.keys import Keys
+from mrta.runtime.security.policy import KEY_POLICY, key_methods
+
+READ = ["declare_subscriber", "query", "declare_liveliness_subscriber", "liveliness_query"]
+EVERY_MESSAGE = [
+    "put",
+    "delete",
+    "declare_subscriber",
+    "query",
+    "declare_queryable",
+    "reply",
+    "liveliness_token",
+    "declare_liveliness_subscriber",
+    "liveliness_query",
+]
+ADV = "@adv/**"
+
+
+def _keys(site: str | None) -> Keys:
+    keys = Keys(site or "site")
+    if site is None:
+        keys.prefix = "mrta/*"  # one ACL for any site (a launch file without a world)
+    return keys
+
+
+def _with_adv(patterns: Sequence[str]) -> list[str]:
+    return [p for k in patterns for p in (k, f"{k}/{ADV}")]
+
+
+def build_acl(site: str | None, identities: Mapping[str, str], routers: Sequence[str] = ()) -> dict[str, Any]:
+    """The ``access_control`` value for ``identities`` (user name -> role) and linked ``routers``."""
+    missing = [name for name in key_methods() if name not in KEY_POLICY]
+    if missing:
+        raise ValueError(f"runtime/security/policy.py: no policy for key(s) {', '.join(missing)}")
+    keys = _keys(site)
+    everything = [f"{keys.prefix}/**", f"{keys.prefix}/**/{ADV}"]
+    everyone = sorted(identities) + sorted(routers)
+    rules: list[dict[str, Any]] = [
+        _rule("read", READ, "ingress", everything),
+        _rule("deliver", EVERY_MESSAGE, "egress", everything),
+    ]
+    subjects: list[dict[str, Any]] = [{"id": f"user:{u}", "usernames": [u]} for u in everyone]
+    policies: list[dict[str, Any]] = [{"rules": ["read", "deliver"], "subjects": [f"user:{u}" for u in everyone]}]
+    for role in sorted(set(identities.values())):
+        members = [f"user:{u}" for u, r in sorted(identities.items()) if r == role]
+        puts = [getattr(keys, n)() for n, p in KEY_POLICY.items() if not p.own and role in p.put]
+        replies = [getattr(keys, n)() for n, p in KEY_POLICY.items() if not p.own and role in p.reply]
+        mine: list[str] = []
+        if puts:
+            rules.append(_rule(f"put:{role}", ["put"], "ingress", puts))
+            # An advanced publisher answers from its cache and announces itself under @adv.
+            adv = [f"{k}/{ADV}" for k in puts]
+            rules.append(
+                _rule(f"adv:{role}", ["put", "declare_queryable", "reply", "liveliness_token"], "ingress", adv)
+            )
+            mine += [f"put:{role}", f"adv:{role}"]
+        if replies:
+            rules.append(_rule(f"reply:{role}", ["declare_queryable", "reply"], "ingress", replies))
+            mine.append(f"reply:{role}")
+        if mine:
+            policies.append({"rules": mine, "subjects": members})
+    for user in sorted(identities):
+        own_puts = [getattr(keys, n)(user) for n, p in KEY_POLICY.items() if p.own and not p.token]
+        own_tokens = [getattr(keys, n)(user) for n, p in KEY_POLICY.items() if p.own and p.token]
+        rules.append(_rule(f"own-put:{user}", ["put"], "ingress", _with_adv(own_puts)))
+        rules.append(_rule(f"own-token:{user}", ["liveliness_token"], "ingress", own_tokens))
+        policies.append({"rules": [f"own-put:{user}", f"own-token:{user}"], "subjects": [f"user:{user}"]})
+    if routers:
+        rules.append(_rule("router-link", EVERY_MESSAGE, "ingress", everything))
+        policies.append({"rules": ["router-link"], "subjects": [f"user:{r}" for r in sorted(routers)]})
+    return {
+        "enabled": True,
+        "default_permission": "deny",
+        "rules": rules,
+        "subjects": subjects,
+        "policies": policies,
+    }
+
+
+def _rule(rule_id: str, messages: list[str], flow: str, key_exprs: list[str]) -> dict[str, Any]:
+    return {"id": rule_id, "messages": messages, "flows": [flow], "permission": "allow", "key_exprs": key_exprs}
+
+
+def acl_json5(site: str | None, identities: Mapping[str, str], routers: Sequence[str] = ()) -> str:
+    """The ACL as a Zenoh config file (``{access_control: …}``), ready to merge into a router's."""
+    head = (
+        "// Generated by `mrta deploy acl` from runtime/keys.py and runtime/security/policy.py.\n"
+        "// Do not edit by hand: regenerate it when processes or keys change.\n"
+    )
+    return head + json.dumps({"access_control": build_acl(site, identities, routers)}, indent=2) + "\n"

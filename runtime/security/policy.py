@@ -1,0 +1,73 @@
+"""Who may put, answer queries on, or hold a liveliness token on each key of the site.
+
+The table is keyed by the name of the ``Keys`` method that builds the key, so the key
+layout (``runtime/keys.py``) and the policy cannot drift apart: ``tests/test_security.py``
+fails when a ``Keys`` method has no entry here. Roles are process kinds, plus ``sensor``
+(readings and disturbances from outside: ``mrta publish``, your own sensors and robot
+bridges' failure reports) and ``observer`` (reads only: ``mrta run``'s watcher, recorders).
+Everybody authenticated may subscribe to and query every key of the site; only writing is
+restricted.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass
+
+ROLES = ("monitor", "infer", "allocate", "sim", "supervise", "sensor", "observer")
+
+
+@dataclass(frozen=True)
+class KeyPolicy:
+    """``put``: roles that may publish on the key; ``reply``: roles that may answer queries on it.
+
+    ``own`` keys end in a process id: every identity may put (or, with ``token``, hold a
+    liveliness token) only under its own id.
+    """
+
+    put: tuple[str, ...] = ()
+    reply: tuple[str, ...] = ()
+    own: bool = False
+    token: bool = False
+
+
+KEY_POLICY: Mapping[str, KeyPolicy] = {
+    "resource": KeyPolicy(put=("sim", "sensor"), reply=("sim",)),
+    "disturbance": KeyPolicy(put=("sensor",)),
+    "violation": KeyPolicy(put=("monitor",)),
+    "verification": KeyPolicy(put=("monitor",)),
+    "task": KeyPolicy(put=("infer",), reply=("infer",)),
+    "task_failed": KeyPolicy(put=("allocate",)),
+    "failsafe": KeyPolicy(put=("infer",)),
+    # Plans only from the allocator; the simulator answers "which plans run" after a restart.
+    "plan": KeyPolicy(put=("allocate",), reply=("sim",)),
+    "robot_state": KeyPolicy(put=("sim",), reply=("sim",)),
+    "robot_failure": KeyPolicy(put=("sim", "sensor")),
+    "progress": KeyPolicy(put=("sim",)),
+    "command": KeyPolicy(put=("supervise",)),
+    "human": KeyPolicy(put=("supervise",)),
+    "health": KeyPolicy(put=("supervise",)),
+    "heartbeat": KeyPolicy(own=True),
+    "alive": KeyPolicy(own=True, token=True),
+}
+
+# Keys methods that build no key of their own.
+NOT_KEYS = frozenset({"every_key", "last_chunk"})
+
+
+def role_of(kind: str) -> str:
+    """The role of a launch-file entry: its kind, or ``sensor`` for a plain command."""
+    if kind in ROLES:
+        return kind
+    return "sensor"
+
+
+def key_methods() -> list[str]:
+    """The names of every key-building method of ``Keys``."""
+    from mrta.runtime.keys import Keys
+
+    return sorted(
+        name
+        for name in vars(Keys)
+        if not name.startswith("_") and callable(getattr(Keys, name)) and name not in NOT_KEYS
+    )
