@@ -301,8 +301,11 @@ class Launcher:
         return Credentials.create(tempfile.mkdtemp(prefix="mrta-credentials-"), site, identities)
 
     def credentials_file(self, identity: str) -> str | None:
-        """The credentials file of ``identity`` on our router (None when we started no router)."""
-        return str(self.credentials.file(identity)) if self.credentials is not None else None
+        """The credentials file of ``identity``: ours, or in ``$MRTA_CREDENTIALS_DIR`` (None: neither)."""
+        if self.credentials is not None:
+            return str(self.credentials.file(identity))
+        folder = os.environ.get(ENV_CREDENTIALS_DIR)
+        return str(Path(folder) / f"{identity}.json5") if folder else None
 
     def step(self) -> int | None:
         """Poll once; an exit code when the launch is over (a required process gave up, or all ended)."""

@@ -254,12 +254,14 @@ def test_sim_executes_a_plan_applies_its_effects_and_reports_progress(chemlab):
     plan = m.AllocationPlan(
         task_id="t1",
         region="p1",
+        formula=task.formula,
         visits=["p6", "p7", "p1"],
         robots=["r1", "r7"],
         issue=task.issue,
         task_visits=["p6", "p7", "p1"],
     )
     with running(build("sim", chemlab, hub, speedup=400.0)):
+        tap.publish(tap.keys.task("t1"), task)  # the executor runs plans of tasks it verified only
         tap.publish(tap.keys.plan("t1"), plan)
         tap.publish(tap.keys.plan("t1"), plan)  # a repeat is ignored
         done = tap.wait(lambda x: isinstance(x, m.ExecutionProgress) and x.status == "completed")

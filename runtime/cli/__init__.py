@@ -24,6 +24,7 @@ COMMANDS = [
     "mrta.runtime.cli.infer",
     "mrta.runtime.cli.processes",
     "mrta.runtime.cli.launch",
+    "mrta.runtime.cli.deploy",
     "mrta.runtime.cli.publish",
     "mrta.runtime.cli.plugins",
     "mrta.runtime.cli.report",
@@ -46,6 +47,7 @@ on a bus, across machines:
   mrta monitor --world examples/chemlab          one process (also: infer --connect, allocate, sim, supervise)
   mrta launch deploy/site.toml --world examples/chemlab   processes of a launch file
   mrta publish resource --world examples/chemlab --region p1 --resource water --amount 2.5
+  mrta deploy init site --hosts a=10.0.0.1,b=10.0.0.2 --world examples/chemlab   CA, certificates, ACL
 
 measuring and looking:
   mrta bench robots --repeat 3                   the paper's sweeps beside its figures

@@ -30,6 +30,7 @@ from mrta.core.world import World
 from mrta.runtime import messages as m
 from mrta.runtime.bus.base import Bus
 from mrta.runtime.process import Process
+from mrta.runtime.security.trust import refuse, task_refusal
 
 
 @dataclass
@@ -136,9 +137,14 @@ class AllocateProcess(Process):
             self.log.info("recovered %d task(s): %s", len(self.jobs), ", ".join(sorted(self.jobs)))
 
     # --- tasks ------------------------------------------------------------------------
-    def on_task(self, task: m.VerifiedTask, _key: str) -> None:
+    def on_task(self, task: m.VerifiedTask, key: str) -> None:
         if task.id in self.jobs:
             return  # a repeat (recovery query and live publication can both deliver it)
+        # Defence in depth: verified again here, whoever published it.
+        refusal = task_refusal(self.world, task)
+        if refusal is not None:
+            refuse(self.decoder, f"task {task.id}", key, refusal)
+            return
         self.jobs[task.id] = Job(task=task, waiting_since=time.monotonic())
         self.queue.append(task.id)
         self._dispatch()

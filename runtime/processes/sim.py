@@ -28,10 +28,12 @@ from mrta.runtime import messages as m
 from mrta.runtime.bus.base import Bus
 from mrta.runtime.engine import DEFAULT_ENGINE, ENGINES, Engine, make_engine
 from mrta.runtime.process import Process
+from mrta.runtime.security.trust import refuse, task_refusal
 
 STATE_PERIOD = 0.1  # wall seconds between robot-state publications of a moving robot
 ALL_STATES_PERIOD = 1.0  # wall seconds between publications of every robot's state
 READINGS_PERIOD = 2.0  # wall seconds between full republications of the readings
+PLAN_WAIT = 5.0  # wall seconds a plan may wait for its task to be heard before it is refused
 MAX_STEP = 0.5  # wall seconds one tick may advance at most (a stalled process does not leap)
 
 
@@ -59,9 +61,18 @@ class SimProcess(Process):
         self._states: dict[str, tuple[m.RobotState, float]] = {}  # the latest sent, and when
         self._lock = threading.Lock()  # guards the snapshots the queryables read
         self._snapshot: dict[str, list[tuple[str, bytes]]] = {"resource": [], "plan": [], "robot": []}
+        self._verified: dict[str, str] = {}  # task id -> formula, of tasks verified here
+        self._refused_tasks: set[str] = set()
+        self._pending: dict[str, list[tuple[m.AllocationPlan, str, float]]] = {}  # plans awaiting their task
 
     def on_setup(self) -> None:
         k = self.keys
+        # Tasks first: a plan is executed only for a task heard and verified here.
+        self.listen(k.task(), {m.VerifiedTask: self.on_task})
+        for sample in self.bus.query(k.task(), timeout=1.0):  # open tasks, after a restart
+            task = self.decoder.decode(sample.payload, sample.key)
+            if isinstance(task, m.VerifiedTask):
+                self.on_task(task, sample.key)
         self.listen(k.plan(), {m.AllocationPlan: self.on_plan})
         self.listen(k.disturbance(), {m.Disturbance: self.on_disturbance})
         self.listen(k.resource(), {m.ResourceReading: self.on_reading})
@@ -174,7 +185,37 @@ class SimProcess(Process):
         self._refresh_robots()
 
     # --- inputs ----------------------------------------------------------------------------
-    def on_plan(self, plan: m.AllocationPlan, _key: str) -> None:
+    def on_task(self, task: m.VerifiedTask, key: str) -> None:
+        if task.id in self._verified or task.id in self._refused_tasks:
+            return
+        refusal = task_refusal(self.world, task)
+        if refusal is not None:
+            self._refused_tasks.add(task.id)
+            refuse(self.decoder, f"task {task.id}", key, refusal)
+        else:
+            self._verified[task.id] = task.formula
+        for plan, plan_key, _since in self._pending.pop(task.id, []):
+            self.on_plan(plan, plan_key)
+
+    def _plan_trusted(self, plan: m.AllocationPlan, key: str) -> bool:
+        """Is ``plan`` for a task verified here? A plan that overtook its task waits for it."""
+        formula = self._verified.get(plan.task_id)
+        if formula is not None and formula == plan.formula:
+            return True
+        if formula is not None or plan.task_id in self._refused_tasks:
+            refuse(self.decoder, f"plan {plan.task_id}", key, "not the formula of a task verified here")
+        else:
+            self._pending.setdefault(plan.task_id, []).append((plan, key, time.monotonic()))
+        return False
+
+    def _expire_pending(self, now: float) -> None:
+        for task_id in [t for t, waiting in self._pending.items() if now - waiting[0][2] > PLAN_WAIT]:
+            for _plan, key, _since in self._pending.pop(task_id):
+                refuse(self.decoder, f"plan {task_id}", key, f"no verified task {task_id} heard within {PLAN_WAIT:g} s")
+
+    def on_plan(self, plan: m.AllocationPlan, key: str) -> None:
+        if not self._plan_trusted(plan, key):
+            return
         robots = {s.robot for s in self.engine.robot_states()}
         if any(r not in robots for r in plan.robots) or any(
             v not in self.world.region_by_id for v in (plan.region, *plan.visits, *plan.task_visits)
@@ -247,6 +288,8 @@ class SimProcess(Process):
         dt = min(now - self._last_wall, MAX_STEP) * self.speedup
         self._last_wall = now
         self._send(self.engine.pump(dt))
+        if self._pending:
+            self._expire_pending(now)
         if now - self._last_all_states >= ALL_STATES_PERIOD:
             self._publish_robot_states(everyone=True)
         if now - self._last_readings >= READINGS_PERIOD:

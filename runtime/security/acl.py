@@ -9,7 +9,8 @@ Everything is denied unless a rule allows it (``default_permission: "deny"``):
 * a linked router (multi-host) may forward everything of the site: it enforced the same
   ACL on its own clients.
 
-Identities are told apart by their user name (``transport.auth.usrpwd``). Zenoh's
+Identities are told apart by their user name (``transport.auth.usrpwd``), linked routers
+by their certificate's common name (mutual TLS). Zenoh's
 advanced publishers keep their caches and detection tokens under ``<key>/@adv/…``, a
 verbatim chunk that ``**`` does not cross, so each owned key is allowed with that suffix
 too.
@@ -57,13 +58,18 @@ def build_acl(site: str | None, identities: Mapping[str, str], routers: Sequence
         raise ValueError(f"runtime/security/policy.py: no policy for key(s) {', '.join(missing)}")
     keys = _keys(site)
     everything = [f"{keys.prefix}/**", f"{keys.prefix}/**/{ADV}"]
-    everyone = sorted(identities) + sorted(routers)
     rules: list[dict[str, Any]] = [
         _rule("read", READ, "ingress", everything),
         _rule("deliver", EVERY_MESSAGE, "egress", everything),
     ]
-    subjects: list[dict[str, Any]] = [{"id": f"user:{u}", "usernames": [u]} for u in everyone]
-    policies: list[dict[str, Any]] = [{"rules": ["read", "deliver"], "subjects": [f"user:{u}" for u in everyone]}]
+    # A linked router is known by its certificate (mutual TLS), which both ends of the link
+    # see; a user name only the accepting end sees.
+    subjects: list[dict[str, Any]] = [{"id": f"user:{u}", "usernames": [u]} for u in sorted(identities)]
+    subjects += [{"id": f"router:{r}", "cert_common_names": [r]} for r in sorted(routers)]
+    linked = [f"router:{r}" for r in sorted(routers)]
+    policies: list[dict[str, Any]] = [
+        {"rules": ["read", "deliver"], "subjects": [f"user:{u}" for u in sorted(identities)] + linked}
+    ]
     for role in sorted(set(identities.values())):
         members = [f"user:{u}" for u, r in sorted(identities.items()) if r == role]
         puts = [getattr(keys, n)() for n, p in KEY_POLICY.items() if not p.own and role in p.put]
@@ -90,7 +96,7 @@ def build_acl(site: str | None, identities: Mapping[str, str], routers: Sequence
         policies.append({"rules": [f"own-put:{user}", f"own-token:{user}"], "subjects": [f"user:{user}"]})
     if routers:
         rules.append(_rule("router-link", EVERY_MESSAGE, "ingress", everything))
-        policies.append({"rules": ["router-link"], "subjects": [f"user:{r}" for r in sorted(routers)]})
+        policies.append({"rules": ["router-link"], "subjects": linked})
     return {
         "enabled": True,
         "default_permission": "deny",
