@@ -185,7 +185,7 @@ def test_three_hosts_follow_the_readme_and_end_verified_with_the_router_link_cut
     import threading
 
     steps = readme_steps()
-    assert [h for h, _ in steps][0] == "ca" and {h for h, _ in steps} == {"ca", "a", "b", "c"}
+    assert steps[0][0] == "ca" and {h for h, _ in steps} == {"ca", "a", "b", "c"}
     observer_script = tmp_path / "observer.py"
     observer_script.write_text(OBSERVER)
     rows: list[dict] = []
