@@ -21,11 +21,26 @@ def _plan(world, region: str, visits: list[str], robots: list[str], task_id: str
         task_id=task_id,
         revision=revision,
         region=region,
+        formula=_formula(visits),
         visits=visits,
         robots=robots,
         issue=m.IssueData.of(issue),
         task_visits=visits,
     )
+
+
+def _formula(visits: list[str]) -> str:
+    """The sequencing formula of ``visits``: F(a & F(b & F c))."""
+    text = visits[-1]
+    for v in reversed(visits[:-1]):
+        text = f"F({v} & F {text})" if " " not in text else f"F({v} & {text})"
+    return text if len(visits) > 1 else f"F {text}"
+
+
+def _send_plan(tap: Tap, world, plan: m.AllocationPlan) -> None:
+    """A plan, after its verified task: the executor runs plans only of tasks it verified."""
+    tap.publish(tap.keys.task(plan.task_id), _task(world, plan.region, plan.formula, plan.task_id))
+    tap.publish(tap.keys.plan(plan.task_id), plan)
 
 
 def _sim(
@@ -47,8 +62,8 @@ def test_both_engines_execute_a_plan_with_one_message_contract(chemlab, engine):
     tap = Tap(hub, "chemlab")
     sim = _sim(chemlab, hub, engine=engine)
     with running(sim):
-        tap.publish(tap.keys.plan("t1"), _plan(chemlab, "p1", ["p6", "p7", "p1"], ["r1", "r7"]))
-        tap.publish(tap.keys.plan("t1"), _plan(chemlab, "p1", ["p6", "p7", "p1"], ["r1", "r7"]))  # a repeat
+        _send_plan(tap, chemlab, _plan(chemlab, "p1", ["p6", "p7", "p1"], ["r1", "r7"]))
+        _send_plan(tap, chemlab, _plan(chemlab, "p1", ["p6", "p7", "p1"], ["r1", "r7"]))  # a repeat
         done = tap.wait(_ended)
         tap.drain(0.3)
         assert done.status == "completed" and done.delivered == pytest.approx({"water": 5.0})
@@ -121,7 +136,7 @@ def test_a_task_whose_robots_all_failed_is_aborted_when_no_revision_comes(chemla
     hub = MemoryHub()
     tap = Tap(hub, "chemlab")
     with running(_sim(chemlab, hub, speedup=100.0, revision_wait=10.0)):
-        tap.publish(tap.keys.plan("t1"), _plan(chemlab, "p1", ["p6", "p7", "p1"], ["r7"]))
+        _send_plan(tap, chemlab, _plan(chemlab, "p1", ["p6", "p7", "p1"], ["r7"]))
         tap.wait(lambda x: isinstance(x, m.ExecutionProgress) and x.status == "started")
         tap.publish(tap.keys.command("fleet"), m.SupervisorCommand(action="fail_robot", robot="r7", reason="test"))
         aborted = tap.wait(_ended)
@@ -138,7 +153,7 @@ def test_a_plan_for_a_region_already_restored_completes_without_moving_anything(
         # A sensor says p1 has enough water: the engine follows it.
         tap.publish(tap.keys.resource("p1"), m.ResourceReading(region="p1", resource="water", amount=9.0))
         tap.wait(lambda x: isinstance(x, m.ResourceReading) and x.source == sim.id and x.amount == 9.0)
-        tap.publish(tap.keys.plan("t1"), _plan(chemlab, "p1", ["p6", "p7", "p1"], ["r7"]))
+        _send_plan(tap, chemlab, _plan(chemlab, "p1", ["p6", "p7", "p1"], ["r7"]))
         done = tap.wait(_ended)
     assert done.status == "completed" and done.delivered == {} and done.removed == {}
     assert not [p for p in tap.of(m.ExecutionProgress) if p.status == "visited"]
@@ -151,7 +166,7 @@ def test_disturbances_standby_and_unknown_plans(chemlab):
     with running(sim):
         tap.publish(tap.keys.disturbance("p1"), m.Disturbance(region="p1", resource="water", amount=-2.0, mode="add"))
         tap.wait(lambda x: isinstance(x, m.ResourceReading) and x.region == "p1" and x.amount == pytest.approx(1.0))
-        tap.publish(tap.keys.plan("t9"), _plan(chemlab, "p1", ["p6", "p1"], ["r99"], task_id="t9"))
+        _send_plan(tap, chemlab, _plan(chemlab, "p1", ["p6", "p1"], ["r99"], task_id="t9"))
         tap.publish(tap.keys.command("fleet"), m.SupervisorCommand(action="standby", region="p0"))
         tap.wait(lambda x: isinstance(x, m.RobotState) and x.robot == "r3" and x.status == "standby")
         tap.drain(1.5)  # there, and parked (every robot's state goes out each second)
@@ -186,7 +201,7 @@ def test_both_engines_keep_parked_robots_on_standby_until_a_plan_takes_them(chem
         latest.update({s.robot: s for s in tap.of(m.RobotState)})
         assert {r: (s.status, s.task_id) for r, s in latest.items()} == {r: ("standby", "") for r in robots}
         # A plan takes one robot off standby; the others stay parked.
-        tap.publish(tap.keys.plan("t1"), _plan(chemlab, "p1", ["p6", "p7", "p1"], ["r7"]))
+        _send_plan(tap, chemlab, _plan(chemlab, "p1", ["p6", "p7", "p1"], ["r7"]))
         taken = tap.wait(lambda x: isinstance(x, m.RobotState) and x.robot == "r7" and x.task_id == "t1")
         assert taken.status in {"moving", "working"}
         tap.drain(1.2)
