@@ -7,6 +7,7 @@ in ``finally``: children, router, and the test's own sessions.
 
 from __future__ import annotations
 
+import os
 import re
 import subprocess
 import sys
@@ -154,6 +155,8 @@ def test_a_robot_failure_mid_task_is_reallocated_and_the_region_still_restored(p
         capture_output=True,
         text=True,
         timeout=60,
+        # The run's router admits only its own identities: publish as its sensor.
+        env={**os.environ, "MRTA_CREDENTIALS": site.launcher.credentials_file("sensor")},
     )
     assert injected.returncode == 0, injected.stderr[-2000:]
     again = site.wait(lambda x: isinstance(x, m.AllocationPlan) and x.task_id == plan.task_id and x.revision == 1)

@@ -80,7 +80,8 @@ class ZenohBus(Bus):
             if bus.wait_for_router(max(0.0, deadline - time.monotonic())):
                 return bus
             bus.close()
-        raise BusError(f"no Zenoh router reachable at {', '.join(endpoints)} within {timeout:g} s ({last})")
+        hint = "" if zconfig.client_auth() else "; if the router requires credentials, set MRTA_CREDENTIALS=FILE"
+        raise BusError(f"no Zenoh router reachable at {', '.join(endpoints)} within {timeout:g} s ({last}){hint}")
 
     def wait_for_router(self, timeout: float) -> bool:
         deadline = time.monotonic() + timeout
