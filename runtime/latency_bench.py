@@ -15,10 +15,13 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import queue
+import shutil
 import statistics
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -26,6 +29,7 @@ from mrta.core.loader import load_world
 from mrta.runtime import messages as m
 from mrta.runtime.bus.config import loopback_endpoint
 from mrta.runtime.keys import Keys
+from mrta.runtime.security.credentials import ENV_CREDENTIALS, Credentials
 
 CHEMLAB = Path(__file__).resolve().parent.parent / "examples" / "chemlab" / "world.toml"
 
@@ -41,7 +45,11 @@ def run(
     reg = world.region(region)
     broken, restored = 0.0, abs(reg.thresholds[resource]) + 1.0
     endpoint = loopback_endpoint()
-    router = Router([endpoint])
+    # Secured as every run is: per-process credentials and the ACL (the bench plays the simulator).
+    folder = tempfile.mkdtemp(prefix="mrta-bench-")
+    roles = {"monitor": "monitor", "infer": "infer", "allocate": "allocate", "bench": "sim"}
+    creds = Credentials.create(folder, world.site.name, roles)
+    router = Router([endpoint], config_file=str(creds.router_config))
     children: list[subprocess.Popen[bytes]] = []
     bus = None
     try:
@@ -62,9 +70,10 @@ def run(
                         "WARNING",
                     ],
                     stdin=subprocess.DEVNULL,
+                    env={**os.environ, ENV_CREDENTIALS: str(creds.file(kind))},
                 )
             )
-        bus = ZenohBus.open([endpoint], timeout=15)
+        bus = ZenohBus.open([endpoint], timeout=15, config_file=str(creds.file("bench")))
         inbox: queue.Queue[m.Message] = queue.Queue()
         decoder = m.Decoder()
         for key in (keys.plan(), keys.task(), keys.heartbeat()):
@@ -84,6 +93,13 @@ def run(
                 continue
             if isinstance(msg, m.Heartbeat):
                 ready.add(msg.process)
+            elif isinstance(msg, m.AllocationPlan):
+                # A plan of the initial violations, out before every heartbeat: complete it too,
+                # or its robots stay busy and the allocator reports them lost.
+                publish(
+                    keys.progress(msg.task_id),
+                    m.ExecutionProgress(task_id=msg.task_id, region=msg.region, status="completed"),
+                )
         for r in world.regions:
             for res, th in r.thresholds.items():
                 publish(keys.resource(r.id), m.ResourceReading(region=r.id, resource=res, amount=th if th > 0 else 0.0))
@@ -135,6 +151,7 @@ def run(
             except subprocess.TimeoutExpired:
                 child.kill()
         router.close()
+        shutil.rmtree(folder, ignore_errors=True)
 
 
 def _drain_plans(inbox: queue.Queue[m.Message], publish, keys: Keys, seconds: float) -> None:
