@@ -350,3 +350,46 @@ def test_the_launcher_gives_each_child_the_path_of_its_own_credentials_file(tmp_
     child = group.add(ProcessSpec(id="sim", kind="sim"), ["true"])
     assert child.env["MRTA_CREDENTIALS"] == str(tmp_path / "sim.json5")
     assert child.env["MRTA_CREDENTIALS_DIR"] == str(tmp_path)
+
+
+@pytest.mark.integration
+def test_over_mutual_tls_only_certificates_of_the_site_ca_get_in(tmp_path, cli, monkeypatch):
+    import zenoh
+
+    from mrta.runtime.bus.zenoh_bus import ZenohBus
+    from mrta.runtime.security.certs import Authority, write_cert, write_key
+
+    assert cli("deploy", "init", str(tmp_path / "site"), "--hosts", "a=127.0.0.1", "--site", "chemlab").code == 0
+    host = tmp_path / "site" / "a"
+    config = zenoh.Config.from_file(str(host / "router.json5"))
+    tls = f"tls/127.0.0.1:{zconfig.free_port()}"
+    config.insert_json5("listen/endpoints", json.dumps([tls]))
+    router = zenoh.open(config)
+    try:
+        creds = str(host / "credentials" / "sensor.json5")
+
+        def client(name: str, certs: Path) -> Path:
+            path = tmp_path / f"{name}.json5"
+            tls_conf = {
+                "root_ca_certificate": str(host / "tls" / "ca.pem"),
+                "connect_certificate": str(certs / "sensor.pem"),
+                "connect_private_key": str(certs / "sensor-key.pem"),
+                "enable_mtls": True,
+            }
+            path.write_text(json.dumps({"transport": {"link": {"tls": tls_conf}}}))
+            return path
+
+        rogue_ca = Authority.create("not the site CA")
+        key, cert = rogue_ca.issue("sensor", ["127.0.0.1"])
+        write_cert(tmp_path / "rogue" / "sensor.pem", cert)
+        write_key(tmp_path / "rogue" / "sensor-key.pem", key)
+        monkeypatch.setenv("MRTA_CREDENTIALS", creds)
+        ZenohBus.open([tls], timeout=10, config_file=str(client("good", host / "tls"))).close()
+        with pytest.raises(BusError):
+            ZenohBus.open([tls], timeout=2, config_file=str(client("rogue", tmp_path / "rogue")))
+        # The site's certificate without the identity's password is refused too.
+        monkeypatch.delenv("MRTA_CREDENTIALS")
+        with pytest.raises(BusError):
+            ZenohBus.open([tls], timeout=2, config_file=str(client("good", host / "tls")))
+    finally:
+        router.close()
