@@ -393,3 +393,26 @@ def test_over_mutual_tls_only_certificates_of_the_site_ca_get_in(tmp_path, cli, 
             ZenohBus.open([tls], timeout=2, config_file=str(client("good", host / "tls")))
     finally:
         router.close()
+
+
+def test_a_plan_whose_task_was_published_before_the_executor_started_is_run_once_the_bus_answers(chemlab):
+    # After a restart the task's publication is past: the executor asks the task queryables.
+    hub = MemoryHub()
+    tap = Tap(hub, "chemlab")
+    good = _task(chemlab, "p1", VERIFIED)
+    tap.bus.queryable(tap.keys.task(), lambda _sel: [(tap.keys.task("t1"), m.encode(m.stamp(good, "infer")))])
+    plan = m.AllocationPlan(
+        task_id="t1",
+        region="p1",
+        formula=VERIFIED,
+        visits=["p6", "p7", "p1"],
+        robots=["r7"],
+        issue=good.issue,
+        task_visits=["p6", "p7", "p1"],
+    )
+    sim = build("sim", chemlab, hub, speedup=400.0)
+    with running(sim):
+        sim._verified.clear()  # as if it had not found the task at start
+        tap.publish(tap.keys.plan("t1"), plan)
+        tap.wait(lambda x: isinstance(x, m.ExecutionProgress) and x.task_id == "t1" and x.status == "completed")
+    assert sim.decoder.dropped["refused"] == 0

@@ -64,6 +64,7 @@ class SimProcess(Process):
         self._verified: dict[str, str] = {}  # task id -> formula, of tasks verified here
         self._refused_tasks: set[str] = set()
         self._pending: dict[str, list[tuple[m.AllocationPlan, str, float]]] = {}  # plans awaiting their task
+        self._asked: dict[str, float] = {}  # task id -> when the bus was last asked for it
 
     def on_setup(self) -> None:
         k = self.keys
@@ -194,6 +195,7 @@ class SimProcess(Process):
             refuse(self.decoder, f"task {task.id}", key, refusal)
         else:
             self._verified[task.id] = task.formula
+        self._asked.pop(task.id, None)
         for plan, plan_key, _since in self._pending.pop(task.id, []):
             self.on_plan(plan, plan_key)
 
@@ -205,11 +207,37 @@ class SimProcess(Process):
         if formula is not None or plan.task_id in self._refused_tasks:
             refuse(self.decoder, f"plan {plan.task_id}", key, "not the formula of a task verified here")
         else:
+            if plan.task_id not in self._pending:
+                self._ask_for_task(plan.task_id)
             self._pending.setdefault(plan.task_id, []).append((plan, key, time.monotonic()))
         return False
 
+    def _ask_for_task(self, task_id: str) -> None:
+        """Ask the bus for a task whose plan came first (after a restart, its publication is past).
+
+        On a thread of its own: a query waits for its replies, the process thread must not.
+        """
+
+        self._asked[task_id] = time.monotonic()
+
+        def ask() -> None:
+            for sample in self.bus.query(self.keys.task(task_id), timeout=1.0):
+                self.post(lambda s=sample: self._heard_task(s.payload, s.key))
+
+        threading.Thread(target=ask, name=f"ask-{task_id}", daemon=True).start()
+
+    def _heard_task(self, payload: bytes, key: str) -> None:
+        task = self.decoder.decode(payload, key)
+        if isinstance(task, m.VerifiedTask):
+            self.on_task(task, key)
+
     def _expire_pending(self, now: float) -> None:
+        for task_id in self._pending:
+            # Ask again each second: the process that answers may be restarting too.
+            if now - self._asked.get(task_id, 0.0) >= 1.0:
+                self._ask_for_task(task_id)
         for task_id in [t for t, waiting in self._pending.items() if now - waiting[0][2] > PLAN_WAIT]:
+            self._asked.pop(task_id, None)
             for _plan, key, _since in self._pending.pop(task_id):
                 refuse(self.decoder, f"plan {task_id}", key, f"no verified task {task_id} heard within {PLAN_WAIT:g} s")
 

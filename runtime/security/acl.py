@@ -57,7 +57,10 @@ def build_acl(site: str | None, identities: Mapping[str, str], routers: Sequence
     if missing:
         raise ValueError(f"runtime/security/policy.py: no policy for key(s) {', '.join(missing)}")
     keys = _keys(site)
-    everything = [f"{keys.prefix}/**", f"{keys.prefix}/**/{ADV}"]
+    # Every key of the site, and the @adv keys of each kind spelled out: a ``**/@adv/**``
+    # pattern was seen to stop a session's messages now and then (Zenoh 1.10's ACL).
+    patterns = [getattr(keys, n)() for n in sorted(KEY_POLICY)]
+    everything = [f"{keys.prefix}/**", *(f"{k}/{ADV}" for k in patterns)]
     rules: list[dict[str, Any]] = [
         _rule("read", READ, "ingress", everything),
         _rule("deliver", EVERY_MESSAGE, "egress", everything),
@@ -76,7 +79,8 @@ def build_acl(site: str | None, identities: Mapping[str, str], routers: Sequence
         replies = [getattr(keys, n)() for n, p in KEY_POLICY.items() if not p.own and role in p.reply]
         mine: list[str] = []
         if puts:
-            rules.append(_rule(f"put:{role}", ["put"], "ingress", puts))
+            # A publisher's cache (zenoh.ext) answers with samples of the key itself: reply too.
+            rules.append(_rule(f"put:{role}", ["put", "reply"], "ingress", puts))
             # An advanced publisher answers from its cache and announces itself under @adv.
             adv = [f"{k}/{ADV}" for k in puts]
             rules.append(

@@ -32,16 +32,17 @@ class KeyPolicy:
 
 
 KEY_POLICY: Mapping[str, KeyPolicy] = {
-    "resource": KeyPolicy(put=("sim", "sensor"), reply=("sim",)),
+    "resource": KeyPolicy(put=("sim", "sensor"), reply=("sim", "monitor")),
     "disturbance": KeyPolicy(put=("sensor",)),
-    "violation": KeyPolicy(put=("monitor",)),
+    "violation": KeyPolicy(put=("monitor",), reply=("infer",)),
     "verification": KeyPolicy(put=("monitor",)),
-    "task": KeyPolicy(put=("infer",), reply=("infer",)),
+    "task": KeyPolicy(put=("infer",), reply=("infer", "allocate")),
     "task_failed": KeyPolicy(put=("allocate",)),
-    "failsafe": KeyPolicy(put=("infer",)),
-    # Plans only from the allocator; the simulator answers "which plans run" after a restart.
-    "plan": KeyPolicy(put=("allocate",), reply=("sim",)),
-    "robot_state": KeyPolicy(put=("sim",), reply=("sim",)),
+    "failsafe": KeyPolicy(put=("infer",), reply=("infer",)),
+    # Queryables answer what a restarted process asks for: plans only from the allocator, but
+    # the simulator (and the allocator's own queryable) answer which plans run.
+    "plan": KeyPolicy(put=("allocate",), reply=("sim", "allocate")),
+    "robot_state": KeyPolicy(put=("sim",), reply=("sim", "allocate")),
     "robot_failure": KeyPolicy(put=("sim", "sensor")),
     "progress": KeyPolicy(put=("sim",)),
     "command": KeyPolicy(put=("supervise",)),
