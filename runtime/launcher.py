@@ -250,6 +250,9 @@ class Launcher:
             # Our own router: per-run credentials and an ACL, so no other client can join.
             self.credentials = self._make_credentials()
             self.group.credentials_dir = str(self.credentials.folder)
+            # Where a client of this run finds its identity, e.g. for `mrta publish`:
+            # MRTA_CREDENTIALS=<folder>/sensor.json5. A path, not a secret.
+            self.group.say(f"[launch] credentials in {self.credentials.folder} (one 0600 file per identity)")
             spec = ProcessSpec(id="router", command=["x"], restart="on-failure", max_restarts=3)
             argv = [*MRTA, "router", "--listen", self.connect, "--zenoh-config", str(self.credentials.router_config)]
             if settings.allow_remote:

@@ -8,6 +8,7 @@ messages are refused and the run still ends verified.
 from __future__ import annotations
 
 import json
+import os
 import stat
 import subprocess
 import sys
@@ -416,3 +417,21 @@ def test_a_plan_whose_task_was_published_before_the_executor_started_is_run_once
         tap.publish(tap.keys.plan("t1"), plan)
         tap.wait(lambda x: isinstance(x, m.ExecutionProgress) and x.task_id == "t1" and x.status == "completed")
     assert sim.decoder.dropped["refused"] == 0
+
+
+@pytest.mark.integration
+def test_a_run_says_where_its_credentials_are_and_mrta_publish_gets_in_with_them(site):
+    out = site.out.getvalue()
+    folder = site.launcher.credentials.folder
+    assert f"[launch] credentials in {folder}" in out
+    mark = site.mark()
+    done = subprocess.run(
+        [*MRTA, "publish", "disturbance", "--world", str(CHEMLAB), "--connect", site.launcher.connect]
+        + ["--region", "p5", "--resource", "instruments", "--amount", "4"],
+        env={**os.environ, "MRTA_CREDENTIALS": str(folder / "sensor.json5")},
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert done.returncode == 0, done.stderr[-1000:]
+    site.wait(lambda x: isinstance(x, m.Disturbance) and x.region == "p5", mark)
