@@ -68,12 +68,9 @@ class SimProcess(Process):
 
     def on_setup(self) -> None:
         k = self.keys
-        # Tasks first: a plan is executed only for a task heard and verified here.
+        # A plan is executed only for a task heard and verified here (a plan that comes
+        # first waits for its task, see ``_plan_trusted``).
         self.listen(k.task(), {m.VerifiedTask: self.on_task})
-        for sample in self.bus.query(k.task(), timeout=1.0):  # open tasks, after a restart
-            task = self.decoder.decode(sample.payload, sample.key)
-            if isinstance(task, m.VerifiedTask):
-                self.on_task(task, sample.key)
         self.listen(k.plan(), {m.AllocationPlan: self.on_plan})
         self.listen(k.disturbance(), {m.Disturbance: self.on_disturbance})
         self.listen(k.resource(), {m.ResourceReading: self.on_reading})
@@ -221,8 +218,10 @@ class SimProcess(Process):
         self._asked[task_id] = time.monotonic()
 
         def ask() -> None:
-            for sample in self.bus.query(self.keys.task(task_id), timeout=1.0):
-                self.post(lambda s=sample: self._heard_task(s.payload, s.key))
+            # Every open task: the queryables answer all they hold, whatever the selector.
+            for sample in self.bus.query(self.keys.task(), timeout=1.0):
+                if self.keys.last_chunk(sample.key) == task_id:
+                    self.post(lambda s=sample: self._heard_task(s.payload, s.key))
 
         threading.Thread(target=ask, name=f"ask-{task_id}", daemon=True).start()
 
