@@ -435,3 +435,32 @@ def test_a_run_says_where_its_credentials_are_and_mrta_publish_gets_in_with_them
     )
     assert done.returncode == 0, done.stderr[-1000:]
     site.wait(lambda x: isinstance(x, m.Disturbance) and x.region == "p5", mark)
+
+
+@pytest.mark.integration
+def test_a_liveliness_token_only_under_the_identitys_own_id(site):
+    import queue as queue_module
+
+    seen: queue_module.Queue = queue_module.Queue()
+    handle = site.bus.subscribe_liveliness(site.keys.alive(), lambda k, up: seen.put((k, up)), history=True)
+    sensor = site.client("sensor")
+    spoof = sensor.declare_token(site.keys.alive("ghost-allocate"))
+    own = sensor.declare_token(site.keys.alive("sensor"))
+    try:
+        names: set[str] = set()
+        deadline = time.monotonic() + 5
+        while "sensor" not in names and time.monotonic() < deadline:
+            try:
+                key, up = seen.get(timeout=0.2)
+            except queue_module.Empty:
+                continue
+            if up:
+                names.add(site.keys.last_chunk(key))
+        time.sleep(0.5)
+        while not seen.empty():
+            names.add(site.keys.last_chunk(seen.get()[0]))
+        assert "sensor" in names and "ghost-allocate" not in names, names
+    finally:
+        spoof.undeclare()
+        own.undeclare()
+        handle.undeclare()
