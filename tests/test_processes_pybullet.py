@@ -120,8 +120,11 @@ def test_a_revision_waits_for_the_survivors_then_serves_what_is_still_missing(ch
         while not any(isinstance(x, m.ExecutionProgress) and x.status == "visited" for _, x in out):
             out += bridge.pump(0.5)
         assert bridge.fail_robot("r2", "test") and not bridge.fail_robot("r2", "again")
-        # The survivor r1 still carries its share: the new team starts once it is done.
-        assert bridge.on_plan(_plan(chemlab, "p1", ["p7", "p1"], ["r1", "r6"], revision=1)) is None
+        # The survivor r1 still carries its share: the new team starts once it is done. (As the
+        # allocator sends it: the visits left, and the task's whole sequence.)
+        revision = _plan(chemlab, "p1", ["p7", "p1"], ["r1", "r6"], revision=1)
+        revision = msgspec.structs.replace(revision, done=["p6"], task_visits=["p6", "p7", "p1"])
+        assert bridge.on_plan(revision) is None
         while not any(_ended(x) for _, x in out) and engine.time < 600:
             out += bridge.pump(0.5)
         progress = [x for _, x in out if isinstance(x, m.ExecutionProgress)]
@@ -234,3 +237,42 @@ def test_the_engine_is_chosen_by_name(chemlab, cli):
         make_engine("ode", chemlab, speedup=10.0)
     result = cli("process", "sim", "--world", "examples/chemlab", "--engine", "ode")
     assert result.code == 2 and "invalid choice" in result.err
+
+
+def test_pybullet_is_the_default_of_mrta_sim_mrta_run_and_the_built_in_launch_file(chemlab):
+    import argparse
+
+    from mrta.runtime.engine import DEFAULT_ENGINE
+    from mrta.runtime.launchfile import default_launch_path, load_launch_file
+    from mrta.runtime.processes import sim
+
+    parser = argparse.ArgumentParser()
+    sim.add_arguments(parser)
+    assert DEFAULT_ENGINE == "pybullet" and parser.parse_args([]).engine == "pybullet"
+    (spec,) = [p for p in load_launch_file(default_launch_path(), world=str(chemlab.source)).process if p.kind == "sim"]
+    assert spec.args[spec.args.index("--engine") + 1] == "pybullet"
+    process = SimProcess(chemlab, MemoryBus(MemoryHub()))
+    try:
+        assert process.engine.name == "pybullet"
+    finally:
+        process.engine.close()
+
+
+@pytest.mark.parametrize("engine", ["pybullet", "kinematic"])
+def test_both_engines_refuse_amounts_that_are_not_numbers(chemlab, engine):
+    from mrta.runtime.engine import make_engine
+
+    sim = make_engine(engine, chemlab, speedup=10.0)
+    try:
+        for bad in (float("nan"), float("inf"), -float("inf"), -3.0):
+            sim.set_amount("p2", "water", bad, "test")
+            assert sim.amounts()["p2"]["water"] == 14.0, bad  # (max(0, nan) would have made it 0)
+        sim.set_amount("p2", "water", 9.0, "test")
+        assert sim.amounts()["p2"]["water"] == 9.0
+    finally:
+        sim.close()
+    if engine == "pybullet":
+        from mrta.runtime.pybullet_sim import PyBulletSimulator, SimInputError
+
+        with PyBulletSimulator(chemlab) as raw, pytest.raises(SimInputError, match="not a finite number"):
+            raw.disturb("p2", "water", float("nan"))

@@ -20,21 +20,24 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import msgspec
 import pybullet as p
 
 from mrta.core.fleet import fleet_of
-from mrta.core.issue import describe
+from mrta.core.issue import Issue, describe
 from mrta.core.world import EPSILON, World
 from mrta.plugins.robots import robot_type
 from mrta.runtime import runlog
 from mrta.runtime.pybullet_sim import scene
-from mrta.runtime.pybullet_sim.planner import Disc, Obstacle, OccupancyGrid, Point
+from mrta.runtime.pybullet_sim.floor import site_floor
+from mrta.runtime.pybullet_sim.planner import Disc, Obstacle, Point
 from mrta.runtime.pybullet_sim.records import (
     EventKind,
     Remainder,
     RobotState,
     RobotStatus,
     SimEvent,
+    Stranded,
     TaskOutcome,
     TaskStatus,
 )
@@ -50,6 +53,15 @@ from mrta.runtime.pybullet_sim.scenario import (
 from mrta.runtime.pybullet_sim.task import Action, SimInputError, Task, TaskError, fleet_actions, robot_shares
 
 TRACE_INTERVAL = 0.25  # seconds of simulated time between recorded path points
+# How far a straight line between published positions may stray from the track (metres):
+# far less than the clearance the planner keeps from walls.
+CORNER_TOLERANCE = 0.03
+# Simulated seconds between path searches of a robot backing out of a tight spot.
+HEMMED_REPLAN = 0.2
+# A moving robot that has not come STALL_PROGRESS metres closer to its goal for STALL_TIME
+# simulated seconds (plus a little, different per robot) plans round everyone.
+STALL_PROGRESS = 0.05
+STALL_TIME = 6.0
 
 
 @dataclass
@@ -62,7 +74,11 @@ class _TaskRun:
     delivered: dict[str, float] = field(default_factory=dict)
     removed: dict[str, float] = field(default_factory=dict)
     failed: dict[str, tuple[str, ...]] = field(default_factory=dict)  # robot -> visits it never made
-    stranded: dict[str, dict[str, float]] = field(default_factory=dict)
+    loaded: dict[str, float] = field(default_factory=dict)
+    recovered: dict[str, float] = field(default_factory=dict)
+    lost: dict[str, float] = field(default_factory=dict)
+    # Planned recoveries that found less on the broken robot (repaired and written off meanwhile).
+    short: dict[str, float] = field(default_factory=dict)
 
     def planned_total(self, kind: str, region_is_dest: bool) -> dict[str, float]:
         out: dict[str, float] = {}
@@ -104,7 +120,6 @@ class PyBulletSimulator:
         self.patience = patience
         self.zone_size = zone_size
         self.time = 0.0
-        self.obstacles = _obstacles(world, obstacles)
         self._state: dict[str, dict[str, float]] = {
             r: dict(v) for r, v in (state if state is not None else world.initial_state()).items()
         }
@@ -118,6 +133,7 @@ class PyBulletSimulator:
         self._segments: list[runlog.Segment] = []
         self._open_segment: dict[str, tuple[str, float, str, str]] = {}
         self._collisions = 0
+        self._corners: dict[str, list[tuple[float, float, float]]] = {}
         self._touching: set[tuple[int, int]] = set()
         self._wall_start: float | None = None
         self._sim_start = 0.0
@@ -128,11 +144,8 @@ class PyBulletSimulator:
 
         fleet = fleet_of(world)
         kinds = [robot_type(c) for c in fleet.classes]
-        self.bounds = scene.floor_bounds(
-            world.regions, self.obstacles, [tuple(x) for x in fleet.positions], zone_size, 1.0
-        )
-        biggest = max((k.radius * (math.sqrt(2) if k.shape == "box" else 1.0) for k in kinds), default=0.25)
-        self.grid = OccupancyGrid(self.bounds.as_tuple(), self.obstacles, resolution, inflate=biggest + 0.1)
+        floor = site_floor(world, obstacles, resolution=resolution, zone_size=zone_size)
+        self.obstacles, self.bounds, self.grid = floor.obstacles, floor.bounds, floor.grid
         scene.add_floor(self.client, self.bounds)
         for i, region in enumerate(world.regions):
             scene.add_zone(self.client, region.center, zone_size, scene.region_colour(i))
@@ -153,6 +166,8 @@ class PyBulletSimulator:
                 trace=[(0.0, pos[0], pos[1])],
             )
         self._slots = _slot_offsets(len(self._robots), zone_size)
+        # More spots round each region than robots: where to stop when one's own is taken.
+        self._spare_slots = _slot_offsets(2 * len(self._robots) + 12, zone_size)
 
     # --- lifecycle ----------------------------------------------------------------------
     def close(self) -> None:
@@ -167,17 +182,34 @@ class PyBulletSimulator:
         self.close()
 
     # --- commands -------------------------------------------------------------------------
-    def execute(self, plan: Task | Mapping[str, Any]) -> Task:
-        """Start a task (or a solver repair dict: region, visits, allocation[].robot); returns it."""
+    def execute(self, plan: Task | Mapping[str, Any], recover: Sequence[Stranded] = ()) -> Task:
+        """Start a task (or a solver repair dict: region, visits, allocation[].robot); returns it.
+
+        ``recover``: cargo stranded on broken robots (``stranded()``) that this task's team
+        picks up first, each robot driving to the broken one, and takes where it was going
+        (the region, or for a surplus an acceptor on the visits). The team loads that much
+        less at the suppliers. What the team has no room for is written off as lost.
+        """
         task = plan if isinstance(plan, Task) else Task.from_repair(self.world, self._state, plan)
         self._check_task(task)
         team = {rid: self._robots[rid].capabilities for rid in task.robots}
-        planned = fleet_actions(self.world, self._state, task.issue, task.visits)
+        to_dest, to_acceptor = self._split_stranded(recover)
+        bound = _totals(to_dest)
+        capacity = {res: sum(c.get(self.world.capability_for(res), 0.0) for c in team.values()) for res in bound}
+        covered = {res: min(amount, capacity[res]) for res, amount in bound.items()}
+        planned = fleet_actions(self.world, self._state, _less(task.issue, covered, capacity), task.visits)
         shares = robot_shares(self.world, team, planned)
         self._tasks[task.id] = _TaskRun(task=task, started=self.time, planned=planned)
         self._emit(EventKind.TASK_STARTED, task=task.id, region=task.region, detail=" -> ".join(task.visits))
+        pickups = self._plan_recovery(task, team, shares, planned, to_dest, to_acceptor)
         for rid in task.robots:
             robot = self._robots[rid]
+            for source, actions in pickups.get(rid, {}).items():
+                if source == rid:  # its own cargo, of an earlier task: nowhere to drive
+                    for action in actions:
+                        self._recover(robot, self._tasks[task.id], action)
+                    continue
+                robot.legs.append(Leg(task.id, -1, "", self._beside(robot, self._robots[source]), actions))
             for k, region in enumerate(task.visits):
                 robot.legs.append(Leg(task.id, k, region, self._goal(robot, region), shares[rid][k]))
             robot.cargo.setdefault(task.id, {})
@@ -193,7 +225,159 @@ class PyBulletSimulator:
         issue = describe(self.world, self._state, run.task.region)
         if issue is None:
             raise TaskError(f"{task_id}: nothing remains at {run.task.region}; its thresholds are met")
-        return self.execute(Task.from_issue(self.world, self._state, issue, robots, visits, formula=run.task.formula))
+        task = Task.from_issue(self.world, self._state, issue, robots, visits, formula=run.task.formula)
+        return self.execute(task, recover=self.stranded([task_id]))
+
+    # --- cargo on broken robots ---------------------------------------------------------------
+    def stranded(self, task_ids: Iterable[str], working_too: bool = False) -> list[Stranded]:
+        """Cargo on broken robots that was loaded for one of ``task_ids`` (with ``working_too``,
+        also on working robots that are not executing that task any more)."""
+        wanted = set(task_ids)
+        out: list[Stranded] = []
+        for robot in self._robots.values():
+            busy = {leg.task for leg in robot.legs}
+            if robot.alive and not working_too:
+                continue
+            for task_id, load in robot.cargo.items():
+                cargo = {r: a for r, a in load.items() if a > EPSILON}
+                if task_id in wanted and cargo and task_id not in busy:
+                    out.append(Stranded(robot.id, task_id, cargo, robot.position))
+        return out
+
+    def load_cargo(self, robot_id: str, key: str, cargo: Mapping[str, float], issue: Issue) -> None:
+        """Put ``cargo`` on a robot, as loaded for a task ``key`` of ``issue`` (a restarted
+        simulator resuming what its robots carried): a later task recovers it as above."""
+        robot = self._robot(robot_id)
+        run = self._tasks.get(key)
+        if run is None:
+            task = Task(region=issue.region, issue=issue, visits=(), robots=(robot_id,), id=key)
+            run = self._tasks[key] = _TaskRun(task=task, started=self.time, planned=[], status=TaskStatus.FINISHED)
+            run.ended = self.time
+        load = robot.cargo.setdefault(key, {})
+        for res, amount in cargo.items():
+            if amount > EPSILON:
+                load[res] = _tidy(load.get(res, 0.0) + amount)
+                run.loaded[res] = _tidy(run.loaded.get(res, 0.0) + amount)
+                self._emit(EventKind.LOADED, robot=robot_id, task=key, resource=res, amount=amount, detail="resumed")
+
+    def cargo_tasks(self, robot_id: str) -> list[str]:
+        """The tasks a robot carries cargo for."""
+        return [t for t, load in self._robot(robot_id).cargo.items() if any(a > EPSILON for a in load.values())]
+
+    def carried(self, task_ids: Iterable[str]) -> dict[str, float]:
+        """Resource -> amount on board any robot (broken or not) for one of ``task_ids``."""
+        out: dict[str, float] = {}
+        wanted = set(task_ids)
+        for robot in self._robots.values():
+            for task_id, load in robot.cargo.items():
+                if task_id in wanted:
+                    for res, amount in load.items():
+                        if amount > EPSILON:
+                            out[res] = _tidy(out.get(res, 0.0) + amount)
+        return out
+
+    def write_off(self, robot_id: str, task_id: str, amounts: Mapping[str, float] | None = None, why: str = "") -> None:
+        """Count ``amounts`` (default: all) of what ``robot_id`` carries for ``task_id`` as lost."""
+        load = self._robot(robot_id).cargo.get(task_id, {})
+        run = self._run(task_id)
+        for res, amount in (dict(amounts) if amounts is not None else dict(load)).items():
+            amount = min(amount, load.get(res, 0.0))
+            if amount <= EPSILON:
+                continue
+            load[res] = _tidy(load.get(res, 0.0) - amount)
+            run.lost[res] = _tidy(run.lost.get(res, 0.0) + amount)
+            self._emit(EventKind.CARGO_LOST, robot=robot_id, task=task_id, resource=res, amount=amount, detail=why)
+
+    def repair_robot(self, robot_id: str) -> bool:
+        """A broken robot works again, where it stands; what it still carried is written off."""
+        robot = self._robot(robot_id)
+        if robot.alive:
+            return False
+        for task_id in list(robot.cargo):
+            self.write_off(robot_id, task_id, why="robot repaired; its cargo was not recovered")
+        robot.cargo.clear()
+        p.changeDynamics(robot.body, -1, mass=robot.kind.mass, physicsClientId=self.client)
+        p.changeVisualShape(robot.body, -1, rgbaColor=robot.kind.colour, physicsClientId=self.client)
+        self._set_status(robot, RobotStatus.IDLE)
+        self._emit(EventKind.ROBOT_REPAIRED, robot=robot_id)
+        return True
+
+    def _split_stranded(self, recover: Sequence[Stranded]) -> tuple[list[tuple[Stranded, str, float]], ...]:
+        """Stranded cargo as (where from, resource, amount): bound for the region, or for an acceptor."""
+        to_dest: list[tuple[Stranded, str, float]] = []
+        to_acceptor: list[tuple[Stranded, str, float]] = []
+        for s in recover:
+            surplus = self._run(s.task).task.issue.surpluses
+            for res, amount in s.cargo.items():
+                (to_acceptor if res in surplus else to_dest).append((s, res, amount))
+        return to_dest, to_acceptor
+
+    def _plan_recovery(
+        self,
+        task: Task,
+        team: Mapping[str, Mapping[str, float]],
+        shares: dict[str, list[list[Action]]],
+        planned: list[list[Action]],
+        to_dest: list[tuple[Stranded, str, float]],
+        to_acceptor: list[tuple[Stranded, str, float]],
+    ) -> dict[str, dict[str, list[Action]]]:
+        """Which team robot picks up which stranded cargo (robot -> broken robot -> actions).
+
+        Each robot takes what it has room for (its capability less its own loads), nearest
+        robot first; the cargo is unloaded at the region's last visit (or, for a surplus, the
+        first acceptor of it on the visits), added to the robot's share and the team's plan.
+        """
+        room = {
+            rid: {
+                res: caps.get(self.world.capability_for(res), 0.0)
+                - sum(a.amount for visit in shares[rid] for a in visit if a.kind == "load" and a.resource == res)
+                for _, res, _ in [*to_dest, *to_acceptor]
+            }
+            for rid, caps in team.items()
+        }
+        acceptors = {a.region for a in self.world.acceptors}
+        pickups: dict[str, dict[str, list[Action]]] = {}
+        for bound, (s, res, amount) in [("dest", x) for x in to_dest] + [("acceptor", x) for x in to_acceptor]:
+            if bound == "dest":
+                where = [k for k, v in enumerate(task.visits) if v == task.region][-1:]
+            else:
+                where = [
+                    k
+                    for k, v in enumerate(task.visits)
+                    if v in acceptors and any(a.resource == res for a in self.world.acceptors if a.region == v)
+                ][:1]
+            left = amount
+            nearest = sorted(team, key=lambda rid: math.dist(self._robots[rid].position, s.position))
+            for rid in nearest if where else ():
+                take = min(left, max(0.0, room[rid][res]))
+                if take <= EPSILON:
+                    continue
+                room[rid][res] -= take
+                left -= take
+                pickups.setdefault(rid, {}).setdefault(s.robot, []).append(
+                    Action("recover", "", res, take, source_robot=s.robot, source_task=s.task)
+                )
+                unload = Action("unload", task.visits[where[0]], res, take)
+                shares[rid][where[0]].append(unload)
+                planned[where[0]].append(unload)
+                if left <= EPSILON:
+                    break
+            if left > EPSILON:
+                why = f"{task.id}: no room on the new team" if where else f"{task.id} does not go where it was bound"
+                self.write_off(s.robot, s.task, {res: left}, why=why)
+        return pickups
+
+    def _beside(self, robot: SimRobot, broken: SimRobot) -> Point:
+        """Where ``robot`` stops to take cargo off ``broken``: next to it, on ``robot``'s side."""
+        gap = robot.radius + broken.radius + self.clearance_margin + self.grid.resolution
+        bx, by = broken.position
+        toward = math.atan2(robot.position[1] - by, robot.position[0] - bx)
+        for turn in (0.0, 45.0, -45.0, 90.0, -90.0, 135.0, -135.0, 180.0):
+            a = toward + math.radians(turn)
+            spot = (bx + gap * math.cos(a), by + gap * math.sin(a))
+            if self.grid.is_free(spot):
+                return spot
+        return broken.position  # the planner moves a blocked goal to the nearest free cell
 
     def fail_robot(self, robot_id: str, reason: str = "") -> None:
         robot = self._robot(robot_id)
@@ -201,11 +385,11 @@ class PyBulletSimulator:
             return
         left: dict[str, list[str]] = {}
         for leg in robot.legs:
-            left.setdefault(leg.task, []).append(leg.region)
+            regions = left.setdefault(leg.task, [])
+            if leg.region:  # not a pickup from a broken robot
+                regions.append(leg.region)
         for task_id, regions in left.items():
-            run = self._tasks[task_id]
-            run.failed[robot_id] = tuple(regions)
-            run.stranded[robot_id] = {r: a for r, a in robot.cargo.get(task_id, {}).items() if a > EPSILON}
+            self._tasks[task_id].failed[robot_id] = tuple(regions)
         robot.legs.clear()
         robot.path.clear()
         self._set_status(robot, RobotStatus.FAILED)
@@ -223,9 +407,22 @@ class PyBulletSimulator:
             detail=f"{reason + '; ' if reason else ''}{where} carrying {cargo}; left undone {todo}",
         )
 
+    def place(self, robot_id: str, position: Point) -> None:
+        """Put an idle robot at ``position`` (a restarted simulator resuming a site)."""
+        robot = self._robot(robot_id)
+        z = robot.kind.radius if robot.kind.shape == "sphere" else robot.kind.height / 2
+        p.resetBasePositionAndOrientation(
+            robot.body, (position[0], position[1], z + 0.002), (0, 0, 0, 1), physicsClientId=self.client
+        )
+        robot.position = (float(position[0]), float(position[1]))
+        robot.anchor = robot.previous = None
+        robot.trace.append((self.time, *robot.position))
+
     def disturb(self, region: str, resource: str, delta: float, reason: str = "") -> float:
         """An outside change: ``region`` gains (delta > 0) or loses (< 0) ``resource``; returns the new amount."""
         self._check_region_resource(region, resource)
+        if not math.isfinite(delta):
+            raise SimInputError(f"disturbance of {resource} at {region}: {delta} is not a finite number")
         held = self._state[region]
         new = max(0.0, held.get(resource, 0.0) + delta)
         actual = new - held.get(resource, 0.0)
@@ -316,6 +513,9 @@ class PyBulletSimulator:
             delivered=dict(run.delivered),
             removed=dict(run.removed),
             remainder=self.remainder(task_id) if run.status is TaskStatus.INCOMPLETE else None,
+            loaded=dict(run.loaded),
+            recovered=dict(run.recovered),
+            lost=dict(run.lost),
         )
 
     def tasks(self) -> list[TaskOutcome]:
@@ -332,7 +532,7 @@ class PyBulletSimulator:
             undelivered=_minus(want_in, run.delivered),
             not_removed=_minus(want_out, run.removed),
             visits_left=dict(run.failed),
-            stranded={r: dict(c) for r, c in run.stranded.items()},
+            stranded={s.robot: dict(s.cargo) for s in self.stranded([task_id])},
             still_broken=self.world.region(run.task.region).violations(self._state[run.task.region]),
         )
 
@@ -344,6 +544,11 @@ class PyBulletSimulator:
         """Events since the last drain (what the ``sim`` process publishes)."""
         out = self._events[self._undrained :]
         self._undrained = len(self._events)
+        return out
+
+    def drain_corners(self) -> dict[str, list[tuple[float, float, float]]]:
+        """Robot -> (t, x, y) where its track turned a corner since the last drain (``SimRobot.turned``)."""
+        out, self._corners = self._corners, {}
         return out
 
     @property
@@ -433,6 +638,9 @@ class PyBulletSimulator:
             return
         if robot.status is RobotStatus.IDLE and not self._start_leg(robot, leg):
             return
+        if robot.hemmed and not self._escape(robot, robots, leg, dt):
+            return
+        self._unstall(robot, robots, leg, dt)
         target = robot.proposed_step(dt)
         if target is None:
             self._emit(EventKind.ARRIVED, robot=robot.id, task=leg.task, region=leg.region)
@@ -443,7 +651,7 @@ class PyBulletSimulator:
         if blocker is None and robot.detoured:
             # Back on course after sidestepping: the old waypoints may now cut a wall corner.
             robot.detoured = False
-            self._replan(robot, leg)
+            self._replan(robot, leg, only_parked=not robot.around)
             target = robot.proposed_step(dt) or target
             blocker = robot.blocked_by(target, robots, self.clearance_margin)
         if blocker is None:
@@ -468,11 +676,63 @@ class PyBulletSimulator:
         # A parked or broken robot will not make way: go around it at once. A moving one
         # probably will, so give it ``patience`` seconds first.
         parked = blocker.status in (RobotStatus.IDLE, RobotStatus.FAILED) and not blocker.legs
+        if parked and self._retarget(robot, leg):
+            return  # it stood on this robot's spot: stop at another one
         if parked or robot.waited >= self.patience:
             robot.waited = 0.0
-            self._replan_around(robot, robots, leg)
+            # No way round from here (a robot parked in the middle of a tight row): back out first.
+            robot.hemmed = not self._replan_around(robot, robots, leg)
+
+    def _unstall(self, robot: SimRobot, robots: list[SimRobot], leg: Leg, dt: float) -> None:
+        """Two robots dancing round each other (each sidestepping onto the other's way) make no
+        headway: after a while one of them — robots differ in how long they bear it — plans a
+        path round all the others, moving ones included, and keeps to it for the rest of the leg."""
+        d = math.dist(robot.position, leg.goal)
+        if d < robot.best - STALL_PROGRESS:
+            robot.best, robot.stalled = d, 0.0
+            return
+        robot.stalled += dt
+        if robot.stalled < STALL_TIME + 0.3 * (sum(map(ord, robot.id)) % 7):
+            return
+        robot.best, robot.stalled = d, 0.0
+        robot.around, robot.detoured = True, False
+        robot.hemmed = not self._replan_around(robot, robots, leg)
+
+    def _retarget(self, robot: SimRobot, leg: Leg) -> bool:
+        """Move ``leg``'s goal to the nearest clear spot of its region if a parked or broken robot
+        stands on it (it will not make way). True when the goal moved (and the path with it)."""
+        if not leg.region:
+            return False  # beside a broken robot: that spot was chosen clear
+        parked = [
+            o
+            for o in self._robots.values()
+            if o is not robot and not o.legs and o.status in (RobotStatus.IDLE, RobotStatus.FAILED)
+        ]
+
+        # Where the others are heading is taken too, or two robots circle one spot for ever.
+        heading = [(o, o.legs[0].goal) for o in self._robots.values() if o is not robot and o.legs]
+
+        def clear(spot: Point) -> bool:
+            return (
+                self.grid.is_free(spot)
+                and all(math.dist(spot, o.position) >= robot.radius + o.radius + self.clearance_margin for o in parked)
+                and all(math.dist(spot, g) >= robot.radius + o.radius + self.clearance_margin for o, g in heading)
+            )
+
+        if clear(leg.goal):
+            return False
+        cx, cy = self.world.region(leg.region).center
+        spots = [(cx + dx, cy + dy) for dx, dy in self._spare_slots]
+        best = min((q for q in spots if clear(q)), key=lambda q: math.dist(q, leg.goal), default=None)
+        if best is None:
+            return False
+        leg.goal = best
+        self._replan(robot, leg)
+        return True
 
     def _start_leg(self, robot: SimRobot, leg: Leg) -> bool:
+        robot.best, robot.stalled, robot.around = math.inf, 0.0, False
+        self._retarget(robot, leg)
         path = self.grid.plan(robot.position, leg.goal, discs=self._discs(robot, only_parked=True))
         if path is None:
             path = self.grid.plan(robot.position, leg.goal)
@@ -502,21 +762,53 @@ class PyBulletSimulator:
             and not (only_parked and other.status in moving)
         ]
 
-    def _replan(self, robot: SimRobot, leg: Leg) -> None:
-        path = self.grid.plan(robot.position, leg.goal, discs=self._discs(robot, only_parked=True))
+    def _replan(self, robot: SimRobot, leg: Leg, only_parked: bool = True) -> None:
+        path = self.grid.plan(robot.position, leg.goal, discs=self._discs(robot, only_parked=only_parked))
         if path is not None:
             robot.path = path[1:]
 
-    def _replan_around(self, robot: SimRobot, robots: list[SimRobot], leg: Leg) -> None:
+    def _replan_around(self, robot: SimRobot, robots: list[SimRobot], leg: Leg) -> bool:
         path = self.grid.plan(robot.position, leg.goal, discs=self._discs(robot, only_parked=False))
-        if path is not None:
-            robot.path = path[1:]
-            self._emit(EventKind.REPLANNED, robot=robot.id, task=leg.task, region=leg.region)
+        if path is None:
+            return False
+        robot.path = path[1:]
+        self._emit(EventKind.REPLANNED, robot=robot.id, task=leg.task, region=leg.region)
+        return True
+
+    def _escape(self, robot: SimRobot, robots: list[SimRobot], leg: Leg, dt: float) -> bool:
+        """A hemmed-in robot: True once a path round the others exists; until then it backs
+        out, one step at a time, in the direction that leaves it the most room."""
+        robot.waited += dt
+        if robot.waited >= HEMMED_REPLAN:  # A* is dear: try again a few times a second, not every tick
+            robot.waited = 0.0
+            if self._replan_around(robot, robots, leg):
+                robot.hemmed = False
+                return True
+        step = robot.speed * dt
+        near = [o for o in robots if o is not robot and math.dist(o.position, robot.position) < 2.0]
+        best: tuple[float, Point] | None = None
+        for k in range(16):
+            a = 2 * math.pi * k / 16
+            spot = (robot.position[0] + step * math.cos(a), robot.position[1] + step * math.sin(a))
+            if not self.grid.is_free(spot) or robot.blocked_by(spot, robots, self.clearance_margin) is not None:
+                continue
+            room = min((math.dist(spot, o.position) - robot.radius - o.radius for o in near), default=math.inf)
+            if best is None or room > best[0]:
+                best = (room, spot)
+        if best is not None:
+            robot.target = best[1]
+            if robot.status is RobotStatus.WAITING:
+                self._set_status(robot, RobotStatus.MOVING, leg)
+        return False
 
     def _serve(self, robot: SimRobot, leg: Leg) -> None:
         """Apply this robot's share of the visit, limited by what is really there now."""
         run = self._tasks[leg.task]
         load = robot.cargo.setdefault(leg.task, {})
+        if not leg.region:  # beside a broken robot, taking its cargo over
+            for action in leg.actions:
+                self._recover(robot, run, action)
+            return
         held = self._state[leg.region]
         changed = False
         for action in leg.actions:
@@ -527,16 +819,17 @@ class PyBulletSimulator:
                         factor = min(factor, self._available(leg.region, res) / cost)
                 factor = max(0.0, factor)
                 for res, cost in action.costs.items():
-                    held[res] = held.get(res, 0.0) - cost * factor
+                    held[res] = _tidy(held.get(res, 0.0) - cost * factor)
                 amount = action.amount * factor
-                load[action.resource] = load.get(action.resource, 0.0) + amount
+                load[action.resource] = _tidy(load.get(action.resource, 0.0) + amount)
+                run.loaded[action.resource] = _tidy(run.loaded.get(action.resource, 0.0) + amount)
                 kind = EventKind.LOADED
             else:
                 amount = min(action.amount, load.get(action.resource, 0.0))
-                load[action.resource] = load.get(action.resource, 0.0) - amount
-                held[action.resource] = held.get(action.resource, 0.0) + amount
+                load[action.resource] = _tidy(load.get(action.resource, 0.0) - amount)
+                held[action.resource] = _tidy(held.get(action.resource, 0.0) + amount)
                 bucket = run.delivered if leg.region == run.task.region else run.removed
-                bucket[action.resource] = bucket.get(action.resource, 0.0) + amount
+                bucket[action.resource] = _tidy(bucket.get(action.resource, 0.0) + amount)
                 kind = EventKind.UNLOADED
             changed = changed or amount > EPSILON
             short = "" if amount >= action.amount - 1e-6 else f"planned {action.amount:g}, only {amount:g} available"
@@ -551,6 +844,25 @@ class PyBulletSimulator:
             )
         if changed:
             self._sample()
+
+    def _recover(self, robot: SimRobot, run: _TaskRun, action: Action) -> None:
+        """Take ``action.amount`` off the broken robot next to ``robot`` (less if it has less now)."""
+        source = self._robots[action.source_robot].cargo.get(action.source_task, {})
+        amount = min(action.amount, source.get(action.resource, 0.0))
+        source[action.resource] = _tidy(source.get(action.resource, 0.0) - amount)
+        load = robot.cargo.setdefault(run.task.id, {})
+        load[action.resource] = _tidy(load.get(action.resource, 0.0) + amount)
+        run.recovered[action.resource] = _tidy(run.recovered.get(action.resource, 0.0) + amount)
+        if action.amount - amount > 1e-6:
+            run.short[action.resource] = run.short.get(action.resource, 0.0) + action.amount - amount
+        self._emit(
+            EventKind.CARGO_RECOVERED,
+            robot=robot.id,
+            task=run.task.id,
+            resource=action.resource,
+            amount=amount,
+            detail=f"from {action.source_robot} ({action.source_task})",
+        )
 
     def _available(self, region: str, resource: str) -> float:
         for s in self.world.suppliers_of(resource):
@@ -571,8 +883,12 @@ class PyBulletSimulator:
             if busy:
                 continue
             run.ended = self.time
-            missed = _minus(run.planned_total("unload", True), run.delivered) or _minus(
-                run.planned_total("unload", False), run.removed
+            # A recovery that found less than planned (written off meanwhile) is not a shortfall
+            # of this task's own: the loss is accounted already.
+            got_in = _plus(run.delivered, run.short)
+            got_out = _plus(run.removed, run.short)
+            missed = _minus(run.planned_total("unload", True), got_in) or _minus(
+                run.planned_total("unload", False), got_out
             )
             if run.failed or missed:
                 run.status = TaskStatus.INCOMPLETE
@@ -619,6 +935,10 @@ class PyBulletSimulator:
                 p.resetBasePositionAndOrientation(
                     robot.body, (pos[0], pos[1], z + 0.002), orn, physicsClientId=self.client
                 )
+            corner = robot.turned(CORNER_TOLERANCE)
+            if corner is not None:
+                self._corners.setdefault(robot.id, []).append((self.time - self.time_step, *corner))
+                robot.trace.append((self.time - self.time_step, *corner))
             last = robot.trace[-1]
             if robot.status is RobotStatus.MOVING and self.time - last[0] >= TRACE_INTERVAL - 1e-9:
                 robot.trace.append((self.time, *robot.position))
@@ -717,30 +1037,6 @@ class PyBulletSimulator:
             raise TaskError(f"{task.id} was already executed")
 
 
-def _obstacles(world: World, extra: Iterable[Obstacle | Mapping[str, Any]]) -> tuple[Obstacle, ...]:
-    """The site's own obstacles (once the schema has them) plus those passed in."""
-    out: list[Obstacle] = []
-    for ob in [*getattr(world, "obstacles", []), *extra]:
-        if isinstance(ob, Obstacle):
-            out.append(ob)
-        elif isinstance(ob, Mapping):
-            out.append(
-                Obstacle(
-                    min=tuple(ob["min"]), max=tuple(ob["max"]), height=ob.get("height", 1.0), name=ob.get("name", "")
-                )
-            )
-        else:  # a msgspec Struct from the world schema
-            out.append(
-                Obstacle(
-                    min=tuple(ob.min),
-                    max=tuple(ob.max),
-                    height=getattr(ob, "height", 1.0),
-                    name=getattr(ob, "name", ""),
-                )
-            )
-    return tuple(out)
-
-
 def _slot_offsets(n: int, zone_size: float) -> list[Point]:
     """A parking spot per robot around every region's centre, so a team never fights for one point."""
     out: list[Point] = []
@@ -753,6 +1049,34 @@ def _slot_offsets(n: int, zone_size: float) -> list[Point]:
         radius += spacing
     del zone_size  # slots may spill past the painted zone for big fleets; that is fine
     return out[:n]
+
+
+def _totals(items: Iterable[tuple[Stranded, str, float]]) -> dict[str, float]:
+    out: dict[str, float] = {}
+    for _, res, amount in items:
+        out[res] = out.get(res, 0.0) + amount
+    return out
+
+
+def _less(issue: Issue, covered: Mapping[str, float], capacity: Mapping[str, float]) -> Issue:
+    """``issue`` with its deficits reduced by what recovered cargo will bring.
+
+    Recovery comes first: a team short of room loads less at the suppliers rather than
+    leave cargo behind on a broken robot.
+    """
+    deficits = {r: round(d - covered.get(r, 0.0), 9) for r, d in issue.deficits.items()}
+    for r in deficits.keys() & capacity.keys():
+        deficits[r] = min(deficits[r], round(capacity[r] - covered.get(r, 0.0), 9))
+    return msgspec.structs.replace(issue, deficits={r: d for r, d in deficits.items() if d > EPSILON})
+
+
+def _tidy(amount: float) -> float:
+    """Amounts to nine decimals: shares of a team's load (5 x 4/9 ...) must add up to what was planned."""
+    return round(amount, 9)
+
+
+def _plus(a: Mapping[str, float], b: Mapping[str, float]) -> dict[str, float]:
+    return {r: a.get(r, 0.0) + b.get(r, 0.0) for r in {*a, *b}}
 
 
 def _minus(want: Mapping[str, float], got: Mapping[str, float]) -> dict[str, float]:

@@ -42,6 +42,7 @@ KEY_POLICY: Mapping[str, KeyPolicy] = {
     # Queryables answer what a restarted process asks for: plans only from the allocator, but
     # the simulator (and the allocator's own queryable) answer which plans run.
     "plan": KeyPolicy(put=("allocate",), reply=("sim", "allocate")),
+    "plan_ack": KeyPolicy(put=("sim",)),
     "robot_state": KeyPolicy(put=("sim",), reply=("sim", "allocate")),
     "robot_failure": KeyPolicy(put=("sim", "sensor")),
     "progress": KeyPolicy(put=("sim",)),
