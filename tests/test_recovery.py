@@ -66,6 +66,7 @@ def test_a_restarted_sim_resumes_the_site_and_the_plan_from_its_journal(chemlab,
         plan = m.AllocationPlan(
             task_id="t1", region="p1", visits=["p6", "p7", "p1"], robots=["r7"], issue=task.issue, formula=task.formula
         )
+        tap.publish(tap.keys.task("t1"), task)  # the executor runs plans of tasks it verified only
         tap.publish(tap.keys.plan("t1"), plan)
         tap.wait(lambda x: isinstance(x, m.PlanAck) and x.task_id == "t1" and x.status == "running")
         tap.wait(lambda x: isinstance(x, m.ExecutionProgress) and x.status == "visited", timeout=30)

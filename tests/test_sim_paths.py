@@ -19,11 +19,12 @@ from mrta.runtime.engine.kinematic import KinematicEngine
 from mrta.runtime.pybullet_sim.floor import obstacles_of, segment_hits_box, site_floor
 from mrta.runtime.pybullet_sim.planner import Obstacle
 from tests.test_processes import Tap, running
-from tests.test_processes_pybullet import _sim
+from tests.test_processes_pybullet import _send_plan, _sim
 
 # p3's repair: water from the wastewater area, reagent from p2, water from the reservoir, and
 # from the reservoir (5, 6) to the Main Laboratory (14, 9) the straight line crosses a wall.
 VISITS = ["p6", "p2", "p7", "p3"]
+FORMULA = "F(p6 & F(p2 & F(p7 & F p3)))"
 
 
 def _plan(world):
@@ -31,6 +32,7 @@ def _plan(world):
     return m.AllocationPlan(
         task_id="t1",
         region="p3",
+        formula=FORMULA,
         visits=VISITS,
         robots=["r3", "r6", "r7"],
         issue=m.IssueData.of(issue),
@@ -127,7 +129,7 @@ def test_the_published_robot_states_draw_paths_that_cross_no_wall(chemlab, engin
     hub = MemoryHub()
     tap = Tap(hub, "chemlab")
     with running(_sim(chemlab, hub, speedup=40.0, engine=engine)):
-        tap.publish(tap.keys.plan("t1"), _plan(chemlab))
+        _send_plan(tap, chemlab, _plan(chemlab))  # after its verified task: the executor runs no other
         tap.wait(lambda x: isinstance(x, m.ExecutionProgress) and x.status == "completed", timeout=60)
         tap.drain(0.2)
     states = tap.of(m.RobotState)
