@@ -23,7 +23,9 @@ import subprocess
 import sys
 import tempfile
 import time
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 from mrta.core.loader import load_world
 from mrta.runtime import messages as m
@@ -34,9 +36,7 @@ from mrta.runtime.security.credentials import ENV_CREDENTIALS, Credentials
 CHEMLAB = Path(__file__).resolve().parent.parent / "examples" / "chemlab" / "world.toml"
 
 
-def run(
-    n: int = 200, world_path: str | Path = CHEMLAB, region: str = "p1", resource: str = "water"
-) -> dict[str, float]:
+def run(n: int = 200, world_path: str | Path = CHEMLAB, region: str = "p1", resource: str = "water") -> dict[str, Any]:
     """Measure ``n`` disturbances; returns milliseconds: median, p99, max, and the model time excluded."""
     from mrta.runtime.bus.zenoh_bus import Router, ZenohBus
 
@@ -132,8 +132,11 @@ def run(
                 m.ExecutionProgress(task_id=plan.task_id, region=region, status="completed", readings=[restore]),
             )
             time.sleep(0.02)
+        first = latencies[0]
         latencies.sort()
         return {
+            "first_ms": first,
+            "slowest_ms": latencies[-5:],
             "n": float(n),
             "median_ms": statistics.median(latencies),
             "p99_ms": latencies[min(len(latencies) - 1, int(round(0.99 * len(latencies))) - 1)],
@@ -152,6 +155,27 @@ def run(
                 child.kill()
         router.close()
         shutil.rmtree(folder, ignore_errors=True)
+
+
+def run_large(
+    n: int = 200, regions: int = 10, robots: int = 3000, say: Callable[[str], None] | None = None
+) -> dict[str, Any]:
+    """``run`` on a generated large site: ``regions`` watched regions, ``robots`` real-valued carriers.
+
+    The site (``mrta.core.instances.latency_raw``) is written to a temporary folder, since
+    every process loads it from disk. Each disturbance empties region o1 of r1, a need of
+    500 units that takes about 90 of the 3,000 robots: every plan is a real cover ILP.
+    """
+    from mrta.core import instances
+
+    with tempfile.TemporaryDirectory(prefix="mrta-latency-") as folder:
+        path = instances.write_toml(instances.latency_raw(regions, robots), folder)
+        if say is not None:
+            say(f"latency on {regions} regions x {robots} robots: starting a router and the processes")
+        result = run(n, world_path=path, region="o1", resource="r1")
+    result["regions"] = float(regions)
+    result["robots"] = float(robots)
+    return result
 
 
 def _drain_plans(inbox: queue.Queue[m.Message], publish, keys: Keys, seconds: float) -> None:
@@ -174,8 +198,9 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--n", type=int, default=200)
     parser.add_argument("--world", default=str(CHEMLAB))
+    parser.add_argument("--large", action="store_true", help="a generated site: 10 regions x 3,000 robots")
     args = parser.parse_args(argv)
-    print(json.dumps(run(args.n, args.world), indent=2))
+    print(json.dumps(run_large(args.n) if args.large else run(args.n, args.world), indent=2))
     return 0
 
 
