@@ -135,13 +135,18 @@ def test_mrta_router_with_a_config_that_names_its_own_endpoints(tmp_path):
     router = subprocess.Popen([*MRTA, "router", "--zenoh-config", str(config)], stdout=subprocess.PIPE, text=True)
     try:
         assert router.stdout is not None
-        assert router.stdout.readline().strip() == f"router listening on tcp/127.0.0.1:{port}"
+        line = router.stdout.readline().strip()
+        assert line == f"router listening on tcp/127.0.0.1:{port}", line
         from mrta.runtime.bus.zenoh_bus import ZenohBus
 
         ZenohBus.open([f"tcp/127.0.0.1:{port}"], timeout=10).close()
     finally:
         router.terminate()
-        router.wait(timeout=10)
+        try:
+            router.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            router.kill()
+            router.wait()
 
 
 # --- loopback unless told otherwise -----------------------------------------------------------
