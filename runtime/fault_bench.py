@@ -39,6 +39,8 @@ from typing import Any
 CHEMLAB = Path(__file__).resolve().parent.parent / "examples" / "chemlab"
 PLAN_LINE = re.compile(r"^\[allocate\] .*\bplan \S+ r\d+:")
 ROUTER_LINE = re.compile(r"router listening on (tcp/\S+)")
+# The run's router admits only its own identities; the injections play its sensor.
+CREDENTIALS_LINE = re.compile(r"\[launch\] credentials in (\S+)")
 READING = re.compile(r"([A-Za-z_][\w.\-]*)=([^,\s]+)")
 REPAIR_LINE = re.compile(r"^  (\S+)\s+(\S+)\s+(completed|aborted|allocated|inferred)\s")
 FAILSAFE_LINE = re.compile(r"^  fail-safe at (\S+):")
@@ -112,6 +114,7 @@ class Run:
         self.lines: queue.Queue[str | None] = queue.Queue()
         self.output: list[str] = []
         self.endpoint = ""
+        self.credentials = ""
         threading.Thread(target=self._read, daemon=True).start()
 
     def _read(self) -> None:
@@ -127,6 +130,8 @@ class Run:
             self.output.append(line)
             if not self.endpoint and (m := ROUTER_LINE.search(line)):
                 self.endpoint = m.group(1)
+            if not self.credentials and (m := CREDENTIALS_LINE.search(line)):
+                self.credentials = m.group(1)
         return line
 
     def descendants(self) -> list[Any]:
@@ -208,7 +213,7 @@ def _kill_run(run: Run, outcome: Outcome) -> None:
 def _open_bus(run: Run) -> Any:
     from mrta.runtime.bus.zenoh_bus import ZenohBus
 
-    return ZenohBus.open([run.endpoint], timeout=10.0)
+    return ZenohBus.open([run.endpoint], timeout=10.0, config_file=f"{run.credentials}/sensor.json5")
 
 
 def _sensor_during_outage(run: Run, outcome: Outcome) -> None:
@@ -257,7 +262,7 @@ def _big_payloads(run: Run, _o: Outcome) -> None:
 
     from mrta.runtime.bus import config as zconfig
 
-    session = zenoh.open(zconfig.build(zconfig.client_settings([run.endpoint])))
+    session = zenoh.open(zconfig.build(zconfig.client_settings([run.endpoint]), f"{run.credentials}/sensor.json5"))
 
     def flood() -> None:
         junk = os.urandom(BIG_PAYLOAD)

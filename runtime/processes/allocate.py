@@ -53,6 +53,7 @@ from mrta.runtime import messages as m
 from mrta.runtime.bus.base import Bus
 from mrta.runtime.process import Process
 from mrta.runtime.processes.journal import Journal, add_state_argument, state_dir_from
+from mrta.runtime.security.trust import refuse, task_refusal
 
 ACK_TIMEOUT = 1.5  # wall seconds to wait for the executor's ack before a plan is sent again
 MAX_RESEND_INTERVAL = 8.0
@@ -303,13 +304,18 @@ class AllocateProcess(Process):
             self.log.info("recovered %d task(s): %s", len(self.jobs), ", ".join(sorted(self.jobs)))
 
     # --- tasks ------------------------------------------------------------------------
-    def on_task(self, task: m.VerifiedTask, _key: str) -> None:
+    def on_task(self, task: m.VerifiedTask, key: str) -> None:
         if task.id in self.ended_ids:
             return  # finished in an earlier life: a copy from history or a late answer
         if task.id in self.jobs:
             if not self.jobs[task.id].task.violation_id:
                 self.jobs[task.id].task = task  # recovered from a plan: now with its violation
             return  # a repeat (recovery query, live publication, redelivery)
+        # Defence in depth: verified again here, whoever published it.
+        refusal = task_refusal(self.world, task)
+        if refusal is not None:
+            refuse(self.decoder, f"task {task.id}", key, refusal)
+            return
         self.jobs[task.id] = Job(task=task, waiting_since=time.monotonic())
         self.queue.append(task.id)
         self._dispatch()
