@@ -44,6 +44,12 @@ from mrta.runtime import lifeline
 from mrta.runtime.bus.base import BusUnavailable
 from mrta.runtime.bus.config import free_port
 from mrta.runtime.launchfile import LaunchFile, ProcessSpec
+from mrta.runtime.security.credentials import (
+    ENV_CREDENTIALS,
+    ENV_CREDENTIALS_DIR,
+    Credentials,
+    credentials_for_child,
+)
 
 MAX_BACKOFF = 10.0
 MRTA = [sys.executable, "-m", "mrta.runtime"]
@@ -94,11 +100,17 @@ class ProcessGroup:
         self._stopping = False
         self.out_closed = False  # our stdout is a pipe nobody reads any more (``| head``)
         self.on_event: Callable[[str, str], None] = lambda child_id, event: None
+        self.credentials_dir: str | None = None  # else $MRTA_CREDENTIALS_DIR, if set
 
     def add(self, spec: ProcessSpec, argv: list[str], env: dict[str, str] | None = None, prefix: bool = True) -> Child:
         # MRTA_PARENT_PID: a child that outlives us (we were SIGKILLed) stops by itself.
         base = {**os.environ, "MRTA_PARENT_PID": str(os.getpid()), "PYTHONUNBUFFERED": "1"}
         base.pop("MRTA_LOG_PREFIX", None)  # ours, not the child's
+        # Each child gets the path of its own credentials file (by its id), never a password.
+        if self.credentials_dir:
+            base[ENV_CREDENTIALS_DIR] = self.credentials_dir
+        base.pop(ENV_CREDENTIALS, None)
+        base.update(credentials_for_child(spec.id, base))
         child = Child(spec, argv, {**base, **(env or {}), **spec.env}, prefix)
         self.children[spec.id] = child
         return child
@@ -321,6 +333,7 @@ class Launcher:
         settings = launch.launch
         self.group = ProcessGroup(out=out, grace=settings.grace)
         self.router: Child | None = None
+        self.credentials: Credentials | None = None
         # Where every life of this launch's processes keeps its journal (docs/recovery.md):
         # $MRTA_STATE_DIR if set (kept), else a directory of this launcher's own (removed at stop).
         self.state_dir = os.environ.get("MRTA_STATE_DIR") or ""
@@ -345,8 +358,17 @@ class Launcher:
                     f"{self.connect} is in use by another program (an old router?): stop it, or give the "
                     'launch file another port (router = "tcp/127.0.0.1:0" picks a free one)'
                 )
+            # Our own router: per-run credentials and an ACL, so no other client can join.
+            self.credentials = self._make_credentials()
+            self.group.credentials_dir = str(self.credentials.folder)
+            # Where a client of this run finds its identity, e.g. for `mrta publish`:
+            # MRTA_CREDENTIALS=<folder>/sensor.json5. A path, not a secret.
+            self.group.say(f"[launch] credentials in {self.credentials.folder} (one 0600 file per identity)")
             spec = ProcessSpec(id="router", command=["x"], restart="on-failure", max_restarts=3)
-            self.router = self.group.add(spec, [*MRTA, "router", "--listen", self.connect])
+            argv = [*MRTA, "router", "--listen", self.connect, "--zenoh-config", str(self.credentials.router_config)]
+            if settings.allow_remote:
+                argv.append("--allow-remote")
+            self.router = self.group.add(spec, argv)
             self.group.start()
             if not wait_for_port(self.connect, settings.connect_timeout):
                 raise BusError(
@@ -385,6 +407,30 @@ class Launcher:
                 self.group.add(spec, process_argv(spec, world, self.connect), env=state)
         self.group.start()
 
+    def _make_credentials(self) -> Credentials:
+        from mrta.runtime.security.policy import role_of
+
+        world = self.launch.launch.world
+        site = None
+        if world:
+            from mrta.core.loader import load_world
+
+            site = load_world(world).site.name
+        identities = {spec.id: role_of(spec.kind) for spec in self.launch.process}
+        if self.launch.launch.supervised:
+            identities.setdefault("supervise", "supervise")
+        # ``run``: mrta run's watcher and recorder; ``sensor``: mrta publish during a run.
+        identities.setdefault("run", "observer")
+        identities.setdefault("sensor", "sensor")
+        return Credentials.create(tempfile.mkdtemp(prefix="mrta-credentials-"), site, identities)
+
+    def credentials_file(self, identity: str) -> str | None:
+        """The credentials file of ``identity``: ours, or in ``$MRTA_CREDENTIALS_DIR`` (None: neither)."""
+        if self.credentials is not None:
+            return str(self.credentials.file(identity))
+        folder = os.environ.get(ENV_CREDENTIALS_DIR)
+        return str(Path(folder) / f"{identity}.json5") if folder else None
+
     def step(self) -> int | None:
         """Poll once; an exit code when the launch is over (a required process gave up, or all ended)."""
         self.group.poll()
@@ -401,6 +447,8 @@ class Launcher:
         if self.router is not None:
             order.append("router")
         self.group.stop(order)
+        if self.credentials is not None:
+            shutil.rmtree(self.credentials.folder, ignore_errors=True)
         if self._own_state_dir:
             shutil.rmtree(self.state_dir, ignore_errors=True)
 

@@ -5,6 +5,7 @@
     router = "tcp/127.0.0.1:0"      # start the site router here (port 0: a free one); "" for none
     connect = ""                    # or: use an existing router instead of starting one
     supervised = true               # processes run under `mrta supervise` (restarts + health)
+    allow_remote = false            # true: the router may listen beyond loopback (a warning names it)
     grace = 3.0                     # seconds between SIGINT, SIGTERM and SIGKILL on shutdown
     connect_timeout = 10.0          # seconds to wait for the router before giving up (exit 1)
 
@@ -63,6 +64,8 @@ class LaunchSettings(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_f
     router: str = "tcp/127.0.0.1:0"
     connect: str = ""
     supervised: bool = True
+    # A router endpoint beyond loopback (e.g. "tcp/0.0.0.0:0") needs this explicit opt-in.
+    allow_remote: bool = False
     # Seconds between SIGINT and SIGTERM, and between SIGTERM and SIGKILL, on shutdown.
     grace: float = 3.0
     # Seconds to wait for the router (started, or given by ``connect``) before giving up.
@@ -182,6 +185,10 @@ def check(launch: LaunchFile) -> None:
         problem = endpoint_problem(value) if value else None
         if problem is not None:
             raise InputError(f"{src}: [launch] {key} = {value!r}: {problem}")
+    if settings.router:
+        from mrta.runtime.security.exposure import check_listen
+
+        check_listen([settings.router], settings.allow_remote, f"{src}: [launch] router")
     _check_seconds(f"{src}: [launch] grace", settings.grace, zero=False)
     _check_seconds(f"{src}: [launch] connect_timeout", settings.connect_timeout, zero=False)
     if not launch.process:
