@@ -159,10 +159,11 @@ def test_listening_beyond_loopback_needs_an_opt_in_and_is_named_in_a_warning(tmp
     with pytest.raises(InputError, match=r"tcp/0.0.0.0:7447.*--allow-remote"):
         check_listen(["tcp/127.0.0.1:1", "tcp/0.0.0.0:7447"], False, "the router")
     launch = tmp_path / "site.toml"
-    launch.write_text('[launch]\nrouter = "tcp/0.0.0.0:0"\n')
+    one = '[[process]]\nid = "x"\ncommand = ["true"]\n'  # a launch file starts something
+    launch.write_text('[launch]\nrouter = "tcp/0.0.0.0:0"\n' + one)
     with pytest.raises(InputError, match=r"site.toml: \[launch\] router would listen on tcp/0.0.0.0:0"):
         load_launch_file(launch)
-    launch.write_text('[launch]\nrouter = "tcp/0.0.0.0:0"\nallow_remote = true\n')
+    launch.write_text('[launch]\nrouter = "tcp/0.0.0.0:0"\nallow_remote = true\n' + one)
     capsys.readouterr()
     load_launch_file(launch)
     assert "warning: " in (err := capsys.readouterr().err) and "tcp/0.0.0.0:0" in err
