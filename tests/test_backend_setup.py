@@ -5,6 +5,8 @@ The real ``openai`` and ``ollama`` clients talk to a local fake server (``tests.
 
 from __future__ import annotations
 
+import os
+import re
 import socket
 import subprocess
 import sys
@@ -91,6 +93,24 @@ def test_run_preflight_fails_before_any_process_starts(cli):
         f"host=http://127.0.0.1:{_closed_port()}",
     )
     assert r.code == 2 and "cannot reach Ollama" in r.err and "[router]" not in r.out
+
+
+def test_launch_preflight_checks_the_server_a_process_env_names(tmp_path):
+    from mrta.core.errors import InputError
+    from mrta.runtime.cli.infer import preflight_launch
+    from mrta.runtime.launchfile import load_launch_file
+
+    url = f"http://127.0.0.1:{_closed_port()}"
+    path = tmp_path / "site.toml"
+    path.write_text(
+        f'[launch]\nworld = "{CHEMLAB}"\n\n[[process]]\nid = "infer"\nkind = "infer"\n'
+        f'args = ["--backend", "ollama"]\nenv = {{ OLLAMA_HOST = "{url}", MRTA_OLLAMA_MODEL = "tiny" }}\n'
+    )
+    # The process's own env names the server, not this shell's (which names none): the
+    # preflight must dial that one, never a default host elsewhere.
+    with pytest.raises(InputError, match=re.escape(url)):
+        preflight_launch(load_launch_file(path))
+    assert "OLLAMA_HOST" not in os.environ  # and it leaves this process's environment as it was
 
 
 def test_launch_file_backend_config_becomes_process_args(tmp_path):

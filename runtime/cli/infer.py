@@ -10,6 +10,9 @@ repair" when R meets its thresholds.
 from __future__ import annotations
 
 import argparse
+import contextlib
+import os
+from collections.abc import Iterator, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -126,7 +129,24 @@ def preflight_launch(launch: LaunchFile) -> None:
             args, _ = parser.parse_known_args(spec.args)
         except argparse.ArgumentError as exc:
             raise InputError(f"{launch.source or 'launch file'}: process {spec.id!r}: {exc}") from None
-        check_backend(args.backend, backend_config(args.backend_config))
+        # The process will run with its own `env` (OPENAI_BASE_URL, OLLAMA_HOST, …): check the
+        # server it will talk to, not the one this shell's environment names.
+        with _environment(spec.env):
+            check_backend(args.backend, backend_config(args.backend_config))
+
+
+@contextlib.contextmanager
+def _environment(overrides: Mapping[str, str]) -> Iterator[None]:
+    saved = {k: os.environ.get(k) for k in overrides}
+    os.environ.update(overrides)
+    try:
+        yield
+    finally:
+        for key, value in saved.items():
+            if value is None:
+                os.environ.pop(key, None)
+            else:
+                os.environ[key] = value
 
 
 def _issue(world: World, region: str) -> Issue | None:
