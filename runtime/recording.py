@@ -1,15 +1,23 @@
-"""Recordings of the bus: every message of a site in one MCAP file, and back.
+"""Recordings of the bus: every message of a site in one MCAP file that Foxglove opens, and back.
 
-One MCAP channel per key expression (``mrta/chemlab/resource/p1``), message encoding
-``msgpack`` (the payload is exactly the bytes that were on the bus), log time in
-nanoseconds of wall-clock time. A metadata record ``mrta`` names the site and the world
-file, so ``mrta report run.mcap`` can find thresholds and region centres.
+A recording (format ``mrta-recording/2``) is written through the Foxglove SDK
+(``mrta.runtime.foxglove_feed``): one JSON channel per bus key (``mrta/chemlab/resource/p1``)
+with the message's JSON Schema (``mrta.ResourceReading``), plus ``/scene``
+(``foxglove.SceneUpdate``), ``/levels/<region>`` and ``/log`` (``foxglove.Log``). Log times
+are wall-clock nanoseconds. A metadata record ``mrta`` names the site and the world file
+(relative to the working directory, or only its name: never an absolute path), and an
+attachment ``world.json`` holds the world itself, so ``mrta report run.mcap`` draws
+thresholds and walls on any machine.
 
-* ``Recorder(bus, site, path)`` subscribes to ``mrta/<site>/**`` and writes what it hears;
-  ``seed()`` adds what the site's queryables hold now (a recorder that starts after the
-  processes still begins with their readings); ``mrta run --record run.mcap`` starts one
-  on the run's router;
-* ``read_recording(path)`` yields ``Recorded(key, payload, log_time)``;
+Format 1 (``mrta-recording/1``: schemaless channels, message encoding ``msgpack``, the bus
+payload unchanged) is still read.
+
+* ``Recorder(bus, site, path, world)`` subscribes to ``mrta/<site>/**`` and writes what it
+  hears; ``seed()`` adds what the site's queryables hold now (a recorder that starts after
+  the processes still begins with their readings); ``mrta run --record run.mcap`` starts
+  one on the run's router;
+* ``read_recording(path)`` yields ``Recorded(key, payload, log_time)``, payloads as msgpack
+  bus bytes whatever the format;
 * ``replay(path, bus)`` publishes them again, paced like the original (or faster), with
   a progress bar on stderr;
 * ``run_log_from_recording(path)`` turns the messages into a ``RunLog`` for ``mrta report``.
@@ -28,16 +36,18 @@ from typing import IO, Any
 
 import msgspec
 from mcap.reader import make_reader
-from mcap.writer import CompressionType, Writer
 
 from mrta.core.errors import InputError
+from mrta.core.world import World
 from mrta.runtime import messages as m
 from mrta.runtime.bus.base import Bus, Handle, Sample
 from mrta.runtime.runlog import EventRecord, ObstacleInfo, RegionInfo, RobotInfo, RunLog, Segment, TaskRecord
 from mrta.runtime.runlog import Sample as Sample_
 
-ENCODING = "msgpack"
+FORMAT = "mrta-recording/2"
+LEGACY_ENCODING = "msgpack"  # format 1
 METADATA = "mrta"
+WORLD_ATTACHMENT = "world.json"
 
 
 class RecordingError(InputError):
@@ -47,46 +57,69 @@ class RecordingError(InputError):
 @dataclass(frozen=True)
 class Recorded:
     key: str
-    payload: bytes
+    payload: bytes  # msgpack, as on the bus
     log_time: int  # nanoseconds since the Unix epoch
 
 
-class RecordingWriter:
-    """Append bus messages to an MCAP file; safe to call from several threads."""
+def world_label(world: World | None) -> str:
+    """How a recording names its world file: relative to the working directory, else its name."""
+    if world is None or not world.source:
+        return ""
+    source = Path(world.source)
+    if not source.is_absolute():
+        return source.as_posix()
+    try:
+        return source.resolve().relative_to(Path.cwd().resolve()).as_posix()
+    except ValueError:
+        return source.name
 
-    def __init__(self, path: str | Path, site: str = "", world: str = "") -> None:
+
+class RecordingWriter:
+    """Write bus messages into a Foxglove-readable MCAP file; safe to call from several threads."""
+
+    def __init__(self, path: str | Path, site: str = "", world: World | None = None) -> None:
+        import foxglove
+        from foxglove.mcap import MCAPWriteOptions
+
+        from mrta.runtime.foxglove_feed import SiteFeed
+
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._stream: IO[bytes] = self.path.open("wb")
-        self._writer = Writer(self._stream, compression=CompressionType.ZSTD)
-        self._writer.start(profile="", library="mrta")
-        self._writer.add_metadata(METADATA, {"site": site, "world": world, "format": "mrta-recording/1"})
-        self._channels: dict[str, int] = {}
-        self._sequence = 0
+        self.feed = SiteFeed(site, world)
+        try:
+            self._writer = foxglove.open_mcap(
+                self.path, allow_overwrite=True, context=self.feed.context, writer_options=MCAPWriteOptions()
+            )
+        except Exception as exc:  # the SDK raises its own error types for an unwritable path
+            raise RecordingError(f"{self.path}: cannot write: {exc}") from None
+        self._writer.write_metadata(METADATA, {"site": site, "world": world_label(world), "format": FORMAT})
+        if world is not None:
+            now = time.time_ns()
+            data = msgspec.json.encode(msgspec.structs.replace(world, source=""))
+            self._writer.attach(
+                log_time=now, create_time=now, name=WORLD_ATTACHMENT, media_type="application/json", data=data
+            )
         self._lock = threading.Lock()
-        self.count = 0
         self._closed = False
 
+    @property
+    def count(self) -> int:
+        """Bus messages written (malformed ones are left out: ``self.feed.dropped``)."""
+        return self.feed.count
+
     def write(self, key: str, payload: bytes, log_time: int | None = None) -> None:
-        stamp = time.time_ns() if log_time is None else log_time
-        with self._lock:
-            if self._closed:
-                return
-            channel = self._channels.get(key)
-            if channel is None:
-                channel = self._writer.register_channel(topic=key, message_encoding=ENCODING, schema_id=0)
-                self._channels[key] = channel
-            self._sequence += 1
-            self._writer.add_message(channel, log_time=stamp, data=payload, publish_time=stamp, sequence=self._sequence)
-            self.count += 1
+        self.feed.on_message(key, payload, log_time)
+
+    def log_line(self, line: str, log_time: int | None = None) -> None:
+        self.feed.log_line(line, log_time)
 
     def close(self) -> None:
         with self._lock:
             if self._closed:
                 return
             self._closed = True
-            self._writer.finish()
-            self._stream.close()
+        self.feed.close()
+        self._writer.close()
 
     def __enter__(self) -> RecordingWriter:
         return self
@@ -102,7 +135,7 @@ class Recorder:
     as the bus's threading rules require.
     """
 
-    def __init__(self, bus: Bus, site: str, path: str | Path, world: str = "") -> None:
+    def __init__(self, bus: Bus, site: str, path: str | Path, world: World | None = None) -> None:
         self.writer = RecordingWriter(path, site=site, world=world)
         self._bus = bus
         self._site = site
@@ -135,15 +168,7 @@ class Recorder:
         Call it after subscribing: anything published since is heard live, anything before
         is in the answers (a reading heard twice draws the same picture).
         """
-        from mrta.runtime.keys import Keys
-
-        keys = Keys(self._site)
-        count = 0
-        for selector in (keys.resource(), keys.plan(), keys.robot_state()):
-            for sample in self._bus.query(selector, timeout=timeout):
-                self.writer.write(sample.key, sample.payload)
-                count += 1
-        return count
+        return seed(self._bus, self._site, self.writer.write, timeout=timeout)
 
     @property
     def count(self) -> int:
@@ -162,6 +187,19 @@ class Recorder:
         self.close()
 
 
+def seed(bus: Bus, site: str, write: Callable[[str, bytes], Any], timeout: float = 1.0) -> int:
+    """Hand ``write`` what the site's queryables hold now (readings, running plans, robot states)."""
+    from mrta.runtime.keys import Keys
+
+    keys = Keys(site)
+    count = 0
+    for selector in (keys.resource(), keys.plan(), keys.robot_state()):
+        for sample in bus.query(selector, timeout=timeout):
+            write(sample.key, sample.payload)
+            count += 1
+    return count
+
+
 def _open(path: str | Path) -> IO[bytes]:
     try:
         return Path(path).open("rb")
@@ -169,38 +207,80 @@ def _open(path: str | Path) -> IO[bytes]:
         raise RecordingError(f"{path}: cannot read: {exc.strerror}") from None
 
 
+def _unreadable(path: str | Path, exc: Exception) -> RecordingError:
+    return RecordingError(f"{path}: not a readable MCAP recording ({exc})")
+
+
 def metadata(path: str | Path) -> dict[str, str]:
-    """The ``mrta`` metadata record (site, world) of a recording, empty if it has none."""
+    """The ``mrta`` metadata record (site, world, format) of a recording, empty if it has none."""
     with _open(path) as stream:
         try:
             for record in make_reader(stream).iter_metadata():
                 if record.name == METADATA:
                     return dict(record.metadata)
         except Exception as exc:  # the mcap reader raises several unrelated types on bad files
-            raise RecordingError(f"{path}: not a readable MCAP recording ({exc})") from None
+            raise _unreadable(path, exc) from None
     return {}
 
 
+def recorded_world(path: str | Path) -> World | None:
+    """The world a recording carries (format 2), or the one its metadata names, if that file exists."""
+    with _open(path) as stream:
+        try:
+            for attachment in make_reader(stream).iter_attachments():
+                if attachment.name == WORLD_ATTACHMENT:
+                    return msgspec.json.decode(attachment.data, type=World)
+        except msgspec.MsgspecError as exc:
+            raise RecordingError(f"{path}: its {WORLD_ATTACHMENT} is not a world: {exc}") from None
+        except Exception as exc:
+            raise _unreadable(path, exc) from None
+    named = metadata(path).get("world", "")
+    if named and Path(named).is_file():  # format 1 stored the path (often an absolute one)
+        from mrta.core.loader import load_world
+
+        return load_world(named)
+    return None
+
+
+def _is_bus_channel(channel: Any) -> bool:
+    """Channels that carry bus messages (format 1: msgpack; format 2: JSON on the bus key)."""
+    if channel.topic.startswith("/"):
+        return False  # /scene, /levels/..., /log: derived for Foxglove, not bus traffic
+    return channel.message_encoding in (LEGACY_ENCODING, "json")
+
+
 def read_recording(path: str | Path) -> Iterator[Recorded]:
-    """Every message in log-time order."""
+    """Every bus message in log-time order, as msgpack payloads (whatever the file's format)."""
+    from mrta.runtime.foxglove_schema import from_json
+
     with _open(path) as stream:
         try:
             for _schema, channel, message in make_reader(stream).iter_messages(log_time_order=True):
-                yield Recorded(channel.topic, bytes(message.data), int(message.log_time))
+                if not _is_bus_channel(channel):
+                    continue
+                data = bytes(message.data)
+                if channel.message_encoding == "json":
+                    try:
+                        data = m.encode(from_json(data))
+                    except msgspec.MsgspecError:
+                        continue  # written by someone else's tool: not a message of ours
+                yield Recorded(channel.topic, data, int(message.log_time))
         except RecordingError:
             raise
         except Exception as exc:
-            raise RecordingError(f"{path}: not a readable MCAP recording ({exc})") from None
+            raise _unreadable(path, exc) from None
 
 
 def count_messages(path: str | Path) -> int:
+    """How many bus messages a recording holds (the derived Foxglove channels not counted)."""
     with _open(path) as stream:
         try:
             summary = make_reader(stream).get_summary()
         except Exception as exc:
-            raise RecordingError(f"{path}: not a readable MCAP recording ({exc})") from None
-    if summary is not None and summary.statistics is not None:
-        return int(summary.statistics.message_count)
+            raise _unreadable(path, exc) from None
+    if summary is not None and summary.statistics is not None and summary.channels:
+        counts = summary.statistics.channel_message_counts
+        return sum(int(counts.get(cid, 0)) for cid, ch in summary.channels.items() if _is_bus_channel(ch))
     return sum(1 for _ in read_recording(path))
 
 
@@ -269,13 +349,11 @@ def run_log_from_recording(path: str | Path, world: Any = None) -> RunLog:
     """A ``RunLog`` rebuilt from the messages (readings, robot states, progress, failures).
 
     ``world`` (a ``World``) supplies thresholds, centres and walls; without it the world
-    file named in the recording's metadata is loaded when it still exists.
+    recording carries (or, for format 1, the file its metadata names, when it still exists) is used.
     """
     meta = metadata(path)
-    if world is None and meta.get("world") and Path(meta["world"]).exists():
-        from mrta.core.loader import load_world
-
-        world = load_world(meta["world"])
+    if world is None:
+        world = recorded_world(path)
     return build_run_log(read_recording(path), world=world, site=meta.get("site", ""))
 
 

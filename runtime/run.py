@@ -4,7 +4,9 @@ The watcher is a client session of its own that follows the verification state, 
 plans and progress, so that ``--until-verified`` can stop everything once the
 environment LTL holds for ``n_s`` suffix cycles and print what it took. With
 ``--record run.mcap`` a ``Recorder`` on the same session writes every message of the
-site from the moment the router is up until shutdown, for ``mrta report``.
+site from the moment the router is up until shutdown, for ``mrta report`` and Foxglove;
+with ``--foxglove HOST:PORT`` a ``LiveView`` serves the running site to Foxglove. Both
+also get the processes' log lines (``LogTee``).
 """
 
 from __future__ import annotations
@@ -175,12 +177,21 @@ def run(
     timeout: float | None,
     out: IO[str] | None = None,
     record: str | Path | None = None,
+    foxglove: tuple[str, int] | None = None,
 ) -> int:
     """Start the launch file's site and (optionally) stop once verified; the exit code."""
     from mrta.runtime.bus.zenoh_bus import ZenohBus
+    from mrta.runtime.foxglove_feed import LogTee
     from mrta.runtime.recording import Recorder
 
-    out = out if out is not None else sys.stdout
+    tee = LogTee(out if out is not None else sys.stdout)
+    out = tee  # type: ignore[assignment]  # a text stream: the launcher only writes and flushes
+    live = None
+    if foxglove is not None:
+        from mrta.runtime.foxglove_server import LiveView
+
+        live = LiveView(world.site.name, world, *foxglove)  # binds first: a busy port fails before any launch
+        tee.attach(live.log_line)
     stop = threading.Event()
     previous = {sig: signal.signal(sig, lambda *_: stop.set()) for sig in (signal.SIGINT, signal.SIGTERM)}
     with tempfile.TemporaryDirectory(prefix="mrta-run-") as tmp:
@@ -195,8 +206,12 @@ def run(
             launcher.start()
             bus = ZenohBus.open([launcher.connect], timeout=15.0)
             if record is not None:
-                recorder = Recorder(bus, world.site.name, record, world=world.source)
+                recorder = Recorder(bus, world.site.name, record, world=world)
                 recorder.seed()
+                tee.attach(recorder.writer.log_line)
+            if live is not None:
+                live.attach(bus)
+                launcher.group.say(f"[run] Foxglove live view on {live.url} (layout: docs/foxglove-layout.json)")
             watcher = RunWatcher(world, bus)
             next_progress = time.monotonic() + PROGRESS_PERIOD
             while not stop.is_set():
@@ -227,6 +242,8 @@ def run(
                     recorder.make_sure(watcher.state_sample.key, watcher.state_sample.payload)
                 recorder.close()
                 launcher.group.say(f"[run] recorded {recorder.count} messages in {record}")
+            if live is not None:
+                live.close()
             if bus is not None:
                 bus.close()
             launcher.stop()

@@ -27,7 +27,7 @@ def _simulate_on_bus(world, path):
     """The simulator publishes through the bridge while a Recorder on another session writes MCAP."""
     hub = MemoryHub()
     sim_bus, rec_bus = MemoryBus(hub), MemoryBus(hub)
-    recorder = Recorder(rec_bus, world.site.name, path, world=world.source)
+    recorder = Recorder(rec_bus, world.site.name, path, world=world)
     with PyBulletSimulator(world) as sim:
         bridge = BusBridge(world, sim)
         for key, msg in bridge.readings(everything=True):
@@ -129,10 +129,12 @@ def test_replay_to_a_callable_keeps_order(tmp_path):
     path = tmp_path / "x.mcap"
     with RecordingWriter(path, site="s") as w:
         for i in range(5):
-            w.write(f"mrta/s/k/{i % 2}", bytes([i]), log_time=1_000 + i)
+            w.write(f"mrta/s/resource/p{i % 2}", m.encode(m.ResourceReading(region="p1", resource="w", amount=i)), 1_000 + i)
     got: list[tuple[str, bytes]] = []
     assert replay(path, lambda k, p: got.append((k, p)), speed=0, progress=False) == 5
-    assert [p[0] for _, p in got] == [0, 1, 2, 3, 4]
+    decoder = m.Decoder()
+    assert [decoder.decode(p).amount for _, p in got] == [0, 1, 2, 3, 4]
+    assert [k for k, _ in got][:2] == ["mrta/s/resource/p0", "mrta/s/resource/p1"]
 
 
 def test_broken_recordings_are_input_errors(tmp_path):
@@ -157,12 +159,14 @@ def test_make_sure_records_a_message_the_subscription_has_not_delivered(tmp_path
     from mrta.runtime.bus.memory import MemoryBus, MemoryHub
     from mrta.runtime.recording import Recorder, read_recording
 
+    heard = m.encode(m.VerificationState(verified=False, suffix_cycles=2))
+    final = m.encode(m.VerificationState(verified=True, suffix_cycles=2))
     hub = MemoryHub()
     recorder = Recorder(MemoryBus(hub), "lab", tmp_path / "run.mcap")
-    MemoryBus(hub).publish("mrta/lab/verification", b"heard")
+    MemoryBus(hub).publish("mrta/lab/verification", heard)
     hub.flush()
-    recorder.make_sure("mrta/lab/verification", b"heard", timeout=0.5)  # already recorded: no copy
-    recorder.make_sure("mrta/lab/verification", b"final", timeout=0.05)  # never delivered: written
+    recorder.make_sure("mrta/lab/verification", heard, timeout=0.5)  # already recorded: no copy
+    recorder.make_sure("mrta/lab/verification", final, timeout=0.05)  # never delivered: written
     recorder.close()
     payloads = [r.payload for r in read_recording(tmp_path / "run.mcap")]
-    assert payloads == [b"heard", b"final"]
+    assert payloads == [heard, final]

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import signal
+import sys
 import threading
 from pathlib import Path
 
@@ -49,7 +50,21 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
         help="simulator engine: kinematic (default: the launch file's) or pybullet (walls, A* paths, physics)",
     )
     run.add_argument(
-        "--record", metavar="RUN.mcap", help="record every message of the run into an MCAP file (for mrta report)"
+        "--record",
+        metavar="RUN.mcap",
+        help="record the run into an MCAP file that Foxglove opens (and mrta report / mrta replay read)",
+    )
+    run.add_argument(
+        "--foxglove",
+        nargs="?",
+        const="127.0.0.1:8765",
+        metavar="HOST:PORT",
+        help="serve the running site to Foxglove over WebSocket (default 127.0.0.1:8765; port 0: any free one)",
+    )
+    run.add_argument(
+        "--foxglove-allow-remote",
+        action="store_true",
+        help="let --foxglove listen on a non-loopback address (no authentication: anyone reaching it sees the site)",
     )
     run.set_defaults(handler=run_run)
 
@@ -82,4 +97,14 @@ def run_run(args: argparse.Namespace) -> int:
     record = Path(args.record) if args.record else None
     if record is not None and not record.parent.is_dir():
         raise InputError(f"--record {record}: no such folder {record.parent}")
-    return run(world, launch, until_verified=args.until_verified, timeout=args.timeout, record=record)
+    live = None
+    if args.foxglove is not None:
+        from mrta.runtime.foxglove_server import check_endpoint, parse_endpoint
+
+        live = parse_endpoint(args.foxglove)
+        warning = check_endpoint(*live, allow_remote=args.foxglove_allow_remote)
+        if warning:
+            print(warning, file=sys.stderr)
+    return run(
+        world, launch, until_verified=args.until_verified, timeout=args.timeout, record=record, foxglove=live
+    )
