@@ -81,6 +81,7 @@ class SiteFeed:
         self._log_channel = LogChannel(LOG_TOPIC, context=self.context)
         self.count = 0  # bus messages logged
         self.dropped = 0  # payloads that did not decode, or a second kind on one key
+        self._drawn = False
         self._closed = False
 
     # --- bus messages ------------------------------------------------------------------
@@ -113,6 +114,12 @@ class SiteFeed:
 
     def _follow(self, msg: m.Message, stamp: int) -> None:
         assert self.scene is not None and self._scene_channel is not None
+        if not self._drawn:
+            # The first message: the whole floor plan (as the world file has it), then changes only.
+            self._drawn = True
+            self._scene_channel.log(self.scene.update(None, stamp), log_time=stamp)
+            for region in self.scene.world.regions:
+                self._log_levels(region.id, stamp)
         changed = self.scene.apply(msg)
         if not changed:
             return
@@ -153,9 +160,7 @@ class SiteFeed:
         with self._lock:
             if self._closed:
                 return
-            self._log_channel.log(
-                Log(timestamp=timestamp(stamp), level=level, message=text, name=name), log_time=stamp
-            )
+            self._log_channel.log(Log(timestamp=timestamp(stamp), level=level, message=text, name=name), log_time=stamp)
 
     @property
     def topics(self) -> list[str]:

@@ -8,7 +8,8 @@ follow ``$ref`` and rejects ``anyOf``, tuples (``prefixItems``) and ``null``.
 
 ``json_schema(kind)`` therefore starts from ``msgspec.json.schema_components`` (the
 schema msgspec derives from the Struct, never written by hand) and rewrites it into that
-subset: references inlined, ``X | None`` as ``X``, string enums typed ``string``, a tuple
+subset: references inlined, ``X | None`` as ``X`` (``to_json`` leaves a ``None`` out, and
+decoding gives it back as the default), string enums typed ``string``, a tuple
 as an array of its item type, a map as an object with no fixed properties (its values'
 schema stays in ``additionalProperties``, which generic validators still check).
 
@@ -104,7 +105,20 @@ def _annotations(node: dict[str, Any]) -> dict[str, Any]:
 
 
 def to_json(message: msgspec.Struct) -> bytes:
-    return msgspec.json.encode(message)
+    """The message as JSON; an optional field left at ``None`` is omitted (Foxglove has no null)."""
+    optional = _nullable_fields(type(message))
+    if not optional:
+        return msgspec.json.encode(message)
+    doc = msgspec.to_builtins(message)
+    for name in optional:
+        if doc.get(name, 0) is None:
+            del doc[name]  # decoding gives the default back: None
+    return msgspec.json.encode(doc)
+
+
+@functools.cache
+def _nullable_fields(cls: type[msgspec.Struct]) -> tuple[str, ...]:
+    return tuple(f.encode_name for f in msgspec.structs.fields(cls) if f.default is None)
 
 
 def from_json(data: bytes) -> m.Message:

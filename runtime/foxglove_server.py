@@ -46,7 +46,9 @@ def parse_endpoint(text: str, option: str = "--foxglove") -> tuple[str, int]:
     try:
         port = int(port_text)
     except ValueError:
-        raise InputError(f"{option} {text}: the port {port_text!r} is not a number; use HOST:PORT, e.g. {DEFAULT}") from None
+        raise InputError(
+            f"{option} {text}: the port {port_text!r} is not a number; use HOST:PORT, e.g. {DEFAULT}"
+        ) from None
     if not 0 <= port <= 65535:
         raise InputError(f"{option} {text}: port {port} is out of range; use 0..65535 (0: any free port)")
     return host, port

@@ -129,7 +129,9 @@ def test_replay_to_a_callable_keeps_order(tmp_path):
     path = tmp_path / "x.mcap"
     with RecordingWriter(path, site="s") as w:
         for i in range(5):
-            w.write(f"mrta/s/resource/p{i % 2}", m.encode(m.ResourceReading(region="p1", resource="w", amount=i)), 1_000 + i)
+            w.write(
+                f"mrta/s/resource/p{i % 2}", m.encode(m.ResourceReading(region="p1", resource="w", amount=i)), 1_000 + i
+            )
     got: list[tuple[str, bytes]] = []
     assert replay(path, lambda k, p: got.append((k, p)), speed=0, progress=False) == 5
     decoder = m.Decoder()

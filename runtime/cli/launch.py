@@ -105,6 +105,4 @@ def run_run(args: argparse.Namespace) -> int:
         warning = check_endpoint(*live, allow_remote=args.foxglove_allow_remote)
         if warning:
             print(warning, file=sys.stderr)
-    return run(
-        world, launch, until_verified=args.until_verified, timeout=args.timeout, record=record, foxglove=live
-    )
+    return run(world, launch, until_verified=args.until_verified, timeout=args.timeout, record=record, foxglove=live)
