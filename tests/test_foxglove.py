@@ -245,3 +245,24 @@ def test_the_live_view_stays_on_loopback_unless_told(cli):
     assert "without authentication" in (check_endpoint("0.0.0.0", 8765, allow_remote=True) or "")
     result = cli("run", "examples/chemlab", "--foxglove", "0.0.0.0:0")
     assert result.code == 2 and "--foxglove-allow-remote" in result.err and "Traceback" not in result.err
+
+
+def test_the_layout_in_docs_is_the_one_the_code_builds_and_names_real_fields(chemlab):
+    import re
+
+    from mrta.runtime.foxglove_layout import layout, main
+    from mrta.runtime.foxglove_scene import SiteScene
+    from tests.conftest import ROOT
+
+    committed = json.loads((ROOT / "docs" / "foxglove-layout.json").read_text())
+    assert committed == json.loads(layout(chemlab).to_json())  # regenerate: see runtime/foxglove_layout.py
+    scene = SiteScene(chemlab)
+    text = json.dumps(committed)
+    paths = re.findall(r'"/levels/(\w+)\.([\w.]+)"', text)
+    assert paths
+    for region, field in paths:
+        props = scene.level_schema(region)["properties"]
+        head, _, rest = field.partition(".")
+        assert head in props and (not rest or rest in props[head]["properties"]), (region, field)
+    assert '"/scene"' in text and '"/log"' in text and "mrta/chemlab/verification" in text
+    assert main(["no/such/world"]) == 2
