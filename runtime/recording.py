@@ -456,6 +456,7 @@ def build_run_log(records: Iterator[Recorded] | list[Recorded], world: Any = Non
                 formula=msg.formula,
                 status="running",
                 started=old.started if old else t,
+                label=old.label if old else issue_text(msg.issue, world),
             )
         elif isinstance(msg, m.ExecutionProgress):
             task = tasks.get(msg.task_id) or TaskRecord(
@@ -473,6 +474,7 @@ def build_run_log(records: Iterator[Recorded] | list[Recorded], world: Any = Non
                     ended=t,
                     delivered=dict(msg.delivered),
                     removed=dict(msg.removed),
+                    label=task.label,
                 )
             tasks[msg.task_id] = task
         elif isinstance(msg, m.VerificationState):
@@ -509,6 +511,16 @@ def build_run_log(records: Iterator[Recorded] | list[Recorded], world: Any = Non
     return log
 
 
+def issue_text(issue: m.IssueData, world: Any = None) -> str:
+    """What a repair is for, in an operator's words: "p1 Instrument Room: 5 L water short"."""
+    units = {r.name: r.unit for r in world.resources} if world is not None else {}
+    region = world.region_by_id.get(issue.region) if world is not None else None
+    where = f"{issue.region} {region.name}".strip() if region is not None else issue.region
+    parts = [f"{a:g} {units.get(r, '')} {r} short".replace("  ", " ") for r, a in issue.deficits.items()]
+    parts += [f"{a:g} {units.get(r, '')} {r} too much".replace("  ", " ") for r, a in issue.surpluses.items()]
+    return f"{where}: {', '.join(parts)}" if parts else f"repair {where}"
+
+
 def verification_doc(state: Any, world: Any, tasks: list[TaskRecord]) -> dict[str, object]:
     """The monitor's last ``VerificationState`` as the solver-report subset the report draws.
 
@@ -532,6 +544,10 @@ def verification_doc(state: Any, world: Any, tasks: list[TaskRecord]) -> dict[st
         "suffix_cycles": state.suffix_cycles,
         "path": nodes,
         "repairs": [{"region": r} for r in dict.fromkeys(t.region for t in tasks)],
+        "violated": list(state.violated),
+        "pending": list(state.pending),
+        "reasons": [f"{r}: a repair still under way" for r in state.pending]
+        + [f"{r}: breaks its thresholds" for r in state.violated if r not in state.pending],
         "source": "monitor (VerificationState)",
     }
 

@@ -21,6 +21,7 @@ from __future__ import annotations
 import html
 import itertools
 import math
+import textwrap
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -30,7 +31,7 @@ matplotlib.use("Agg")
 from matplotlib.figure import Figure
 from matplotlib.patches import FancyBboxPatch, Rectangle
 
-from mrta.runtime.runlog import RunLog
+from mrta.runtime.runlog import RunLog, TaskRecord
 
 DPI = 90
 # tab10, in the order regions appear: the same colours the simulator paints the zones.
@@ -60,6 +61,73 @@ def _end_time(log: RunLog) -> float:
     return max(times, default=1.0) or 1.0
 
 
+def _start_time(log: RunLog) -> float:
+    """Where the time axes begin: shortly before the first thing happens.
+
+    A live run's simulator clock starts with its process, so the first tens of simulated
+    seconds pass while the monitor, inference and allocator start up and nothing changes;
+    the axes skip that stretch (each picture says so) rather than draw it empty.
+    """
+    end = _end_time(log)
+    marks = [s.t for s in log.samples[1:]] + [seg.start for seg in log.segments] + [t.started for t in log.tasks]
+    marks += [e.t for e in log.events]
+    first = min(marks, default=0.0)
+    if first <= 0.1 * end:
+        return 0.0  # nothing worth skipping
+    return max(0.0, first - 0.04 * (end - first))
+
+
+def _time_label(start: float) -> str:
+    return "simulated time [s]" + (f"  (0–{start:.0f} s: processes starting, nothing happens)" if start > 0 else "")
+
+
+def broken_regions(log: RunLog) -> list[str]:
+    """Regions whose final readings break a threshold, in words ("p1 Instrument Room: water 3 L, at least 8 L")."""
+    if not log.samples:
+        return []
+    final = log.samples[-1].readings
+    out = []
+    for region in log.regions:
+        held = final.get(region.id, {})
+        for res, threshold in region.thresholds.items():
+            amount = held.get(res, 0.0)
+            unit = log.units.get(res, "")
+            if threshold > 0 and amount < threshold - 1e-9:
+                out.append(f"{_label(log, region.id)}: {res} {amount:g} {unit}, needs at least {threshold:g}".strip())
+            elif threshold < 0 and amount > -threshold + 1e-9:
+                out.append(f"{_label(log, region.id)}: {res} {amount:g} {unit}, allows at most {-threshold:g}".strip())
+    return out
+
+
+def verdict(log: RunLog) -> tuple[bool, str, list[str]]:
+    """(verified, headline, reasons): what the top of the page says.
+
+    Verified means the environment LTL held by the run's own record (the monitor's last
+    verification, or the solver report a run log carries) and no region ends below or
+    above a threshold; otherwise the reasons say which region breaks what, and what the
+    run left undone.
+    """
+    doc = log.verification or {}
+    formula = str(doc.get("formula", "") or "the environment LTL")
+    cycles = doc.get("suffix_cycles")
+    broken = broken_regions(log)
+    satisfied = bool(doc.get("satisfied", True)) if doc else not broken
+    reasons = list(broken)
+    if doc and not doc.get("satisfied", True) and not broken:
+        reasons += [str(r) for r in doc.get("reasons", []) if r] or ["the monitor's last verification did not hold"]
+    for task in log.tasks:
+        if task.status == "running":
+            reasons.append(f"{task.id} at {_label(log, task.region)} still running when the run ended")
+    failsafes = [e for e in log.events if e.kind == "failsafe"]
+    reasons += [f"fail-safe at {_label(log, e.region)}: {e.detail}" for e in failsafes]
+    verified = satisfied and not broken
+    if verified:
+        cycles_text = f" for {cycles} suffix cycles" if cycles else ""
+        source = "" if doc else " (no verification record: judged on the final readings)"
+        return True, f"Verified: {formula} holds{cycles_text}; every region meets its thresholds{source}.", reasons
+    return False, f"NOT verified: {formula} does not hold at the end of the run.", reasons
+
+
 # --- resource levels over time --------------------------------------------------------
 def draw_levels(log: RunLog, path: Path) -> Path:
     regions = [r for r in log.regions if any(r.id in s.readings and s.readings[r.id] for s in log.samples)]
@@ -67,6 +135,7 @@ def draw_levels(log: RunLog, path: Path) -> Path:
     rows = max(1, math.ceil(len(regions) / cols))
     fig = Figure(figsize=(4.0 * cols, 2.3 * rows + 0.6), dpi=DPI)
     end = _end_time(log)
+    start = _start_time(log)
     axes = fig.subplots(rows, cols, squeeze=False, sharex=True)
     for ax, region in zip(axes.flat, regions, strict=False):
         resources = sorted({r for s in log.samples for r in s.readings.get(region.id, {})})
@@ -87,30 +156,39 @@ def draw_levels(log: RunLog, path: Path) -> Path:
             level = abs(threshold)
             top = max(top, level)
             ax.axhline(level, color=colour, ls="--", lw=1)
-            # Shade the side of the threshold that breaks the requirement.
-            if threshold > 0:
-                ax.axhspan(0, level, color=colour, alpha=0.07)
-            else:
-                ax.axhspan(level, level * 10 + 10, color=colour, alpha=0.07)
+            # Shade the side of the threshold that breaks the requirement (hatched: visible in print too).
+            band = (0, level) if threshold > 0 else (level, level * 10 + 10)
+            ax.axhspan(*band, facecolor=colour, alpha=0.10, lw=0)
+            ax.axhspan(*band, facecolor="none", edgecolor=colour, alpha=0.28, hatch="///", lw=0)
         for task in log.tasks:
             if task.region == region.id:
                 ax.axvspan(
                     task.started, task.ended if task.ended is not None else end, color="#999999", alpha=0.12, lw=0
                 )
         ax.set_ylim(0, top * 1.15 + 1)
-        ax.set_xlim(0, end)
+        ax.set_xlim(start, end)
+        units = {log.units.get(r, "") for r in resources}
+        ax.set_ylabel(f"amount [{units.pop()}]" if len(units) == 1 and "" not in units else "amount", fontsize=8)
         ax.set_title(
             _label(log, region.id), fontsize=9, color=REGION_COLOURS[log.regions.index(region) % 10], loc="left"
         )
         ax.tick_params(labelsize=7)
         ax.grid(alpha=0.25)
-        ax.legend(fontsize=6.5, loc="upper right", framealpha=0.8)
+        ax.legend(fontsize=6.5, loc="best", framealpha=0.85)
     for ax in list(axes.flat)[len(regions) :]:
         ax.set_axis_off()
     for ax in axes[-1]:
         ax.set_xlabel("simulated time [s]", fontsize=8)
+    # The bottom row may be short: label the time axis of the last panel in every column.
+    for i in range(len(regions), rows * cols):
+        above = i - cols
+        if above >= 0:
+            axes.flat[above].set_xlabel("simulated time [s]", fontsize=8)
+            axes.flat[above].tick_params(labelbottom=True)
+    skipped = f"\ntime from {start:.0f} s: before it, processes were starting and nothing changed" if start else ""
     fig.suptitle(
-        f"{log.title or log.site}: resource levels (dashed: threshold, shaded: not allowed, grey: a repair running)",
+        f"{log.title or log.site}: resource levels (dashed: threshold, hatched: not allowed, grey: a repair running)"
+        + skipped,
         fontsize=10,
     )
     fig.tight_layout()
@@ -181,11 +259,16 @@ def draw_bars(log: RunLog, path: Path, max_panels: int = 9) -> Path:
 
 
 # --- Gantt chart ----------------------------------------------------------------------------
+def _task_regions(log: RunLog) -> dict[str, str]:
+    return {t.id: t.region for t in log.tasks}
+
+
 def draw_gantt(log: RunLog, path: Path) -> Path:
     robots = [r.id for r in log.robots] or sorted({s.robot for s in log.segments})
-    fig = Figure(figsize=(10, 0.45 * len(robots) + 1.6), dpi=DPI)
+    fig = Figure(figsize=(10, 0.45 * len(robots) + 1.9), dpi=DPI)
     ax = fig.add_subplot()
     end = _end_time(log)
+    start = _start_time(log)
     row = {rid: i for i, rid in enumerate(robots)}
     for seg in log.segments:
         if seg.robot not in row:
@@ -199,26 +282,47 @@ def draw_gantt(log: RunLog, path: Path) -> Path:
         ax.barh(
             y, max(seg.end - seg.start, end / 500), left=seg.start, height=0.6, color=colour, edgecolor="white", lw=0.3
         )
-    # Task names over the bars of each robot's first segment of that task.
-    seen: set[tuple[str, str]] = set()
-    for seg in sorted(log.segments, key=lambda s: s.start):
-        key = (seg.robot, seg.task)
-        if seg.task and key not in seen and seg.robot in row:
-            seen.add(key)
-            ax.text(seg.start, row[seg.robot] - 0.38, seg.task, fontsize=6.5, va="bottom", color="#333333")
+    # Over each robot's bars for one task: the room it serves (what an operator knows), cut to fit.
+    regions = _task_regions(log)
+    spans: dict[tuple[str, str], list[float]] = {}
+    for seg in log.segments:
+        if seg.task and seg.robot in row and seg.status != "failed":
+            span = spans.setdefault((seg.robot, seg.task), [seg.start, seg.end])
+            span[0], span[1] = min(span[0], seg.start), max(span[1], seg.end)
+    px_per_s = 10 * DPI * 0.85 / max(1e-9, (end - start) * 1.02)
+    for (robot, task), (t0, t1) in spans.items():
+        region = regions.get(task) or next((s.region for s in log.segments if s.task == task and s.region), "")
+        text = _label(log, region) if region else task
+        fits = max(2, int((t1 - t0) * px_per_s / 4.6))
+        if len(text) > fits:
+            text = text[: max(2, fits - 1)].rstrip() + "…" if fits > 3 else region or text[:fits]
+        ax.text(t0, row[robot] - 0.38, text, fontsize=6.5, va="bottom", color="#333333", clip_on=True)
+    for rid in robots:
+        if not any(s.robot == rid for s in log.segments):
+            ax.text(start + (end - start) * 0.005, row[rid], "idle all run", fontsize=7, va="center", color="#888888")
     for task in log.tasks:
         ax.axvline(task.started, color="#bbbbbb", lw=0.6, zorder=0)
     ax.set_yticks(range(len(robots)), robots, fontsize=8)
-    ax.invert_yaxis()
-    ax.set_xlim(0, end * 1.02)
-    ax.set_xlabel("simulated time [s]", fontsize=8)
+    ax.set_ylim(len(robots) - 0.4, -0.75)
+    ax.set_xlim(start, start + (end - start) * 1.02)
+    ax.set_xlabel(_time_label(start), fontsize=8)
     ax.tick_params(axis="x", labelsize=7)
     ax.grid(axis="x", alpha=0.25)
     handles = [Rectangle((0, 0), 1, 1, color=STATUS_COLOURS[k]) for k in ("moving", "servicing")]
     handles.append(matplotlib.lines.Line2D([], [], marker="X", color="#d62728", ls="", ms=9))
-    ax.legend(handles, ["travelling", "loading / unloading", "broke down"], fontsize=7.5, loc="upper right", ncol=3)
-    ax.set_title("Robot tasks over time (thin grey lines: a task starts)", fontsize=10, loc="left")
-    fig.tight_layout()
+    # Below the chart, never over a bar or a label.
+    fig.legend(
+        handles,
+        ["travelling", "loading / unloading", "broke down"],
+        fontsize=7.5,
+        loc="lower center",
+        ncol=3,
+        frameon=False,
+    )
+    ax.set_title(
+        "Robot tasks over time, labelled by the room served (thin grey lines: a task starts)", fontsize=10, loc="left"
+    )
+    fig.tight_layout(rect=(0, 0.06, 1, 1))
     return _save(fig, path)
 
 
@@ -226,7 +330,14 @@ def draw_gantt(log: RunLog, path: Path) -> Path:
 def draw_floorplan(log: RunLog, path: Path) -> Path:
     xs = [r.center[0] for r in log.regions]
     ys = [r.center[1] for r in log.regions]
-    bounds = log.bounds or (min(xs) - 2, min(ys) - 2, max(xs) + 2, max(ys) + 2)
+    for ob in log.obstacles:
+        xs += [ob.min[0], ob.max[0]]
+        ys += [ob.min[1], ob.max[1]]
+    for track in log.tracks.values():
+        xs += [p[1] for p in track]
+        ys += [p[2] for p in track]
+    # Room below the lowest tiles for their wrapped names.
+    bounds = log.bounds or (min(xs) - 2, min(ys) - 2.8, max(xs) + 2, max(ys) + 2)
     w, h = bounds[2] - bounds[0], bounds[3] - bounds[1]
     fig = Figure(figsize=(min(12.0, 1.0 + 8.0 * w / max(w, h) * 1.2), 1.0 + 8.0 * h / max(w, h)), dpi=DPI)
     ax = fig.add_subplot()
@@ -238,15 +349,16 @@ def draw_floorplan(log: RunLog, path: Path) -> Path:
                 (r.center[0] - 1, r.center[1] - 1), 2, 2, boxstyle="round,pad=0.02", fc=colour, alpha=0.25, ec=colour
             )
         )
-        name = r.name if len(r.name) <= 18 else r.name[:17] + "…"
+        # Whole names, wrapped under the tile (a cut name is a riddle to an operator).
         ax.text(
             r.center[0],
-            r.center[1] - 1.25,
-            f"{r.id} {name}".strip(),
+            r.center[1] - 1.15,
+            textwrap.fill(f"{r.id} {r.name}".strip(), 18),
             ha="center",
             va="top",
             fontsize=7,
             color="#333333",
+            linespacing=1.1,
         )
     for ob in log.obstacles:
         ax.add_patch(Rectangle(ob.min, ob.max[0] - ob.min[0], ob.max[1] - ob.min[1], fc="#555555", ec="none"))
@@ -258,7 +370,15 @@ def draw_floorplan(log: RunLog, path: Path) -> Path:
         colour = colours[k % len(colours)]
         tx, ty = [p[1] for p in track], [p[2] for p in track]
         moved = len(track) > 1 and (max(tx) - min(tx) > 0.05 or max(ty) - min(ty) > 0.05)
-        ax.plot(tx, ty, color=colour, lw=1.6 if moved else 0, alpha=0.85, label=robot.id if moved else None)
+        ax.plot(
+            tx,
+            ty,
+            color=colour,
+            lw=1.6 if moved else 0,
+            alpha=0.85,
+            marker=None if moved else "o",
+            label=robot.id if moved else f"{robot.id} (idle)",
+        )
         ax.plot(tx[0], ty[0], marker="o", ms=5, color=colour, mec="white")
         failed = [e for e in log.events if e.kind == "robot_failed" and e.robot == robot.id]
         if failed:
@@ -278,7 +398,9 @@ def draw_floorplan(log: RunLog, path: Path) -> Path:
     ax.set_ylim(bounds[1], bounds[3])
     ax.set_aspect("equal")
     ax.tick_params(labelsize=7)
-    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.0, 1.0), title="robot paths", title_fontsize=7)
+    ax.set_xlabel("x [m]", fontsize=8)
+    ax.set_ylabel("y [m]", fontsize=8)
+    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.0, 1.0), title="robots", title_fontsize=7)
     ax.set_title("Floor plan and robot paths (circle: start, square: end, cross: failure)", fontsize=10, loc="left")
     fig.tight_layout()
     return _save(fig, path)
@@ -352,6 +474,25 @@ def draw_verification(log: RunLog, path: Path) -> Path | None:
 
 
 # --- the page -------------------------------------------------------------------------------
+def task_summary(log: RunLog, task: TaskRecord) -> str:
+    """The "what" of a task: its label, else the room and what it lacked or had too much of."""
+    if task.label:
+        return task.label
+    moved = [f"+{a:g} {log.units.get(r, '')} {r}".replace("  ", " ") for r, a in task.delivered.items()]
+    moved += [f"−{a:g} {log.units.get(r, '')} {r}".replace("  ", " ") for r, a in task.removed.items()]
+    return f"repair {_label(log, task.region)}" + (f" ({', '.join(moved)})" if moved else "")
+
+
+def _verdict_html(log: RunLog) -> str:
+    ok, headline, reasons = verdict(log)
+    items = "".join(f"<li>{html.escape(r)}</li>" for r in reasons)
+    return (
+        f'<section id="verdict" class="{"ok" if ok else "bad"}"><p class="headline">{html.escape(headline)}</p>'
+        + (f"<ul>{items}</ul>" if items else "")
+        + "</section>"
+    )
+
+
 def _html(log: RunLog, images: Sequence[Path], snapshots: Sequence[str]) -> str:
     rows = []
     for t in log.tasks:
@@ -363,7 +504,7 @@ def _html(log: RunLog, images: Sequence[Path], snapshots: Sequence[str]) -> str:
                 f"<td>{html.escape(str(v))}</td>"
                 for v in (
                     t.id,
-                    t.label,
+                    task_summary(log, t),
                     t.formula,
                     " → ".join(t.visits),
                     ", ".join(t.robots),
@@ -394,8 +535,12 @@ body {{ font-family: system-ui, sans-serif; margin: 1.5rem; color: #222; max-wid
 figure {{ margin: 1rem 0; }} img {{ max-width: 100%; border: 1px solid #ddd; }}
 table {{ border-collapse: collapse; font-size: 0.85rem; }} td, th {{ border: 1px solid #ccc; padding: 0.2rem 0.45rem; }}
 th {{ background: #f0f0f0; }} .shots {{ display: flex; gap: 1rem; flex-wrap: wrap; }} .shots img {{ max-width: 560px; }}
+#verdict {{ border-radius: 6px; padding: 0.6rem 1rem; margin: 0.5rem 0 1rem; }}
+#verdict.ok {{ background: #e6f4e6; border: 2px solid #2ca02c; }} #verdict.bad {{ background: #fdeaea; border: 2px solid #d62728; }}
+#verdict .headline {{ font-size: 1.25rem; font-weight: 600; margin: 0.2rem 0; }}
 </style></head><body>
 <h1>{html.escape(log.title or log.site)}</h1>
+{_verdict_html(log)}
 <p>{len(log.tasks)} tasks, {len(log.robots)} robots, {_end_time(log):.1f} s of simulated time.</p>
 <h2>Tasks</h2>
 <table><tr><th>task</th><th>what</th><th>formula</th><th>visits</th><th>robots</th><th>start [s]</th><th>end [s]</th><th>status</th><th>moved</th></tr>
@@ -435,4 +580,13 @@ def _save(fig: Figure, path: Path) -> Path:
     return path
 
 
-__all__ = ["draw_bars", "draw_floorplan", "draw_gantt", "draw_levels", "draw_verification", "write_report"]
+__all__ = [
+    "draw_bars",
+    "draw_floorplan",
+    "draw_gantt",
+    "draw_levels",
+    "draw_verification",
+    "task_summary",
+    "verdict",
+    "write_report",
+]
