@@ -1,6 +1,7 @@
 """The paper's simulation story (section IV-B, Fig. 6), offline, in the PyBullet simulator.
 
-    python examples/chemlab/story.py                 # writes examples/chemlab/report/
+    python examples/chemlab/story.py                 # writes examples/chemlab/report/ (byte for byte
+                                                     # what is committed: the run is deterministic)
     python examples/chemlab/story.py --out /tmp/story --gui
 
 What happens, in the order of Fig. 6:
@@ -131,6 +132,9 @@ def run_story(out: Path, gui: bool = False, quiet: bool = False) -> runlog.RunLo
                 outcome = sim.run_task(task, max_time=600)
         sim.snapshot(out / "scene-end.png")
         verification = report_json(solve(world))
+        # Wall-clock timings differ on every run; without them the committed report/run.json
+        # is exactly what this script writes (everything else is deterministic).
+        verification.pop("timings", None)
         log = sim.run_log(verification=verification, snapshots=["scene-start.png", "scene-end.png"])
     tasks = [msgspec.structs.replace(t, label=labels.get(t.id, "")) for t in log.tasks]
     log = msgspec.structs.replace(log, tasks=tasks)
