@@ -7,6 +7,7 @@ import json
 import re
 import shutil
 import subprocess
+import sys
 import tempfile
 
 import msgspec
@@ -189,3 +190,21 @@ def test_the_page_shows_the_verdict_first_and_every_picture_in_a_browser(cli, ru
     pixels = image.imread(shot)[:300, :, :3]  # the first 300 px: title and verdict
     red_border = (abs(pixels[..., 0] - 0xD6 / 255) < 0.06) & (pixels[..., 1] < 0.25) & (pixels[..., 2] < 0.25)
     assert red_border.sum() > 500  # the red frame of a failed verdict is on screen
+
+
+@pytest.mark.slow
+def test_the_chemlab_story_writes_exactly_the_committed_report(tmp_path):
+    """``python examples/chemlab/story.py`` must leave the tracked examples/chemlab/report/ unchanged."""
+    from tests.conftest import EXAMPLES
+
+    out = tmp_path / "story"
+    proc = subprocess.run(
+        [sys.executable, str(EXAMPLES / "chemlab" / "story.py"), "--out", str(out)],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    committed = EXAMPLES / "chemlab" / "report"
+    for name in ("run.json", "index.html"):
+        assert (out / name).read_text() == (committed / name).read_text(), f"{name}: run story.py and commit it"
