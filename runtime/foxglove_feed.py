@@ -118,8 +118,8 @@ class SiteFeed:
             # The first message: the whole floor plan (as the world file has it), then changes only.
             self._drawn = True
             self._scene_channel.log(self.scene.update(None, stamp), log_time=stamp)
-            for region in self.scene.world.regions:
-                self._log_levels(region.id, stamp)
+            for each in self.scene.world.regions:
+                self._log_levels(each.id, stamp)
         changed = self.scene.apply(msg)
         if not changed:
             return

@@ -133,6 +133,7 @@ class SiteScene:
                 return set()
             held[msg.resource] = msg.amount
             return {f"region/{msg.region}"}
+        changed: set[str] = set()
         if isinstance(msg, m.VerificationState):
             changed = {f"region/{r}" for r in self.pending ^ set(msg.pending)}
             self.pending = set(msg.pending)
@@ -147,16 +148,16 @@ class SiteScene:
             self.running[msg.task_id] = msg.region
             return {f"region/{msg.region}"}
         if isinstance(msg, m.ExecutionProgress):
-            changed: set[str] = set()
             if msg.status in ("completed", "aborted") and self.running.pop(msg.task_id, None) is not None:
                 changed.add(f"region/{msg.region}")
             for reading in msg.readings:
                 changed |= self.apply(reading)
             return changed
         if isinstance(msg, m.RobotState):
-            view = self.robots.setdefault(msg.robot, RobotView(position=tuple(msg.position)))
             x, y = float(msg.position[0]), float(msg.position[1])
-            changed = set()
+            if msg.robot not in self.robots:  # a robot the world file does not list: draw it too
+                self.robots[msg.robot] = RobotView(position=(x, y), status="")
+            view = self.robots[msg.robot]
             if (msg.status, msg.task_id) != (view.status, view.task) or (x, y) != view.position:
                 changed.add(f"robot/{msg.robot}")
             view.position, view.status, view.task = (x, y), msg.status, msg.task_id
@@ -166,10 +167,10 @@ class SiteScene:
                 changed.add(f"path/{msg.robot}")
             return changed
         if isinstance(msg, m.RobotFailure):
-            view = self.robots.get(msg.robot)
-            if view is None or view.status == "failed":
+            failed = self.robots.get(msg.robot)
+            if failed is None or failed.status == "failed":
                 return set()
-            view.status = "failed"
+            failed.status = "failed"
             return {f"robot/{msg.robot}"}
         return set()
 

@@ -24,10 +24,12 @@ import math
 import textwrap
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 import matplotlib
 
 matplotlib.use("Agg")
+from matplotlib.artist import Artist
 from matplotlib.figure import Figure
 from matplotlib.patches import FancyBboxPatch, Rectangle
 
@@ -35,7 +37,7 @@ from mrta.runtime.runlog import RunLog, TaskRecord
 
 DPI = 90
 # tab10, in the order regions appear: the same colours the simulator paints the zones.
-REGION_COLOURS = matplotlib.colormaps["tab10"].colors
+REGION_COLOURS: Sequence[Any] = matplotlib.colormaps["tab10"].colors  # type: ignore[attr-defined]  # a ListedColormap
 RESOURCE_COLOURS = ("#1f77b4", "#9467bd", "#d62728", "#8c564b", "#2ca02c", "#ff7f0e", "#17becf", "#7f7f7f")
 STATUS_COLOURS = {"moving": "#6baed6", "servicing": "#fd8d3c", "failed": "#252525"}
 STAGE_COLOURS = {"pre": "#74c476", "end": "#969696"}
@@ -114,7 +116,9 @@ def verdict(log: RunLog) -> tuple[bool, str, list[str]]:
     satisfied = bool(doc.get("satisfied", True)) if doc else not broken
     reasons = list(broken)
     if doc and not doc.get("satisfied", True) and not broken:
-        reasons += [str(r) for r in doc.get("reasons", []) if r] or ["the monitor's last verification did not hold"]
+        recorded = doc.get("reasons")
+        said = [str(r) for r in recorded if r] if isinstance(recorded, list) else []
+        reasons += said or ["the monitor's last verification did not hold"]
     for task in log.tasks:
         if task.status == "running":
             reasons.append(f"{task.id} at {_label(log, task.region)} still running when the run ended")
@@ -246,7 +250,7 @@ def draw_bars(log: RunLog, path: Path, max_panels: int = 9) -> Path:
         ax.grid(axis="y", alpha=0.25)
     for ax in list(axes.flat)[len(moments) :]:
         ax.set_axis_off()
-    handles = [Rectangle((0, 0), 1, 1, color=_resource_colour(log, r)) for r in resources]
+    handles: list[Artist] = [Rectangle((0, 0), 1, 1, color=_resource_colour(log, r)) for r in resources]
     handles += [
         Rectangle((0, 0), 1, 1, fc="white", ec="#d62728", lw=1.6),
         matplotlib.lines.Line2D([], [], color="black", lw=1.6),
@@ -290,9 +294,9 @@ def draw_gantt(log: RunLog, path: Path) -> Path:
             span = spans.setdefault((seg.robot, seg.task), [seg.start, seg.end])
             span[0], span[1] = min(span[0], seg.start), max(span[1], seg.end)
     px_per_s = 10 * DPI * 0.85 / max(1e-9, (end - start) * 1.02)
-    for (robot, task), (t0, t1) in spans.items():
-        region = regions.get(task) or next((s.region for s in log.segments if s.task == task and s.region), "")
-        text = _label(log, region) if region else task
+    for (robot, task_id), (t0, t1) in spans.items():
+        region = regions.get(task_id) or next((s.region for s in log.segments if s.task == task_id and s.region), "")
+        text = _label(log, region) if region else task_id
         fits = max(2, int((t1 - t0) * px_per_s / 4.6))
         if len(text) > fits:
             text = text[: max(2, fits - 1)].rstrip() + "…" if fits > 3 else region or text[:fits]
@@ -308,7 +312,7 @@ def draw_gantt(log: RunLog, path: Path) -> Path:
     ax.set_xlabel(_time_label(start), fontsize=8)
     ax.tick_params(axis="x", labelsize=7)
     ax.grid(axis="x", alpha=0.25)
-    handles = [Rectangle((0, 0), 1, 1, color=STATUS_COLOURS[k]) for k in ("moving", "servicing")]
+    handles: list[Artist] = [Rectangle((0, 0), 1, 1, color=STATUS_COLOURS[k]) for k in ("moving", "servicing")]
     handles.append(matplotlib.lines.Line2D([], [], marker="X", color="#d62728", ls="", ms=9))
     # Below the chart, never over a bar or a label.
     fig.legend(
@@ -362,7 +366,7 @@ def draw_floorplan(log: RunLog, path: Path) -> Path:
         )
     for ob in log.obstacles:
         ax.add_patch(Rectangle(ob.min, ob.max[0] - ob.min[0], ob.max[1] - ob.min[1], fc="#555555", ec="none"))
-    colours = matplotlib.colormaps["Dark2"].colors
+    colours: Sequence[Any] = matplotlib.colormaps["Dark2"].colors  # type: ignore[attr-defined]
     for k, robot in enumerate(log.robots):
         track = log.tracks.get(robot.id, [])
         if not track:
@@ -419,7 +423,8 @@ def draw_verification(log: RunLog, path: Path) -> Path | None:
     nodes = doc.get("path")
     if not isinstance(nodes, list) or not nodes:
         return None
-    repaired = {str(r.get("region")) for r in doc.get("repairs", []) if isinstance(r, dict)}
+    repairs = doc.get("repairs")
+    repaired = {str(r.get("region")) for r in repairs if isinstance(r, dict)} if isinstance(repairs, list) else set()
     per_row = 8
     rows = math.ceil(len(nodes) / per_row)
     fig = Figure(figsize=(11, 1.35 * rows + 1.4), dpi=DPI)
