@@ -48,6 +48,9 @@ from mrta.runtime import messages as m
 FRAME = "site"
 TILE = 2.0  # metres: a region's tile, the same square the report draws
 PATH_STEP = 0.05  # metres a robot moves before its path gets a new point
+# Points of a path kept (the most recent): each update sends the whole line, so a path
+# must not grow without bound over a long run (2000 points: 100 m of driving at least).
+MAX_PATH = 2000
 
 # Region states and their colours (RGBA 0..1); "free" regions have no thresholds.
 OK, VIOLATED, REPAIRING, FREE = "ok", "violated", "being repaired", "no thresholds"
@@ -164,6 +167,7 @@ class SiteScene:
             last = view.path[-1] if view.path else None
             if last is None or math.dist(last, (x, y)) >= PATH_STEP:
                 view.path.append((x, y))
+                del view.path[:-MAX_PATH]
                 changed.add(f"path/{msg.robot}")
             return changed
         if isinstance(msg, m.RobotFailure):

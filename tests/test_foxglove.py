@@ -266,3 +266,28 @@ def test_the_layout_in_docs_is_the_one_the_code_builds_and_names_real_fields(che
         assert head in props and (not rest or rest in props[head]["properties"]), (region, field)
     assert '"/scene"' in text and '"/log"' in text and "mrta/chemlab/verification" in text
     assert main(["no/such/world"]) == 2
+
+
+def test_a_region_goes_violated_then_being_repaired_then_ok(chemlab):
+    from mrta.runtime import foxglove_scene
+    from mrta.runtime.foxglove_scene import FREE, SiteScene
+
+    scene = SiteScene(chemlab)
+    assert scene.state("p1") == VIOLATED and scene.state("p7") == FREE  # the world's own readings
+    plan = m.AllocationPlan(task_id="t1", region="p1", visits=["p7", "p1"], robots=["r1"], issue=_issue())
+    assert scene.apply(plan) == {"region/p1"} and scene.state("p1") == REPAIRING
+    done = m.ExecutionProgress(
+        task_id="t1",
+        region="p1",
+        status="completed",
+        readings=[m.ResourceReading(region="p1", resource="water", amount=8.0)],
+    )
+    assert scene.apply(done) == {"region/p1"} and scene.state("p1") == OK
+    assert scene.levels("p1")["water"] == 8.0 and scene.levels("p1")["state"] == OK
+    assert scene.apply(m.ResourceReading(region="p99", resource="water", amount=1.0)) == set()  # not ours
+    assert scene.apply(m.RobotState(robot="x9", position=(3.0, 3.0))) >= {"robot/x9"}  # unlisted: drawn
+    for i in range(foxglove_scene.MAX_PATH + 50):
+        scene.apply(m.RobotState(robot="r1", status="moving", position=(i * 0.1, 0.0)))
+    assert len(scene.robots["r1"].path) == foxglove_scene.MAX_PATH
+    update = scene.update(None, 1)
+    assert {e.id for e in update.entities} >= {"floor", "region/p1", "robot/x9", "path/r1"}
