@@ -289,5 +289,10 @@ def test_a_region_goes_violated_then_being_repaired_then_ok(chemlab):
     for i in range(foxglove_scene.MAX_PATH + 50):
         scene.apply(m.RobotState(robot="r1", status="moving", position=(i * 0.1, 0.0)))
     assert len(scene.robots["r1"].path) == foxglove_scene.MAX_PATH
-    update = scene.update(None, 1)
+    from foxglove.messages import SceneUpdate
+
+    from tests.foxglove_client import protobuf_class
+
+    schema = SceneUpdate.get_schema()
+    update = protobuf_class(schema.name, schema.data).FromString(scene.update(None, 1).encode())
     assert {e.id for e in update.entities} >= {"floor", "region/p1", "robot/x9", "path/r1"}
