@@ -250,6 +250,8 @@ def draw_bars(log: RunLog, path: Path, max_panels: int = 9) -> Path:
         ax.grid(axis="y", alpha=0.25)
     for ax in list(axes.flat)[len(moments) :]:
         ax.set_axis_off()
+    for ax in axes[:, 0]:
+        ax.set_ylabel("amount (unit: legend)", fontsize=8)
     handles: list[Artist] = [Rectangle((0, 0), 1, 1, color=_resource_colour(log, r)) for r in resources]
     handles += [
         Rectangle((0, 0), 1, 1, fc="white", ec="#d62728", lw=1.6),
