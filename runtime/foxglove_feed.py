@@ -6,9 +6,10 @@ context (an MCAP file: ``mrta.runtime.recording``; a WebSocket server:
 
 Channels (topics):
 
-* ``mrta/<site>/...``  one per bus key: the message as JSON (msgspec's JSON form, its
-  ``kind`` tag included), schema ``mrta.<Kind>`` derived from the Struct
-  (``mrta.runtime.foxglove_schema``). ``mrta replay`` and ``mrta report`` read these back;
+* ``/mrta/<site>/...`` one per bus key (the key with a leading ``/``, as Foxglove names
+  topics; the key itself in the channel's metadata ``mrta.key``): the message as JSON
+  (msgspec's JSON form, its ``kind`` tag included), schema ``mrta.<Kind>`` derived from the
+  Struct (``mrta.runtime.foxglove_schema``). ``mrta replay`` and ``mrta report`` read these back;
 * ``/scene``           ``foxglove.SceneUpdate``: floor, walls, regions coloured by state,
   robots, their paths (``mrta.runtime.foxglove_scene``) — with a world only;
 * ``/levels/<region>`` JSON, one number per resource plus ``thresholds`` and ``state``:
@@ -38,6 +39,7 @@ from mrta.runtime import messages as m
 from mrta.runtime.foxglove_scene import SiteScene, timestamp
 from mrta.runtime.foxglove_schema import json_schema, to_json
 
+KEY_METADATA = "mrta.key"  # on a bus channel: the bus key it carries
 SCENE_TOPIC = "/scene"
 LOG_TOPIC = "/log"
 LEVELS_PREFIX = "/levels/"
@@ -99,7 +101,7 @@ class SiteFeed:
             entry = self._bus.get(key)
             if entry is None:
                 channel = foxglove.Channel(
-                    key, schema=json_schema(kind), context=self.context, metadata={"mrta.site": self.site}
+                    "/" + key, schema=json_schema(kind), context=self.context, metadata={KEY_METADATA: key}
                 )
                 entry = self._bus[key] = (kind, channel)
             if entry[0] != kind:
@@ -165,7 +167,7 @@ class SiteFeed:
     @property
     def topics(self) -> list[str]:
         with self._lock:
-            out = list(self._bus) + [LOG_TOPIC] + [LEVELS_PREFIX + r for r in self._levels]
+            out = ["/" + key for key in self._bus] + [LOG_TOPIC] + [LEVELS_PREFIX + r for r in self._levels]
         return out + ([SCENE_TOPIC] if self._scene_channel is not None else [])
 
     def close(self) -> None:

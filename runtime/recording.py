@@ -1,7 +1,7 @@
 """Recordings of the bus: every message of a site in one MCAP file that Foxglove opens, and back.
 
 A recording (format ``mrta-recording/2``) is written through the Foxglove SDK
-(``mrta.runtime.foxglove_feed``): one JSON channel per bus key (``mrta/chemlab/resource/p1``)
+(``mrta.runtime.foxglove_feed``): one JSON channel per bus key (``/mrta/chemlab/resource/p1``)
 with the message's JSON Schema (``mrta.ResourceReading``), plus ``/scene``
 (``foxglove.SceneUpdate``), ``/levels/<region>`` and ``/log`` (``foxglove.Log``). Log times
 are wall-clock nanoseconds. A metadata record ``mrta`` names the site and the world file
@@ -242,11 +242,19 @@ def recorded_world(path: str | Path) -> World | None:
     return None
 
 
-def _is_bus_channel(channel: Any) -> bool:
-    """Channels that carry bus messages (format 1: msgpack; format 2: JSON on the bus key)."""
-    if channel.topic.startswith("/"):
-        return False  # /scene, /levels/..., /log: derived for Foxglove, not bus traffic
-    return channel.message_encoding in (LEGACY_ENCODING, "json")
+def _bus_key(channel: Any) -> str | None:
+    """The bus key a channel carries, or None for the channels derived for Foxglove.
+
+    Format 2 names it in the channel's metadata (the topic is the key with a leading ``/``);
+    format 1 used the key as the topic, with message encoding msgpack.
+    """
+    from mrta.runtime.foxglove_feed import KEY_METADATA
+
+    if channel.message_encoding == "json" and KEY_METADATA in channel.metadata:
+        return str(channel.metadata[KEY_METADATA])
+    if channel.message_encoding == LEGACY_ENCODING:
+        return str(channel.topic)
+    return None  # /scene, /levels/..., /log
 
 
 def read_recording(path: str | Path) -> Iterator[Recorded]:
@@ -256,7 +264,8 @@ def read_recording(path: str | Path) -> Iterator[Recorded]:
     with _open(path) as stream:
         try:
             for _schema, channel, message in make_reader(stream).iter_messages(log_time_order=True):
-                if not _is_bus_channel(channel):
+                key = _bus_key(channel)
+                if key is None:
                     continue
                 data = bytes(message.data)
                 if channel.message_encoding == "json":
@@ -264,7 +273,7 @@ def read_recording(path: str | Path) -> Iterator[Recorded]:
                         data = m.encode(from_json(data))
                     except msgspec.MsgspecError:
                         continue  # written by someone else's tool: not a message of ours
-                yield Recorded(channel.topic, data, int(message.log_time))
+                yield Recorded(key, data, int(message.log_time))
         except RecordingError:
             raise
         except Exception as exc:
@@ -280,7 +289,7 @@ def count_messages(path: str | Path) -> int:
             raise _unreadable(path, exc) from None
     if summary is not None and summary.statistics is not None and summary.channels:
         counts = summary.statistics.channel_message_counts
-        return sum(int(counts.get(cid, 0)) for cid, ch in summary.channels.items() if _is_bus_channel(ch))
+        return sum(int(counts.get(cid, 0)) for cid, ch in summary.channels.items() if _bus_key(ch) is not None)
     return sum(1 for _ in read_recording(path))
 
 

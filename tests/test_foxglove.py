@@ -90,7 +90,8 @@ def test_a_recording_has_a_schema_on_every_channel_and_draws_the_site(chemlab, t
     final, count = _record(chemlab, path)
     channels = read_mcap(path)
     assert all(ch["schema_id"] != 0 and ch["schema"] for ch in channels.values()), channels.keys()
-    bus = {t: ch for t, ch in channels.items() if not t.startswith("/")}
+    bus = {t: ch for t, ch in channels.items() if t.startswith("/mrta/")}
+    assert "/mrta/chemlab/resource/p5" in bus
     assert {ch["encoding"] for ch in bus.values()} == {"json"}
     assert {ch["schema_encoding"] for ch in bus.values()} == {"jsonschema"}
     assert channels["/scene"]["schema"] == "foxglove.SceneUpdate"
@@ -206,9 +207,9 @@ def test_the_live_view_serves_the_scene_to_a_websocket_client(chemlab):
             shown = entities(got["/scene"])
             return "region/p1" in shown and bool(got["/levels/p1"]) and "robot/r1" in shown
 
-        channels, got = asyncio.run(subscribe(live.url, ["/scene", "/levels/p1", "mrta/chemlab/resource/p1"], seen_p1))
+        channels, got = asyncio.run(subscribe(live.url, ["/scene", "/levels/p1", "/mrta/chemlab/resource/p1"], seen_p1))
         assert channels["/scene"]["schemaName"] == "foxglove.SceneUpdate"
-        assert channels["mrta/chemlab/resource/p1"]["schemaEncoding"] == "jsonschema"
+        assert channels["/mrta/chemlab/resource/p1"]["schemaEncoding"] == "jsonschema"
         shown = entities(got["/scene"])
         assert "violated" in shown["region/p1"].texts[0].text and "water 3 L (≥8)" in shown["region/p1"].texts[0].text
         assert got["/levels/p1"][-1]["water"] == 3.0
@@ -264,7 +265,7 @@ def test_the_layout_in_docs_is_the_one_the_code_builds_and_names_real_fields(che
         props = scene.level_schema(region)["properties"]
         head, _, rest = field.partition(".")
         assert head in props and (not rest or rest in props[head]["properties"]), (region, field)
-    assert '"/scene"' in text and '"/log"' in text and "mrta/chemlab/verification" in text
+    assert '"/scene"' in text and '"/log"' in text and "/mrta/chemlab/verification" in text
     assert main(["no/such/world"]) == 2
 
 
