@@ -107,6 +107,10 @@ def test_a_recording_has_a_schema_on_every_channel_and_draws_the_site(chemlab, t
     assert p5.cubes[0].color.g == pytest.approx(STATE_COLOURS[OK][1])
     assert len(shown["path/r5"].lines[0].points) > 3
     levels = [json.loads(d) for d in channels["/levels/p5"]["messages"]]
+    level_schema = json.loads(channels["/levels/p5"]["schema_data"])
+    assert fs.foxglove_readable(level_schema) == []
+    for row in levels:
+        jsonschema.validate(row, level_schema)
     assert levels[-1]["instruments"] == pytest.approx(final["p5"]["instruments"])
     assert levels[-1]["thresholds"] == {"instruments": 4.0}
     assert [row["state"] for row in levels][-1] == OK and VIOLATED in {row["state"] for row in levels}
