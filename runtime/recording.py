@@ -490,6 +490,9 @@ def build_run_log(records: Iterator[Recorded] | list[Recorded], world: Any = Non
             verification = msg
         elif isinstance(msg, m.RobotFailure):
             events.append(EventRecord(t=t, kind="robot_failed", robot=msg.robot, task=msg.task_id, detail=msg.reason))
+        elif isinstance(msg, m.FailSafe):
+            # Inference gave up on the region: the report's verdict names it.
+            events.append(EventRecord(t=t, kind="failsafe", region=msg.region, detail=msg.message))
         elif isinstance(msg, m.Disturbance):
             events.append(
                 EventRecord(

@@ -122,8 +122,8 @@ def verdict(log: RunLog) -> tuple[bool, str, list[str]]:
     for task in log.tasks:
         if task.status == "running":
             reasons.append(f"{task.id} at {_label(log, task.region)} still running when the run ended")
-    failsafes = [e for e in log.events if e.kind == "failsafe"]
-    reasons += [f"fail-safe at {_label(log, e.region)}: {e.detail}" for e in failsafes]
+    latest = {e.region: e for e in log.events if e.kind == "failsafe"}  # one line per region
+    reasons += [f"fail-safe at {_label(log, e.region)}: {e.detail}" for e in latest.values()]
     verified = satisfied and not broken
     if verified:
         cycles_text = f" for {cycles} suffix cycles" if cycles else ""
@@ -530,7 +530,7 @@ def _html(log: RunLog, images: Sequence[Path], snapshots: Sequence[str]) -> str:
         f'<figure><img src="{html.escape(s)}" alt="scene"><figcaption>{html.escape(s)}</figcaption></figure>'
         for s in snapshots
     )
-    failures = [e for e in log.events if e.kind in ("robot_failed", "disturbance", "supplier_dry")]
+    failures = [e for e in log.events if e.kind in ("robot_failed", "disturbance", "supplier_dry", "failsafe")]
     incidents = "".join(
         f"<li>t={e.t:.1f}s {html.escape(e.kind)} {html.escape(e.robot or e.region)} {html.escape(e.detail)}</li>"
         for e in failures

@@ -172,3 +172,27 @@ def test_make_sure_records_a_message_the_subscription_has_not_delivered(tmp_path
     recorder.close()
     payloads = [r.payload for r in read_recording(tmp_path / "run.mcap")]
     assert payloads == [heard, final]
+
+
+def test_a_fail_safe_in_a_recording_is_an_incident_and_a_reason(chemlab, tmp_path):
+    from mrta.runtime.recording import RecordingWriter
+    from mrta.runtime.report import verdict
+
+    wall0 = 1_700_000_000 * 10**9
+    with RecordingWriter(tmp_path / "f.mcap", site="chemlab", world=chemlab) as w:
+        w.write(
+            "mrta/chemlab/resource/p1", m.encode(m.ResourceReading(region="p1", resource="water", amount=3.0)), wall0
+        )
+        state = m.VerificationState(verified=False, suffix_cycles=2, violated=["p1"], readings={"p1": {"water": 3.0}})
+        w.write("mrta/chemlab/verification", m.encode(state), wall0 + 1)
+        w.write(
+            "mrta/chemlab/failsafe/p1",
+            m.encode(m.FailSafe(violation_id="v", region="p1", message="no formula")),
+            wall0 + 2,
+        )
+    log = run_log_from_recording(tmp_path / "f.mcap")
+    assert [(e.kind, e.region) for e in log.events] == [("failsafe", "p1")]
+    ok, headline, reasons = verdict(log)
+    assert not ok and headline.startswith("NOT verified")
+    assert "fail-safe at p1 Instrument Room: no formula" in reasons
+    assert any(r.startswith("p1 Instrument Room: water 3 L, needs at least 8") for r in reasons)
