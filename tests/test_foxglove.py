@@ -45,6 +45,7 @@ def _one_of_each() -> list[m.Message]:
         m.TaskFailed(task_id="t1", detail="no robot"),
         m.FailSafe(violation_id="v1", region="p1", standby=None, history=["F p2: misses p1"]),
         m.AllocationPlan(task_id="t1", region="p1", visits=["p7", "p1"], robots=["r1"], issue=issue),
+        m.PlanAck(task_id="t1", revision=1, status="ended", executing=1),
         m.RobotState(robot="r1", status="moving", position=(1.5, 2.0), task_id="t1", sim_time=3.0),
         m.ExecutionProgress(
             task_id="t1", region="p1", status="completed", delivered={"water": 5.0}, readings=[reading]
