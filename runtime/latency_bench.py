@@ -68,7 +68,7 @@ def run(
         inbox: queue.Queue[m.Message] = queue.Queue()
         decoder = m.Decoder()
         for key in (keys.plan(), keys.task(), keys.heartbeat()):
-            bus.subscribe(key, lambda s: inbox.put(decoder.decode(s.payload)))
+            bus.subscribe(key, lambda s: inbox.put(decoder.decode(s.payload)))  # type: ignore[arg-type]
 
         def publish(key: str, msg: m._Msg) -> None:
             assert bus is not None

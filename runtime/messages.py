@@ -375,15 +375,15 @@ class Decoder:
     def decode(self, payload: bytes, key: str = "") -> Message | None:
         self.received += 1
         if len(payload) > self.max_size:
-            return self._drop("oversized", key, f"{len(payload)} bytes > {self.max_size}")
+            return self._drop("oversized", key, f"{len(payload)} bytes > {self.max_size}")  # type: ignore[func-returns-value]
         try:
             return self._decoder.decode(payload)
         except msgspec.ValidationError as exc:
-            return self._drop("invalid", key, str(exc))
+            return self._drop("invalid", key, str(exc))  # type: ignore[func-returns-value]
         except msgspec.DecodeError as exc:
-            return self._drop("undecodable", key, str(exc))
+            return self._drop("undecodable", key, str(exc))  # type: ignore[func-returns-value]
         except Exception as exc:  # anything else msgspec may raise on hostile bytes
-            return self._drop("undecodable", key, repr(exc))
+            return self._drop("undecodable", key, repr(exc))  # type: ignore[func-returns-value]
 
     def _drop(self, reason: str, key: str, detail: str) -> None:
         self.dropped[reason] += 1

@@ -188,7 +188,7 @@ class Process:
     def _orphaned(self) -> bool:
         # A launcher killed with SIGKILL cannot stop its children; they notice here.
         parent = os.environ.get("MRTA_PARENT_PID")
-        return bool(parent) and os.getppid() != int(parent)
+        return bool(parent) and os.getppid() != int(parent)  # type: ignore[arg-type]
 
     def _heartbeat(self, now: float) -> None:
         self.publish(

@@ -107,7 +107,7 @@ class MemoryBus(Bus):
                 cache.append(sample)
             targets = [e for e in self.hub.subscribers.values() if matches(e.key_expr, key)]
         for entry in targets:
-            self.hub.dispatch(lambda e=entry: e.callback(sample))
+            self.hub.dispatch(lambda e=entry: e.callback(sample))  # type: ignore[misc]
 
     def subscribe(self, key_expr: str, callback: SampleCallback, *, history: bool | None = None) -> Handle:
         if not (recovered_pattern(key_expr) if history is None else history):
@@ -117,7 +117,7 @@ class MemoryBus(Bus):
             handle = self._declare(self.hub.subscribers, key_expr, callback)
             past = [s for (_, key), cache in self.hub.caches.items() if matches(key_expr, key) for s in cache]
         for sample in past:
-            self.hub.dispatch(lambda s=sample: callback(s))
+            self.hub.dispatch(lambda s=sample: callback(s))  # type: ignore[misc]
         return handle
 
     def queryable(self, key_expr: str, handler: QueryHandler) -> Handle:
@@ -132,7 +132,7 @@ class MemoryBus(Bus):
 
         def ask() -> None:
             for entry in targets:
-                replies.extend(Sample(k, p) for k, p in entry.callback(selector))
+                replies.extend(Sample(k, p) for k, p in entry.callback(selector))  # type: ignore[attr-defined]
             done.set()
 
         self.hub.dispatch(ask)
@@ -146,13 +146,13 @@ class MemoryBus(Bus):
             self.hub.tokens[token_id] = (self, key)
             watchers = [w for w in self.hub.watchers.values() if matches(w.key_expr, key)]
         for w in watchers:
-            self.hub.dispatch(lambda w=w: w.callback(key, True))
+            self.hub.dispatch(lambda w=w: w.callback(key, True))  # type: ignore[misc]
 
         def gone() -> None:
             with self.hub.lock:
                 targets = [w for w in self.hub.watchers.values() if matches(w.key_expr, key)]
             for w in targets:
-                self.hub.dispatch(lambda w=w: w.callback(key, False))
+                self.hub.dispatch(lambda w=w: w.callback(key, False))  # type: ignore[misc]
 
         handle = _MemoryHandle(self.hub.tokens, token_id, gone)  # type: ignore[arg-type]
         self._handles.append(handle)
@@ -164,7 +164,7 @@ class MemoryBus(Bus):
             with self.hub.lock:
                 alive = [key for _, key in self.hub.tokens.values() if matches(key_expr, key)]
             for key in alive:
-                self.hub.dispatch(lambda k=key: callback(k, True))
+                self.hub.dispatch(lambda k=key: callback(k, True))  # type: ignore[misc]
         return handle
 
     def _declare(self, table: dict[int, _Entry], key_expr: str, callback: Callable[..., object]) -> Handle:

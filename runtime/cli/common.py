@@ -49,4 +49,4 @@ def print_json(doc: Any) -> None:
 
 def show_help(parser: argparse.ArgumentParser) -> None:
     """A command group called without an action prints its help and exits 2 (a usage error)."""
-    parser.set_defaults(handler=lambda _args: (parser.print_help(), 2)[1])
+    parser.set_defaults(handler=lambda _args: (parser.print_help(), 2)[1])  # type: ignore[func-returns-value]

@@ -57,4 +57,4 @@ def _open_bus(endpoints: list[str]) -> Bus:
     # The runtime owns how sessions are opened (loopback, no scouting, wait for the router).
     from mrta.runtime.bus import ZenohBus
 
-    return ZenohBus.open(endpoints or None)
+    return ZenohBus.open(endpoints or None)  # type: ignore[attr-defined]

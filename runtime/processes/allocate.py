@@ -286,7 +286,7 @@ class AllocateProcess(Process):
         for msg, key in sorted(states, key=lambda item: item[0].status == "failed"):
             self.on_robot_state(msg, key)
         for sample in self.bus.query(self.keys.task(), timeout=1.0):
-            task = self.decoder.decode(sample.payload, sample.key)
+            task = self.decoder.decode(sample.payload, sample.key)  # type: ignore[assignment]
             if isinstance(task, m.VerifiedTask):
                 if task.id in self.jobs:
                     self.jobs[task.id].task = task

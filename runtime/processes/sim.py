@@ -504,5 +504,5 @@ def build(world: World, bus: Bus, args: argparse.Namespace) -> Process:
         args.id,
         speedup=args.speedup,
         engine=args.engine,
-        state_dir=state_dir_from(getattr(args, "state_dir", None)),
+        state_dir=state_dir_from(getattr(args, "state_dir", None)),  # type: ignore[arg-type]
     )

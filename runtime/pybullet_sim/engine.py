@@ -590,7 +590,7 @@ class PyBulletSimulator:
             obstacles=[runlog.ObstacleInfo(min=o.min, max=o.max, name=o.name) for o in self.obstacles],
             bounds=self.bounds.as_tuple(),
             samples=[runlog.Sample(t=t, readings=s) for t, s in self._history],
-            tracks={rid: [tuple(pt) for pt in r.trace] for rid, r in self._robots.items()},
+            tracks={rid: [tuple(pt) for pt in r.trace] for rid, r in self._robots.items()},  # type: ignore[misc]
             segments=list(self._segments),
             tasks=[_task_record(o) for o in self.tasks()],
             events=[runlog.EventRecord(**e.to_dict()) for e in self._events],

@@ -59,18 +59,18 @@ class _Event(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=Tr
     after_task: str | None = None
 
 
-class RobotFailure(_Event, tag="robot_failure"):
+class RobotFailure(_Event, tag="robot_failure"):  # type: ignore[misc]
     # A robot id, or "any": the first robot allocated to the ``after_task`` task.
     robot: str
 
 
-class Disturbance(_Event, tag="disturbance"):
+class Disturbance(_Event, tag="disturbance"):  # type: ignore[misc]
     region: str
     resource: str
     delta: float
 
 
-class SupplierDry(_Event, tag="supplier_dry"):
+class SupplierDry(_Event, tag="supplier_dry"):  # type: ignore[misc]
     region: str
     resource: str
 
