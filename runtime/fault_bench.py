@@ -7,8 +7,8 @@ injects the fault, and reads the run's summary:
 * **verified** — the run ended with the environment LTL verified;
 * **final readings** — equal to a fault-free run's (the chemlab ends exactly at its
   thresholds, so a second repair of any region shows);
-* **tasks lost** — regions broken at the start that ended with neither a completed repair
-  nor a fail-safe; **tasks duplicated** — completed repairs beyond one per region;
+* **tasks lost** — regions broken at the start that ended with neither a repair (listed
+  completed, or the fault-free final readings) nor a fail-safe; **tasks duplicated** — completed repairs beyond one per region;
 * **time to recover** — from the injection to the end of the run.
 
 The faults are the rows of the table in issue 9. The child processes of ``mrta run``
@@ -39,6 +39,8 @@ from typing import Any
 CHEMLAB = Path(__file__).resolve().parent.parent / "examples" / "chemlab"
 PLAN_LINE = re.compile(r"^\[allocate\] .*\bplan \S+ r\d+:")
 ROUTER_LINE = re.compile(r"router listening on (tcp/\S+)")
+# The run's router admits only its own identities; the injections play its sensor.
+CREDENTIALS_LINE = re.compile(r"\[launch\] credentials in (\S+)")
 READING = re.compile(r"([A-Za-z_][\w.\-]*)=([^,\s]+)")
 REPAIR_LINE = re.compile(r"^  (\S+)\s+(\S+)\s+(completed|aborted|allocated|inferred)\s")
 FAILSAFE_LINE = re.compile(r"^  fail-safe at (\S+):")
@@ -62,8 +64,20 @@ class Outcome:
     check: str = ""  # the fault's own verdict ("" when it has none, else what went wrong)
     output: list[str] = field(default_factory=list)
 
-    def lost(self, broken: set[str]) -> int:
-        return sum(1 for r in broken if not self.completed.get(r) and r not in self.failsafes)
+    def lost(self, broken: set[str], baseline: Outcome | None = None) -> int:
+        """Regions broken at the start that were neither repaired nor sent to the fail-safe.
+
+        A repair counts when the summary lists it completed, or when the region ends with a
+        fault-free run's readings: ``mrta run`` may stop on verification a moment before it
+        hears the last completion (the readings that verify come first).
+        """
+        return sum(
+            1
+            for r in broken
+            if not self.completed.get(r)
+            and r not in self.failsafes
+            and (baseline is None or r not in baseline.final or self.final.get(r) != baseline.final[r])
+        )
 
     def duplicated(self) -> int:
         return sum(max(0, n - 1) for n in self.completed.values())
@@ -100,6 +114,7 @@ class Run:
         self.lines: queue.Queue[str | None] = queue.Queue()
         self.output: list[str] = []
         self.endpoint = ""
+        self.credentials = ""
         threading.Thread(target=self._read, daemon=True).start()
 
     def _read(self) -> None:
@@ -115,6 +130,8 @@ class Run:
             self.output.append(line)
             if not self.endpoint and (m := ROUTER_LINE.search(line)):
                 self.endpoint = m.group(1)
+            if not self.credentials and (m := CREDENTIALS_LINE.search(line)):
+                self.credentials = m.group(1)
         return line
 
     def descendants(self) -> list[Any]:
@@ -196,7 +213,7 @@ def _kill_run(run: Run, outcome: Outcome) -> None:
 def _open_bus(run: Run) -> Any:
     from mrta.runtime.bus.zenoh_bus import ZenohBus
 
-    return ZenohBus.open([run.endpoint], timeout=10.0)
+    return ZenohBus.open([run.endpoint], timeout=10.0, config_file=f"{run.credentials}/sensor.json5")
 
 
 def _sensor_during_outage(run: Run, outcome: Outcome) -> None:
@@ -245,7 +262,7 @@ def _big_payloads(run: Run, _o: Outcome) -> None:
 
     from mrta.runtime.bus import config as zconfig
 
-    session = zenoh.open(zconfig.build(zconfig.client_settings([run.endpoint])))
+    session = zenoh.open(zconfig.build(zconfig.client_settings([run.endpoint]), f"{run.credentials}/sensor.json5"))
 
     def flood() -> None:
         junk = os.urandom(BIG_PAYLOAD)
@@ -376,8 +393,8 @@ def problems(outcome: Outcome, baseline: Outcome | None, broken: set[str]) -> li
         found.append(f"run not verified (exit {outcome.exit_code})")
     if baseline is not None and outcome.final != baseline.final:
         found.append(f"final readings {outcome.final} differ from a fault-free run's {baseline.final}")
-    if outcome.lost(broken):
-        found.append(f"{outcome.lost(broken)} region(s) neither repaired nor sent to the fail-safe")
+    if outcome.lost(broken, baseline):
+        found.append(f"{outcome.lost(broken, baseline)} region(s) neither repaired nor sent to the fail-safe")
     if outcome.duplicated():
         found.append(f"{outcome.duplicated()} repair(s) done twice: {outcome.completed}")
     return found
@@ -429,7 +446,7 @@ def bench(
             row.tries += 1
             ok = not found
             row.verified += int(ok if fault.ends_run else outcome.verified)
-            row.lost += 0 if fault.ends_run else outcome.lost(broken)
+            row.lost += 0 if fault.ends_run else outcome.lost(broken, baseline)
             row.duplicated += 0 if fault.ends_run else outcome.duplicated()
             if outcome.recover_s is not None and ok:
                 row.recover.append(outcome.recover_s)

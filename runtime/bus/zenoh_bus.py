@@ -132,10 +132,12 @@ class ZenohBus(Bus):
             if bus.wait_for_router(max(0.0, deadline - time.monotonic())):
                 return bus
             bus.close()
-        why = f" ({last})" if last else ""
+        # Zenoh's own error names its source file; the log has it, the message does not.
+        log.debug("last Zenoh error: %s", last)
+        hint = "" if zconfig.client_auth() else "; if the router requires credentials, set MRTA_CREDENTIALS=FILE"
         raise BusUnavailable(
-            f"no Zenoh router reachable at {', '.join(endpoints)} within {timeout:g} s{why}; "
-            "start the site (mrta run / mrta launch / mrta router) or pass --connect"
+            f"no Zenoh router reachable at {', '.join(endpoints)} within {timeout:g} s; "
+            f"start the site (mrta run / mrta launch / mrta router) or pass --connect{hint}"
         )
 
     def wait_for_router(self, timeout: float) -> bool:
@@ -226,7 +228,9 @@ class ZenohBus(Bus):
                 replies_config=zext.RepliesConfig(congestion_control=congestion, priority=priority),
             ),
             sample_miss_detection=zext.MissDetectionConfig(heartbeat=HEARTBEAT, sporadic_heartbeat=None),
-            publisher_detection=True,
+            # No liveliness token per publisher: subscribers do not detect late publishers
+            # (see ``subscribe``), and a token is one more declaration on every new key.
+            publisher_detection=False,
         )
 
     def publish(self, key: str, payload: bytes) -> None:
@@ -380,9 +384,11 @@ class Router:
     ) -> None:
         import zenoh
 
-        self.listen = list(listen or ["(from the config file)"])
+        # ``listen=None``: the config file's own endpoints stand (multi-host deployments).
+        config = zconfig.build(zconfig.router_settings(listen, connect), config_file)
+        self.listen = zconfig.listen_endpoints(config) if listen is None else list(listen)
         try:
-            self.session = zenoh.open(zconfig.build(zconfig.router_settings(self.listen, connect), config_file))
+            self.session = zenoh.open(config)
         except zenoh.ZError as exc:
             raise BusError(f"cannot open a Zenoh router on {', '.join(self.listen)}: {exc}") from None
 

@@ -53,6 +53,7 @@ from mrta.runtime import messages as m
 from mrta.runtime.bus.base import Bus
 from mrta.runtime.process import Process
 from mrta.runtime.processes.journal import Journal, add_state_argument, state_dir_from
+from mrta.runtime.security.trust import refuse, task_refusal
 
 ACK_TIMEOUT = 1.5  # wall seconds to wait for the executor's ack before a plan is sent again
 MAX_RESEND_INTERVAL = 8.0
@@ -303,13 +304,18 @@ class AllocateProcess(Process):
             self.log.info("recovered %d task(s): %s", len(self.jobs), ", ".join(sorted(self.jobs)))
 
     # --- tasks ------------------------------------------------------------------------
-    def on_task(self, task: m.VerifiedTask, _key: str) -> None:
+    def on_task(self, task: m.VerifiedTask, key: str) -> None:
         if task.id in self.ended_ids:
             return  # finished in an earlier life: a copy from history or a late answer
         if task.id in self.jobs:
             if not self.jobs[task.id].task.violation_id:
                 self.jobs[task.id].task = task  # recovered from a plan: now with its violation
             return  # a repeat (recovery query, live publication, redelivery)
+        # Defence in depth: verified again here, whoever published it.
+        refusal = task_refusal(self.world, task)
+        if refusal is not None:
+            refuse(self.decoder, f"task {task.id}", key, refusal)
+            return
         self.jobs[task.id] = Job(task=task, waiting_since=time.monotonic())
         self.queue.append(task.id)
         self._dispatch()
@@ -326,7 +332,8 @@ class AllocateProcess(Process):
 
     def _subfleet(self, ids: list[str]) -> Fleet:
         """The given robots as a fleet standing where they last reported."""
-        index = [self.fleet.ids.index(r) for r in ids]
+        position = self.__dict__.setdefault("_index_of", {r: i for i, r in enumerate(self.fleet.ids)})
+        index = [position[r] for r in ids]  # a dict: ``ids.index`` per robot is quadratic at 10^3 robots
         return Fleet(
             ids=tuple(ids),
             classes=tuple(self.fleet.classes[i] for i in index),
@@ -357,7 +364,8 @@ class AllocateProcess(Process):
                 self.queue.remove(task_id)
                 continue
             working = [r for r in self.fleet.ids if r not in self.failed]
-            free = [r for r in working if r not in self._busy()]
+            busy = self._busy()  # once per task, not once per robot
+            free = [r for r in working if r not in busy]
             plan = self._plan(job.task.formula, job.task.required, free, job.task) if free else None
             if plan is not None and plan.feasible:
                 self.queue.remove(task_id)

@@ -38,10 +38,12 @@ from mrta.runtime.bus.base import Bus
 from mrta.runtime.engine import DEFAULT_ENGINE, ENGINES, Engine, make_engine
 from mrta.runtime.process import Process
 from mrta.runtime.processes.journal import Journal, add_state_argument, new_epoch, state_dir_from
+from mrta.runtime.security.trust import refuse, task_refusal
 
 STATE_PERIOD = 0.1  # wall seconds between robot-state publications of a moving robot
 ALL_STATES_PERIOD = 1.0  # wall seconds between publications of every robot's state
 READINGS_PERIOD = 2.0  # wall seconds between full republications of the readings
+PLAN_WAIT = 5.0  # wall seconds a plan may wait for its task to be heard before it is refused
 MAX_STEP = 0.5  # wall seconds one tick may advance at most (a stalled process does not leap)
 REPEAT_END_EVERY = 2.0  # wall seconds between repeats of one ended task's final progress
 ENDED_KEPT = 200  # ended tasks remembered (a late or repeated plan of one is answered, not run)
@@ -94,9 +96,16 @@ class SimProcess(Process):
         self._states: dict[str, tuple[m.RobotState, float]] = {}  # the latest sent, and when
         self._lock = threading.Lock()  # guards the snapshots the queryables read
         self._snapshot: dict[str, list[tuple[str, bytes]]] = {"resource": [], "plan": [], "robot": []}
+        self._verified: dict[str, str] = {}  # task id -> formula, of tasks verified here
+        self._refused_tasks: set[str] = set()
+        self._pending: dict[str, list[tuple[m.AllocationPlan, str, float]]] = {}  # plans awaiting their task
+        self._asked: dict[str, float] = {}  # task id -> when the bus was last asked for it
 
     def on_setup(self) -> None:
         k = self.keys
+        # A plan is executed only for a task heard and verified here (a plan that comes
+        # first waits for its task, see ``_plan_trusted``).
+        self.listen(k.task(), {m.VerifiedTask: self.on_task})
         self.listen(k.plan(), {m.AllocationPlan: self.on_plan})
         self.listen(k.disturbance(), {m.Disturbance: self.on_disturbance})
         self.listen(k.resource(), {m.ResourceReading: self.on_reading})
@@ -347,13 +356,74 @@ class SimProcess(Process):
         self._refresh_robots()
 
     # --- inputs ----------------------------------------------------------------------------
+    def on_task(self, task: m.VerifiedTask, key: str) -> None:
+        if task.id in self._verified or task.id in self._refused_tasks:
+            return
+        refusal = task_refusal(self.world, task)
+        if refusal is not None:
+            self._refused_tasks.add(task.id)
+            refuse(self.decoder, f"task {task.id}", key, refusal)
+        else:
+            self._verified[task.id] = task.formula
+        self._asked.pop(task.id, None)
+        for plan, plan_key, _since in self._pending.pop(task.id, []):
+            self.on_plan(plan, plan_key)
+
+    def _plan_trusted(self, plan: m.AllocationPlan, key: str) -> bool:
+        """Is ``plan`` for a task verified here? A plan that overtook its task waits for it."""
+        formula = self._verified.get(plan.task_id)
+        if formula is None:
+            # A task this simulator already runs (from its journal, before a restart) was verified then.
+            formula = next((p.formula for p in self.engine.plans() if p.task_id == plan.task_id), None)
+        if formula is not None and formula == plan.formula:
+            return True
+        if formula is not None or plan.task_id in self._refused_tasks:
+            refuse(self.decoder, f"plan {plan.task_id}", key, "not the formula of a task verified here")
+            self._ack(plan, "rejected", -1)
+        else:
+            if plan.task_id not in self._pending:
+                self._ask_for_task(plan.task_id)
+            self._pending.setdefault(plan.task_id, []).append((plan, key, time.monotonic()))
+        return False
+
+    def _ask_for_task(self, task_id: str) -> None:
+        """Ask the bus for a task whose plan came first (after a restart, its publication is past).
+
+        On a thread of its own: a query waits for its replies, the process thread must not.
+        """
+
+        self._asked[task_id] = time.monotonic()
+
+        def ask() -> None:
+            # Every open task: the queryables answer all they hold, whatever the selector.
+            for sample in self.bus.query(self.keys.task(), timeout=1.0):
+                if self.keys.last_chunk(sample.key) == task_id:
+                    self.post(lambda s=sample: self._heard_task(s.payload, s.key))
+
+        threading.Thread(target=ask, name=f"ask-{task_id}", daemon=True).start()
+
+    def _heard_task(self, payload: bytes, key: str) -> None:
+        task = self.decoder.decode(payload, key)
+        if isinstance(task, m.VerifiedTask):
+            self.on_task(task, key)
+
+    def _expire_pending(self, now: float) -> None:
+        for task_id in self._pending:
+            # Ask again each second: the process that answers may be restarting too.
+            if now - self._asked.get(task_id, 0.0) >= 1.0:
+                self._ask_for_task(task_id)
+        for task_id in [t for t, waiting in self._pending.items() if now - waiting[0][2] > PLAN_WAIT]:
+            self._asked.pop(task_id, None)
+            for _plan, key, _since in self._pending.pop(task_id):
+                refuse(self.decoder, f"plan {task_id}", key, f"no verified task {task_id} heard within {PLAN_WAIT:g} s")
+
     def _valid(self, plan: m.AllocationPlan) -> bool:
         robots = {s.robot for s in self.engine.robot_states()}
         return all(r in robots for r in plan.robots) and all(
             v in self.world.region_by_id for v in (plan.region, *plan.visits, *plan.task_visits)
         )
 
-    def on_plan(self, plan: m.AllocationPlan, _key: str) -> None:
+    def on_plan(self, plan: m.AllocationPlan, key: str) -> None:
         # Idempotent: a repeat (resent, redelivered, recovered) is acknowledged again, never run twice.
         ended = self.ended.get(plan.task_id)
         if ended is not None:
@@ -364,6 +434,8 @@ class SimProcess(Process):
                 self._repeated[plan.task_id] = now
                 self.publish(self.keys.progress(plan.task_id), ended)
             self._ack(plan, "ended", ended.revision)
+            return
+        if not self._plan_trusted(plan, key):
             return
         if not self._valid(plan):
             self.log.warning("plan %s names unknown robots or regions; ignored", plan.task_id)
@@ -471,6 +543,8 @@ class SimProcess(Process):
         dt = min(now - self._last_wall, MAX_STEP) * self.speedup
         self._last_wall = now
         self._send(self.engine.pump(dt))
+        if self._pending:
+            self._expire_pending(now)
         self.journal.touch()  # the robots moved
         if self.journal.due(now):
             self.journal.save(self._journal_state(), force=True)
