@@ -308,7 +308,7 @@ class RoboticPlanningTree:
         capable = (
             (self.fleet.capabilities[:, columns] > 0).any(axis=1) if columns else np.ones(len(self.fleet.ids), bool)
         )
-        values = self.fleet.capabilities[np.ix_(capable, columns)]
+        values = self.fleet.capabilities[np.ix_(capable, columns)]  # type: ignore[arg-type]  # numpy's stubs want arrays; lists of ints index fine
         needs = np.array([need[self.fleet.capability_names[j]] for j in columns], dtype=float)
         out: dict[str, float] = {}
         for region in regions:

@@ -398,7 +398,7 @@ class SimProcess(Process):
             # Every open task: the queryables answer all they hold, whatever the selector.
             for sample in self.bus.query(self.keys.task(), timeout=1.0):
                 if self.keys.last_chunk(sample.key) == task_id:
-                    self.post(lambda s=sample: self._heard_task(s.payload, s.key))
+                    self.post(lambda s=sample: self._heard_task(s.payload, s.key))  # type: ignore[misc]
 
         threading.Thread(target=ask, name=f"ask-{task_id}", daemon=True).start()
 
