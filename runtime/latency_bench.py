@@ -77,7 +77,7 @@ def run(n: int = 200, world_path: str | Path = CHEMLAB, region: str = "p1", reso
         inbox: queue.Queue[m.Message] = queue.Queue()
         decoder = m.Decoder()
         for key in (keys.plan(), keys.task(), keys.heartbeat()):
-            bus.subscribe(key, lambda s: inbox.put(decoder.decode(s.payload)))
+            bus.subscribe(key, lambda s: inbox.put(decoder.decode(s.payload)))  # type: ignore[arg-type]
 
         def publish(key: str, msg: m._Msg) -> None:
             assert bus is not None

@@ -379,19 +379,24 @@ class Decoder:
     def decode(self, payload: bytes, key: str = "") -> Message | None:
         self.received += 1
         if len(payload) > self.max_size:
-            return self._drop("oversized", key, f"{len(payload)} bytes > {self.max_size}")
+            self._drop("oversized", key, f"{len(payload)} bytes > {self.max_size}")
+            return None
         try:
             message: Message = self._decoder.decode(payload)
         except msgspec.ValidationError as exc:
-            return self._drop("invalid", key, str(exc))
+            self._drop("invalid", key, str(exc))
+            return None
         except msgspec.DecodeError as exc:
-            return self._drop("undecodable", key, str(exc))
+            self._drop("undecodable", key, str(exc))
+            return None
         except Exception as exc:  # anything else msgspec may raise on hostile bytes
-            return self._drop("undecodable", key, repr(exc))
+            self._drop("undecodable", key, repr(exc))
+            return None
         # NaN, ±inf, negative or absurd amounts never enter a process (mrta.runtime.bounds).
         problem = message_problem(message)
         if problem is not None:
-            return self._drop("bad-value", key, problem)
+            self._drop("bad-value", key, problem)
+            return None
         return message
 
     def _drop(self, reason: str, key: str, detail: str) -> None:
