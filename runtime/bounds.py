@@ -6,7 +6,7 @@ to every float of a decoded message, whatever its kind:
 
 * no float is NaN or infinite, in any field;
 * resource amounts (fields named in ``AMOUNTS``: readings, states, deficits and surpluses,
-  capabilities, what a repair delivered or removed) are from 0 (less ``EPSILON``, for
+  capabilities, what a repair delivered or removed, cargo and its accounting) are from 0 (less ``EPSILON``, for
   float rounding) to ``MAX_MAGNITUDE``;
 * signed quantities (``SIGNED``: thresholds, positions, an ``add`` disturbance) are at
   most ``MAX_MAGNITUDE`` in magnitude;
@@ -28,7 +28,23 @@ from mrta.core.world import EPSILON, MAX_MAGNITUDE, all_good, value_problem
 
 # Field names whose floats (at any depth below them) are resource amounts.
 AMOUNTS = frozenset(
-    {"amount", "state", "readings", "deficits", "surpluses", "required", "capabilities", "delivered", "removed"}
+    {
+        "amount",
+        "state",
+        "readings",
+        "deficits",
+        "surpluses",
+        "required",
+        "capabilities",
+        "delivered",
+        "removed",
+        # cargo on robots and its accounting (docs/semantics.md, "Cargo on a robot that breaks down")
+        "cargo",
+        "loaded",
+        "recovered",
+        "lost",
+        "carried",
+    }
 )
 # Field names whose floats are signed but bounded.
 SIGNED = frozenset({"thresholds", "position", "center"})
