@@ -20,6 +20,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from types import TracebackType
+from typing import Literal
 
 from mrta.core.world import check_value
 from mrta.runtime import messages as m
@@ -52,8 +53,8 @@ class Sensor:
         reading = m.ResourceReading(region=check_chunk(region, "region"), resource=resource, amount=value, unit=unit)
         self.bus.publish(self.keys.resource(region), m.encode(m.stamp(reading, self.name)))
 
-    def disturb(self, region: str, resource: str, amount: float, mode: str = "set") -> None:
-        if mode not in {"set", "add"}:
+    def disturb(self, region: str, resource: str, amount: float, mode: Literal["set", "add"] = "set") -> None:
+        if mode not in ("set", "add"):
             raise ValueError("mode is 'set' or 'add'")
         # "set" gives the new amount (never negative); "add" a change of either sign.
         value = check_value(amount, f"disturbance of {resource} at {region}", non_negative=mode == "set")

@@ -70,6 +70,6 @@ def run(args: argparse.Namespace) -> int:
 
 def _open_bus(endpoints: list[str], timeout: float) -> Bus:
     # The runtime owns how sessions are opened (loopback, no scouting, wait for the router).
-    from mrta.runtime.bus import ZenohBus
+    from mrta.runtime.bus.zenoh_bus import ZenohBus
 
     return ZenohBus.open(endpoints or None, timeout=timeout)
