@@ -81,6 +81,9 @@ class Job:
     progress_sim: float | None = None  # executor clock at the last progress (or the assignment)
     free_since: float = 0.0  # the executor reports every robot of the plan free since then
     stuck: str = ""
+    # (robot, why) of a lost robot whose share the fleet can cover only once busy robots come
+    # free: the reallocation waits for them instead of failing the task (issue 14).
+    awaiting: tuple[str, str] | None = None
 
 
 class JobEntry(msgspec.Struct, kw_only=True):
@@ -358,6 +361,9 @@ class AllocateProcess(Process):
         """Serve waiting tasks in arrival order with the robots free now."""
         if time.monotonic() < self._settling_until:
             return  # just restarted: first hear what ended meanwhile (history), then plan
+        for job in list(self.jobs.values()):  # reallocations waiting for robots go first
+            if job.awaiting is not None and not job.finished and job.plan is not None:
+                self._reallocate(job, *job.awaiting)
         for task_id in list(self.queue):
             job = self.jobs[task_id]
             if job.finished:  # it ended before we planned it (we heard of it late)
@@ -499,6 +505,7 @@ class AllocateProcess(Process):
         done = list(job.done)
         remaining = full[len(done) :] if full[: len(done)] == done else [v for v in full if v not in done]
         if not remaining:
+            job.awaiting = None
             return
         survivors = [r for r in job.plan.robots if r not in self.failed]
         free = [r for r in self.fleet.ids if r not in self.failed and r not in self._busy()]
@@ -506,11 +513,25 @@ class AllocateProcess(Process):
         formula = sequence_formula(remaining)
         needed = self._still_needed(job)
         if not needed:
+            job.awaiting = None
             return  # what the task needs is at the region already: the survivors finish it
         plan = self._plan(formula, needed, candidates) if candidates else None
-        self.log.warning("robot %s lost on %s (%s); reallocating %s", robot, job.task.id, why, " → ".join(remaining))
+        if job.awaiting is None:  # a retry while waiting for robots says nothing new
+            self.log.warning(
+                "robot %s lost on %s (%s); reallocating %s", robot, job.task.id, why, " → ".join(remaining)
+            )
         if plan is None or not plan.feasible:
-            # Not coverable now: hand the task back to inference and let the executor stop it.
+            working = [r for r in self.fleet.ids if r not in self.failed]
+            if self._plan(formula, needed, survivors + [r for r in working if r not in survivors]).feasible:
+                # Robots busy on other tasks can cover it once they come free: wait for them
+                # (the executor holds the task meanwhile) rather than fail it and have a second
+                # task repair the same region while the survivors finish this one.
+                if job.awaiting is None:
+                    self.log.info("task %s waits for busy robots to cover what %s carried", job.task.id, robot)
+                job.awaiting = (robot, why)
+                return
+            # Not coverable by the whole working fleet: hand the task back to inference.
+            job.awaiting = None
             job.finished = True
             self._changed()
             self.publish(
@@ -525,6 +546,7 @@ class AllocateProcess(Process):
                 ),
             )
             return
+        job.awaiting = None
         self._publish_plan(job, plan, revision=job.plan.revision + 1, done=done, reason=f"reallocation: {robot} {why}")
 
     def _still_needed(self, job: Job) -> dict[str, float]:
