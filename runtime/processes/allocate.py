@@ -579,6 +579,8 @@ class AllocateProcess(Process):
         if self._settling_until and now >= self._settling_until:
             self._settling_until = 0.0
             self._dispatch()
+        elif any(j.awaiting is not None and not j.finished for j in self.jobs.values()):
+            self._dispatch()  # a reallocation waiting for robots: try again with who is free now
         if now - self._last_tick_at > 2.0:
             # We were frozen (SIGSTOP, a stalled machine): what piled up meanwhile is no stall of the task.
             self._regrace_until = now + 5.0
