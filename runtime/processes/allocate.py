@@ -383,19 +383,23 @@ class AllocateProcess(Process):
                 job.finished = True
                 detail = whole.message or "the working fleet cannot cover the task"
                 self.log.warning("task %s infeasible: %s", task_id, detail)
-                self.publish(
-                    self.keys.task_failed(task_id),
-                    m.TaskFailed(
-                        task_id=task_id,
-                        violation_id=job.task.violation_id,
-                        region=job.task.region,
-                        reason="infeasible",
-                        detail=detail,
-                        formula=job.task.formula,
-                    ),
-                )
+                self._fail(job.task, "infeasible", detail)
             # else: feasible once robots come free; stays queued.
         self._changed()
+
+    def _fail(self, task: m.VerifiedTask, reason: str, detail: str) -> None:
+        """Hand ``task`` back to inference (``TaskFailed``): infeasible or stuck, with why."""
+        self.publish(
+            self.keys.task_failed(task.id),
+            m.TaskFailed(
+                task_id=task.id,
+                violation_id=task.violation_id,
+                region=task.region,
+                reason=reason,
+                detail=detail,
+                formula=task.formula,
+            ),
+        )
 
     def _publish_plan(self, job: Job, plan: RobotPlan, revision: int, done: list[str], reason: str) -> None:
         task = job.task
@@ -534,17 +538,7 @@ class AllocateProcess(Process):
             job.awaiting = None
             job.finished = True
             self._changed()
-            self.publish(
-                self.keys.task_failed(job.task.id),
-                m.TaskFailed(
-                    task_id=job.task.id,
-                    violation_id=job.task.violation_id,
-                    region=job.task.region,
-                    reason="infeasible",
-                    detail=(plan.message if plan is not None else "no robot left"),
-                    formula=job.task.formula,
-                ),
-            )
+            self._fail(job.task, "infeasible", (plan.message if plan is not None else "no robot left"))
             return
         job.awaiting = None
         self._publish_plan(job, plan, revision=job.plan.revision + 1, done=done, reason=f"reallocation: {robot} {why}")
@@ -628,17 +622,7 @@ class AllocateProcess(Process):
         if not job.stuck.startswith("task") and self.sim_clock - job.progress_sim > bound:
             job.stuck = f"task {job.task.id} made no progress for {self.sim_clock - job.progress_sim:.0f} sim s"
             self.log.error("%s (bound %.0f); sending it to the fail-safe", job.stuck, bound)
-            self.publish(
-                self.keys.task_failed(job.task.id),
-                m.TaskFailed(
-                    task_id=job.task.id,
-                    violation_id=job.task.violation_id,
-                    region=job.task.region,
-                    reason="stuck",
-                    detail=job.stuck,
-                    formula=job.task.formula,
-                ),
-            )
+            self._fail(job.task, "stuck", job.stuck)
 
     def stuck(self) -> list[str]:
         return [j.stuck for j in self.jobs.values() if j.stuck and not j.finished]
