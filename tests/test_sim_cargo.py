@@ -74,6 +74,16 @@ def _strand_r7(chemlab, bridge, out):
     return broken
 
 
+def _resumed(world, sim: PyBulletSimulator, amounts, robots, sim_time: float) -> BusBridge:
+    """The next simulator life, resumed from what the last one held (as its journal keeps it)."""
+    bridge = BusBridge(world, sim, revision_wait=30.0)
+    for region, held in amounts.items():
+        for resource, amount in held.items():
+            bridge.set_amount(region, resource, amount, "resumed")
+    bridge.restore(sim_time, robots)
+    return bridge
+
+
 def test_the_next_team_recovers_a_broken_robots_cargo_and_no_supplier_is_drained_twice(chemlab, bridge):
     out: list = []
     _strand_r7(chemlab, bridge, out)
@@ -192,11 +202,7 @@ def test_a_restarted_simulator_puts_the_cargo_back_on_board_and_loads_nothing_tw
     # SIGKILL here; the next life:
     assert [r.cargo for r in robots if r.robot == "r7"] == [{"water": 5.0}]
     with PyBulletSimulator(chemlab) as second:
-        bridge = BusBridge(chemlab, second, revision_wait=30.0)
-        for region, held in amounts.items():
-            for resource, amount in held.items():
-                bridge.set_amount(region, resource, amount, "resumed")
-        bridge.restore(t, robots)
+        bridge = _resumed(chemlab, second, amounts, robots, t)
         (plan,) = plans
         bridge.on_plan(msgspec.structs.replace(plan, visits=["p1"]))
         out = []
@@ -218,11 +224,7 @@ def test_cargo_stranded_before_a_restart_is_recovered_after_it(chemlab):
         amounts, robots, plans, t = life.amounts(), life.robot_states(), life.plans(), life.sim_time
     assert broken.task_id == "t1"  # a broken robot stays on the task it holds cargo for
     with PyBulletSimulator(chemlab) as second:
-        bridge = BusBridge(chemlab, second, revision_wait=30.0)
-        for region, held in amounts.items():
-            for resource, amount in held.items():
-                bridge.set_amount(region, resource, amount, "resumed")
-        bridge.restore(t, robots)
+        bridge = _resumed(chemlab, second, amounts, robots, t)
         (plan,) = plans
         bridge.on_plan(msgspec.structs.replace(plan, revision=1, robots=["r1", "r2"]))
         assert str(second.robot("r7").status) == "failed" and second.robot("r7").cargo == {"water": 5.0}
