@@ -59,7 +59,6 @@ ACK_TIMEOUT = 1.5  # wall seconds to wait for the executor's ack before a plan i
 MAX_RESEND_INTERVAL = 8.0
 STUCK_RESENDS = 5
 RECONCILE_AFTER = 2.0  # wall seconds a plan's robots may be reported free before it is sent again
-AWAIT_RETRY = 1.0  # wall s between retries of a reallocation waiting for busy robots
 STUCK_FACTOR = 3.0  # a task is stuck after this many makespans without progress ...
 STUCK_SLACK = 120.0  # ... plus this many simulated seconds
 FINISHED_KEPT = 1000
@@ -325,8 +324,6 @@ class AllocateProcess(Process):
         self._dispatch()
         self._changed()
 
-    _await_retry_at = 0.0
-
     def _busy(self) -> set[str]:
         busy = {r for j in self.jobs.values() if j.plan is not None and not j.finished for r in j.plan.robots}
         busy |= {
@@ -576,11 +573,8 @@ class AllocateProcess(Process):
         if self._settling_until and now >= self._settling_until:
             self._settling_until = 0.0
             self._dispatch()
-        elif now >= self._await_retry_at and any(j.awaiting is not None and not j.finished for j in self.jobs.values()):
-            # A reallocation waiting for robots: try again with who is free now. Task ends and
-            # freed robots retry at once; this is the fallback, once a second, not every tick.
-            self._await_retry_at = now + AWAIT_RETRY
-            self._dispatch()
+        elif any(j.awaiting is not None and not j.finished for j in self.jobs.values()):
+            self._dispatch()  # a reallocation waiting for robots: try again with who is free now
         if now - self._last_tick_at > 2.0:
             # We were frozen (SIGSTOP, a stalled machine): what piled up meanwhile is no stall of the task.
             self._regrace_until = now + 5.0
