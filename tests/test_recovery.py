@@ -93,6 +93,58 @@ def test_a_restarted_sim_resumes_the_site_and_the_plan_from_its_journal(chemlab,
         assert [p.status for p in again] == ["completed"] and second.engine.amounts()["p1"]["water"] == 8.0
 
 
+def test_a_surplus_on_board_at_a_restart_still_reaches_its_acceptor(chemlab, tmp_path):
+    """p2's excess water is on the team when the sim dies: p2 is fine by then, but the task is
+    not over until the water is at p6. The next life goes on with it; nothing vanishes."""
+    hub = MemoryHub()
+    tap = Tap(hub, "chemlab")
+    task = _task(chemlab, "p2", "F(p2 & F p6)")
+    p6_before = chemlab.initial_state()["p6"]["water"]
+    first = build("sim", chemlab, hub, speedup=2.0, state_dir=tmp_path)
+    with running(first):
+        plan = m.AllocationPlan(
+            task_id="t1", region="p2", visits=["p2", "p6"], robots=["r7"], issue=task.issue, formula=task.formula
+        )
+        tap.publish(tap.keys.task("t1"), task)
+        tap.publish(tap.keys.plan("t1"), plan)
+        tap.wait(lambda x: isinstance(x, m.ExecutionProgress) and x.status == "visited", timeout=30)
+        tap.wait(lambda x: isinstance(x, m.RobotState) and x.robot == "r7" and x.cargo.get("water", 0) > 0)
+        assert first.engine.amounts()["p2"]["water"] == pytest.approx(10.0)  # fine already
+    second = build("sim", chemlab, hub, speedup=20.0, state_dir=tmp_path)
+    with running(second):
+        assert second.resumed == "journal"
+        done = tap.wait(lambda x: isinstance(x, m.ExecutionProgress) and x.status == "completed", timeout=30)
+        final = second.engine.amounts()
+    assert done.task_id == "t1" and done.removed == pytest.approx({"water": 4.0}) and not done.lost
+    assert final["p2"]["water"] == pytest.approx(10.0) and final["p6"]["water"] == pytest.approx(p6_before + 4.0)
+
+
+def test_a_plan_whose_region_was_restored_before_a_restart_is_announced_over_at_once(chemlab, tmp_path):
+    # The kinematic engine moves nothing before a task completes, so a sensor can restore
+    # the region under a running plan; the journal then holds a running plan of a fine region.
+    hub = MemoryHub()
+    tap = Tap(hub, "chemlab")
+    task = _task(chemlab, "p1", "F(p6 & F(p7 & F p1))")
+    first = build("sim", chemlab, hub, speedup=0.01, engine="kinematic", state_dir=tmp_path)
+    with running(first):
+        plan = m.AllocationPlan(
+            task_id="t1", region="p1", visits=["p6", "p7", "p1"], robots=["r7"], issue=task.issue, formula=task.formula
+        )
+        tap.publish(tap.keys.task("t1"), task)
+        tap.publish(tap.keys.plan("t1"), plan)
+        tap.wait(lambda x: isinstance(x, m.ExecutionProgress) and x.task_id == "t1" and x.status == "started")
+        tap.publish(tap.keys.disturbance("p1"), m.Disturbance(region="p1", resource="water", amount=8.0, mode="set"))
+        tap.wait(lambda x: isinstance(x, m.ResourceReading) and x.region == "p1" and x.amount == 8.0)
+    assert [p.status for p in tap.of(m.ExecutionProgress)] == ["started"]
+    with hub.lock:  # the allocator restarted too: nobody's history holds the plan any more
+        hub.caches = {k: v for k, v in hub.caches.items() if k[1] != tap.keys.plan("t1")}
+    with running(build("sim", chemlab, hub, speedup=20.0, engine="kinematic", state_dir=tmp_path)):
+        # No resend of the plan needed: the new life says at once that the task is over.
+        done = tap.wait(lambda x: isinstance(x, m.ExecutionProgress) and x.status == "completed", timeout=5)
+    assert done.task_id == "t1" and "already meets" in done.detail
+    assert [p.status for p in tap.of(m.ExecutionProgress)] == ["started", "completed"]
+
+
 def test_a_restarted_sim_without_a_journal_recovers_from_the_bus(chemlab):
     hub = MemoryHub()
     tap = Tap(hub, "chemlab")

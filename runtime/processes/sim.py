@@ -151,7 +151,21 @@ class SimProcess(Process):
         restore = getattr(self.engine, "restore", None)
         if restore is not None:
             restore(sim_time, [s for s in robots if s.robot in {r.robot for r in self.engine.robot_states()}])
-        resumed = [p for p in plans if p.task_id not in self.ended and self._resume_plan(p)]
+        # A team with cargo on board goes on even if its region is fine: a surplus taken away
+        # still has to reach its acceptor (or it would vanish with the old life).
+        carrying = {s.task_id for s in robots if s.task_id and any(a > EPSILON for a in s.cargo.values())}
+        resumed, over = [], []
+        for plan in plans:
+            if plan.task_id in self.ended or not self._valid(plan):
+                continue
+            if plan.task_id not in carrying and describe(self.world, self.engine.amounts(), plan.region) is None:
+                over.append(plan)  # its region is fine and nothing of it is on board: it is over
+            else:
+                self._resume_plan(plan)
+                resumed.append(plan)
+        for plan in over:
+            # Announced now, not left for the allocator to find out by sending the plan again.
+            self._over_already(plan)
         self.log.info(
             "resumed from the %s: t=%.1f, %d plan(s) running%s, %d task(s) ended",
             self.resumed,
@@ -187,16 +201,13 @@ class SimProcess(Process):
         floor = max((r.sent for r in latest.values()), default=0.0)
         return amounts, robots, list(plans.values()), floor
 
-    def _resume_plan(self, plan: m.AllocationPlan) -> bool:
+    def _resume_plan(self, plan: m.AllocationPlan) -> None:
         """Go on with a plan of an earlier life: the visits not made yet, the effects still to come."""
-        if not self._valid(plan) or describe(self.world, self.engine.amounts(), plan.region) is None:
-            return False
         full, done = list(plan.task_visits or plan.visits), list(plan.done)
         remaining = full[len(done) :] if full[: len(done)] == done else [v for v in plan.visits if v not in done]
         # Every visit made but no completion yet: the last one again completes it.
         remaining = remaining or full[-1:]
         self.engine.on_plan(msgspec.structs.replace(plan, visits=remaining, done=done))
-        return True
 
     def _journal_state(self) -> SimJournal:
         return SimJournal(
@@ -445,22 +456,8 @@ class SimProcess(Process):
         if plan.task_id not in running and describe(self.world, self.engine.amounts(), plan.region) is None:
             # A task we do not run for a region that is fine (a plan of an earlier life
             # redelivered, or overtaken by a sensor): judged by the site, it is over.
-            over = self._with_readings(
-                m.ExecutionProgress(
-                    task_id=plan.task_id,
-                    revision=plan.revision,
-                    region=plan.region,
-                    status="completed",
-                    robots=list(plan.robots),
-                    sim_time=self.engine.sim_time,
-                    detail=f"{plan.region} already meets its thresholds",
-                )
-            )
-            self._ended(over)
-            self.journal.save(self._journal_state(), force=True)
-            self.publish(self.keys.progress(plan.task_id), over)
+            self._over_already(plan)
             self._ack(plan, "ended", plan.revision)
-            self.log.info("plan %s: %s already meets its thresholds; nothing to do", plan.task_id, plan.region)
             return
         self.engine.on_plan(plan)  # its "started" goes out with the next tick
         # Journaled before the ack: a plan acknowledged is a plan a restart goes on with.
@@ -468,6 +465,24 @@ class SimProcess(Process):
         self._refresh_plans()
         running = {p.task_id: p.revision for p in self.engine.plans()}
         self._ack(plan, "running", running.get(plan.task_id, plan.revision))
+
+    def _over_already(self, plan: m.AllocationPlan) -> None:
+        """End a task we do not run whose region meets its thresholds: journaled, then announced."""
+        over = self._with_readings(
+            m.ExecutionProgress(
+                task_id=plan.task_id,
+                revision=plan.revision,
+                region=plan.region,
+                status="completed",
+                robots=list(plan.robots),
+                sim_time=self.engine.sim_time,
+                detail=f"{plan.region} already meets its thresholds",
+            )
+        )
+        self._ended(over)
+        self.journal.save(self._journal_state(), force=True)
+        self.publish(self.keys.progress(plan.task_id), over)
+        self.log.info("plan %s: %s already meets its thresholds; nothing to do", plan.task_id, plan.region)
 
     def _ack(self, plan: m.AllocationPlan, status: str, executing: int) -> None:
         self.publish(
