@@ -162,6 +162,36 @@ def test_a_restarted_sim_without_a_journal_recovers_from_the_bus(chemlab):
             assert done.task_id == "t1" and done.delivered == {"water": 5.0}
 
 
+def test_a_restarted_monitor_forgets_a_task_only_when_its_holders_are_up_and_do_not_hold_it(
+    chemlab, tmp_path, monkeypatch
+):
+    """Everyone restarted at once (the supervisor died): inference and the allocator cannot
+    answer yet, and their silence must not end a task the sim still runs."""
+    from mrta.runtime.processes import monitor as monitor_module
+
+    monkeypatch.setattr(monitor_module, "RECONCILE_PERIOD", 0.2)
+    fine = {**chemlab.initial_state(), "p1": {"water": 8.0}}  # p1's team has delivered, not finished
+    outstanding = [monitor_module.OutstandingEntry(violation=_violation(chemlab, "p1", "v1"), task_id="t1")]
+    Journal(tmp_path, "chemlab", "monitor").save(
+        monitor_module.MonitorJournal(readings=fine, outstanding=outstanding), force=True
+    )
+    hub = MemoryHub()
+    tap = Tap(hub, "chemlab")
+    monitor = build("monitor", chemlab, hub, state_dir=tmp_path)
+    with running(monitor):
+        tap.drain(1.0)  # several reconciliations, nobody answering
+        assert "p1" in monitor.outstanding and not monitor.holders_up()
+
+        def beat() -> None:
+            for kind in ("infer", "allocate"):
+                tap.publish(tap.keys.heartbeat(kind), m.Heartbeat(process=kind, process_kind=kind))
+
+        beat()
+        assert _until(lambda: monitor.holders_up())
+        # Both up and neither holds t1: it ended while we were away.
+        assert _until(lambda: (beat(), "p1" not in monitor.outstanding)[1], timeout=5)
+
+
 # --- one repair per region --------------------------------------------------------------------
 def test_infer_starts_one_task_per_region_whatever_the_violation_ids(chemlab):
     hub = MemoryHub()

@@ -19,7 +19,9 @@ A restarted monitor does not report the open regions again as new violations: it
 resumes its journal (``--state-dir``) and asks the others what is under way —
 ``violation/*`` (inference answers the violations it handles), ``task/*`` (open tasks,
 from inference and the allocator), ``failsafe/*`` (engaged fail-safes) — and keeps their
-ids. It answers ``resource/*`` with the readings it applied, so a restarted simulator
+ids; a task neither inference nor the allocator holds any more is taken as over, but only
+while both are beating (after a restart of the whole site their silence means nothing). It
+answers ``resource/*`` with the readings it applied, so a restarted simulator
 without a journal gets the site back. An outstanding violation no task has taken up for
 ``--stuck-after`` seconds is reported as stuck (status, hence health and ``mrta run``).
 """
@@ -43,6 +45,10 @@ from mrta.runtime.process import Process
 from mrta.runtime.processes.journal import Journal, add_state_argument, state_dir_from
 
 RECONCILE_PERIOD = 10.0  # wall seconds between checks that the tasks we wait for are still open
+# The kinds of process that hold tasks open and answer ``task/*``: a task is forgotten as
+# over only when no one of them, all beating, holds it (not while one is restarting).
+HOLDERS = frozenset({"infer", "allocate"})
+HOLDER_FRESH = 3.0  # wall seconds: a holder heard beating this recently has its queryables up
 
 
 class OutstandingEntry(msgspec.Struct, kw_only=True):
@@ -93,6 +99,7 @@ class MonitorProcess(Process):
         self._latest_lock = threading.Lock()  # the resource queryable reads ``latest`` on the bus thread
         self.recovered = 0
         self._last_reconcile = time.monotonic()
+        self._holders: dict[str, tuple[str, float]] = {}  # process id -> (kind, wall monotonic of its last beat)
         self.evaluations = 0
         self._dirty = True
         self._changed_at = 0.0  # wall time of the reading that made the state dirty
@@ -104,6 +111,7 @@ class MonitorProcess(Process):
         self.listen(k.task(), {m.VerifiedTask: self.on_task})
         self.listen(k.progress(), {m.ExecutionProgress: self.on_progress})
         self.listen(k.failsafe(), {m.FailSafe: self.on_failsafe})
+        self.listen(k.heartbeat(), {m.Heartbeat: self.on_heartbeat})
         self._resume()
         # Whatever the site reports now (a restarted monitor does not wait for changes).
         for sample in self.bus.query(k.resource(), timeout=1.0):
@@ -163,9 +171,21 @@ class MonitorProcess(Process):
                 ),
             )
 
+    def on_heartbeat(self, hb: m.Heartbeat, _key: str) -> None:
+        if hb.process_kind in HOLDERS:
+            self._holders[hb.process] = (hb.process_kind, time.monotonic())
+
+    def holders_up(self, now: float | None = None) -> bool:
+        """Is every kind of task holder beating, so that its answer to ``task/*`` counts?"""
+        now = time.monotonic() if now is None else now
+        return {kind for kind, at in self._holders.values() if now - at <= HOLDER_FRESH} >= HOLDERS
+
     def _forget_finished(self, open_tasks: dict[str, m.VerifiedTask]) -> None:
         # A task no one holds open any more ended while we were not listening: the
-        # readings now say whether its region needs anything else.
+        # readings now say whether its region needs anything else. Silence from holders
+        # that are down (restarting with us) says nothing: the task may well still run.
+        if not self.holders_up():
+            return
         for region, o in list(self.outstanding.items()):
             if o.task_id and o.task_id not in open_tasks:
                 del self.outstanding[region]
