@@ -201,13 +201,42 @@ def _kill_run(run: Run, outcome: Outcome) -> None:
     import psutil
 
     children = run.descendants()
+    names = {p.pid: _name(p) for p in children}
     run.popen.kill()
-    _gone, alive = psutil.wait_procs(children, timeout=15.0)
-    outcome.left_running = [" ".join(p.cmdline()[2:5]) for p in alive if p.is_running()]
+    # Polled rather than psutil.wait_procs: they are not our children, and one that has exited
+    # but is not reaped yet (a zombie, until init gets to it) is gone, not left running.
+    deadline = time.monotonic() + 15.0
+    while (alive := [p for p in children if _running(p)]) and time.monotonic() < deadline:
+        time.sleep(0.2)
+    outcome.left_running = [f"{names[p.pid]} ({_state(p)})" for p in alive]
     for proc in alive:
         with contextlib.suppress(Exception):
             proc.kill()
     outcome.check = f"left running: {', '.join(outcome.left_running)}" if outcome.left_running else ""
+
+
+def _name(proc: Any) -> str:
+    try:
+        return " ".join(proc.cmdline()[2:5])
+    except Exception:
+        return f"pid {proc.pid}"
+
+
+def _running(proc: Any) -> bool:
+    import psutil
+
+    try:
+        return bool(proc.is_running() and proc.status() != psutil.STATUS_ZOMBIE)
+    except psutil.Error:
+        return False
+
+
+def _state(proc: Any) -> str:
+    """How a process left running stands: enough to tell a hang from a slow shutdown."""
+    try:
+        return f"{proc.status()}, parent {proc.ppid()}, {len(proc.threads())} threads"
+    except Exception:
+        return "gone"
 
 
 def _open_bus(run: Run) -> Any:
