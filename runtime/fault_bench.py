@@ -198,8 +198,6 @@ def _freeze(role: str, seconds: float) -> Callable[[Run, Outcome], None]:
 
 
 def _kill_run(run: Run, outcome: Outcome) -> None:
-    import psutil
-
     children = run.descendants()
     names = {p.pid: _name(p) for p in children}
     run.popen.kill()
