@@ -485,6 +485,21 @@ def test_a_redelivered_old_state_or_failure_does_not_fail_a_robot_again(chemlab)
     allocate.bus.close()
 
 
+def test_a_state_sent_before_a_failure_report_does_not_clear_it(chemlab):
+    """The sim's state of r1 was on its way when the failure was reported: r1 stays failed
+    (and out of the reallocation) until the sim says something about it afterwards."""
+    hub = MemoryHub()
+    allocate = build("allocate", chemlab, hub)
+    allocate.on_robot_failure(m.RobotFailure(robot="r1", reason="battery", sent=200.0, source="test"), "")
+    in_flight = m.RobotState(robot="r1", status="moving", sent=199.5, source="sim", seq=41, epoch=1)
+    allocate.on_robot_state(in_flight, "")
+    assert allocate.failed == {"r1"}
+    repaired = m.RobotState(robot="r1", status="idle", sent=230.0, source="sim", seq=60, epoch=1)
+    allocate.on_robot_state(repaired, "")
+    assert not allocate.failed
+    allocate.bus.close()
+
+
 def test_the_sim_applies_each_event_once_across_restarts(chemlab, tmp_path):
     hub = MemoryHub()
     key = "mrta/chemlab/disturbance/p4"
