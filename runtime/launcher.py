@@ -30,7 +30,6 @@ import signal
 import socket
 import subprocess
 import sys
-import tempfile
 import threading
 import time
 from collections import deque
@@ -40,7 +39,7 @@ from pathlib import Path
 from typing import IO
 
 from mrta.core.errors import BusError, InputError
-from mrta.runtime import lifeline
+from mrta.runtime import lifeline, scratch
 from mrta.runtime.bus.base import BusUnavailable
 from mrta.runtime.bus.config import free_port
 from mrta.runtime.launchfile import LaunchFile, ProcessSpec
@@ -349,8 +348,9 @@ class Launcher:
 
     def start(self) -> None:
         settings = self.launch.launch
+        scratch.sweep()  # what runs killed before us left behind
         if not self.state_dir:
-            self.state_dir, self._own_state_dir = tempfile.mkdtemp(prefix="mrta-state-"), True
+            self.state_dir, self._own_state_dir = str(scratch.make("mrta-state")), True
         state = {"MRTA_STATE_DIR": self.state_dir}
         if settings.router and not settings.connect:
             if self.connect.startswith(("tcp/", "tls/")) and wait_for_port(self.connect, timeout=0.0, tries=1):
@@ -422,7 +422,7 @@ class Launcher:
         # ``run``: mrta run's watcher and recorder; ``sensor``: mrta publish during a run.
         identities.setdefault("run", "observer")
         identities.setdefault("sensor", "sensor")
-        return Credentials.create(tempfile.mkdtemp(prefix="mrta-credentials-"), site, identities)
+        return Credentials.create(str(scratch.make("mrta-credentials")), site, identities)
 
     def credentials_file(self, identity: str) -> str | None:
         """The credentials file of ``identity``: ours, or in ``$MRTA_CREDENTIALS_DIR`` (None: neither)."""

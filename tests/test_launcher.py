@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import io
+import os
 import sys
 import textwrap
 import threading
@@ -245,3 +246,24 @@ def test_shutdown_reaches_what_a_child_started_itself(group):
     except psutil.TimeoutExpired:
         grandchild.kill()
         raise AssertionError("the grandchild outlived the shutdown") from None
+
+
+def test_directories_of_killed_runs_are_swept_and_live_ones_kept(tmp_path):
+    import subprocess
+
+    from mrta.runtime import scratch
+
+    gone = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True, text=True)
+    dead = int(gone.stdout)
+    left = [tmp_path / f"mrta-credentials-pid{dead}-abc", tmp_path / f"mrta-state-my-lab-pid{dead}-xyz"]
+    kept = [tmp_path / f"mrta-state-pid{os.getpid()}-live", tmp_path / "mrta-state-unrelated", tmp_path / "other"]
+    for d in left + kept:
+        d.mkdir()
+        (d / "run.json5").write_text("{}")
+    assert sorted(scratch.sweep(tmp_path)) == sorted(left)
+    assert [d.exists() for d in left] == [False, False] and all(d.exists() for d in kept)
+    made = scratch.make("mrta-state")
+    try:
+        assert f"-pid{os.getpid()}-" in made.name and oct(made.stat().st_mode & 0o777) == "0o700"
+    finally:
+        made.rmdir()

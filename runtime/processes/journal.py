@@ -26,12 +26,13 @@ from __future__ import annotations
 import contextlib
 import logging
 import os
-import tempfile
 import time
 from pathlib import Path
 from typing import TypeVar
 
 import msgspec
+
+from mrta.runtime import scratch
 
 log = logging.getLogger("mrta.journal")
 
@@ -46,7 +47,7 @@ def new_epoch(previous: int = 0) -> int:
 
 def default_state_dir(site: str) -> Path:
     """A fresh state directory for a supervisor started without one (and without a launcher)."""
-    return Path(tempfile.mkdtemp(prefix=f"mrta-state-{site}-"))
+    return scratch.make(f"mrta-state-{site}")
 
 
 def state_dir_from(value: str | None) -> Path | None:
