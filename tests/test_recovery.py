@@ -485,17 +485,18 @@ def test_a_redelivered_old_state_or_failure_does_not_fail_a_robot_again(chemlab)
     allocate.bus.close()
 
 
-def test_a_state_sent_before_a_failure_report_does_not_clear_it(chemlab):
-    """The sim's state of r1 was on its way when the failure was reported: r1 stays failed
-    (and out of the reallocation) until the sim says something about it afterwards."""
+def test_a_reported_failure_holds_until_the_executor_has_applied_it(chemlab):
+    """r1 is reported broken; the sim's states of r1 until it has applied the report (on their
+    way, or sent before it heard of it) keep r1 failed, out of any reallocation. Once the sim
+    has said "failed", a working state again (a repair) clears it."""
     hub = MemoryHub()
     allocate = build("allocate", chemlab, hub)
     allocate.on_robot_failure(m.RobotFailure(robot="r1", reason="battery", sent=200.0, source="test"), "")
-    in_flight = m.RobotState(robot="r1", status="moving", sent=199.5, source="sim", seq=41, epoch=1)
-    allocate.on_robot_state(in_flight, "")
+    for seq, sent in ((41, 199.5), (42, 200.2)):
+        allocate.on_robot_state(m.RobotState(robot="r1", status="moving", sent=sent, source="sim", seq=seq), "")
     assert allocate.failed == {"r1"}
-    repaired = m.RobotState(robot="r1", status="idle", sent=230.0, source="sim", seq=60, epoch=1)
-    allocate.on_robot_state(repaired, "")
+    allocate.on_robot_state(m.RobotState(robot="r1", status="failed", sent=200.4, source="sim", seq=43), "")
+    allocate.on_robot_state(m.RobotState(robot="r1", status="idle", sent=230.0, source="sim", seq=60), "")
     assert not allocate.failed
     allocate.bus.close()
 

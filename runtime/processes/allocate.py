@@ -156,10 +156,10 @@ class AllocateProcess(Process):
             for rid, p in zip(self.fleet.ids, self.fleet.positions, strict=True)
         }
         self.failed: set[str] = set()
-        # Robot -> ``sent`` of the report that failed it (0: unknown). Only a state the
-        # executor sent later clears the failure: one already on its way when the failure was
-        # reported says nothing about it.
-        self.failed_at: dict[str, float] = {}
+        # Failed robots reported by someone else than the executor (a RobotFailure), until the
+        # executor says so too: its states until then (on their way, or sent before it got the
+        # report) say nothing about the failure, so they do not clear it.
+        self.unconfirmed: set[str] = set()
         self.ended_ids: dict[str, None] = {}  # finished in an earlier life (from the journal), in order
 
     def on_setup(self) -> None:
@@ -482,14 +482,15 @@ class AllocateProcess(Process):
         view.position, view.status, view.task_id, view.last_seen = s.position, s.status, s.task_id, now
         self.last_heard, self.sim_clock = now, max(self.sim_clock, s.sim_time)
         self._reconcile(s, now)
+        if s.status == "failed":
+            self.unconfirmed.discard(s.robot)
         if s.status == "failed" and s.robot not in self.failed:
-            self._robot_lost(s.robot, "reported failed", s.sent)
-        elif s.status != "failed" and s.robot in self.failed and s.sent > self.failed_at.get(s.robot, 0.0):
+            self._robot_lost(s.robot, "reported failed")
+        elif s.status != "failed" and s.robot in self.failed and s.robot not in self.unconfirmed:
             # The simulator is the authority on a robot's status: any later working state
             # (repaired, or heard again after a silence) clears the failure. A robot still on
             # a task stays out of new plans through ``_busy`` until the simulator frees it.
             self.failed.discard(s.robot)
-            self.failed_at.pop(s.robot, None)
             self._dispatch()
         elif not s.task_id and s.status in {"idle", "standby"} and self.queue:
             self._dispatch()
@@ -499,11 +500,11 @@ class AllocateProcess(Process):
         if view is not None and view.last is not None and f.sent and view.last.sent and f.sent <= view.last.sent:
             return  # the executor has reported on the robot since: its state says what holds
         if f.robot in self.robots and f.robot not in self.failed:
-            self._robot_lost(f.robot, f.reason or "failure reported", f.sent)
+            self.unconfirmed.add(f.robot)
+            self._robot_lost(f.robot, f.reason or "failure reported")
 
-    def _robot_lost(self, robot: str, why: str, reported: float = 0.0) -> None:
+    def _robot_lost(self, robot: str, why: str) -> None:
         self.failed.add(robot)
-        self.failed_at[robot] = reported
         for job in self.jobs.values():
             if job.plan is None or job.finished or robot not in job.plan.robots:
                 continue
@@ -592,7 +593,7 @@ class AllocateProcess(Process):
         active = {r for j in self.jobs.values() if j.plan is not None and not j.finished for r in j.plan.robots}
         for robot in active - self.failed:
             if executor_up and now - self.robots[robot].last_seen > self.silence_timeout:
-                self._robot_lost(robot, f"silent for {self.silence_timeout:g} s", time.time())
+                self._robot_lost(robot, f"silent for {self.silence_timeout:g} s")
         if not executor_up:
             # Back from the silence, count it from when the executor is heard again.
             for robot in active:
