@@ -396,19 +396,60 @@ def _neighbourhood(
     return best, upper
 
 
+@dataclass(frozen=True)
+class Relaxation:
+    """The root of one cover: the LP optimum over all columns, its duals, the bound, the first incumbent."""
+
+    x: FloatArray  # LP solution
+    y: FloatArray  # row duals, >= 0
+    d: FloatArray  # reduced costs t - V y
+    lower: float  # b·y + sum min(0, d): a lower bound on the optimum, recomputed in float64
+    best: IntArray  # the first incumbent (the LP rounded up, unneeded robots dropped)
+    upper: float  # its cost; every answer of ``solve_cover`` costs at most this
+
+
+def relax(values: FloatArray, rhs: FloatArray, times: FloatArray, stats: CoverStats | None = None) -> Relaxation | None:
+    """LP by sifting and the first incumbent (steps 1–2 of the module docstring); None when infeasible."""
+    stats = stats if stats is not None else CoverStats(columns=int(values.shape[0]))
+    got = _sifted_lp(values, rhs, times, stats, None)
+    if got is None:
+        return None
+    x, y = got
+    best = _incumbent(values, rhs, times, x)
+    d = times - values @ y
+    lower = float(rhs @ y + np.minimum(d, 0.0).sum())
+    return Relaxation(x, y, d, lower, best, float(times[best].sum()))
+
+
+FORCED_MARGIN = 1e-7  # relative: a column is called surely chosen only this far inside the fixing rule
+
+
+def surely_chosen(root: Relaxation) -> IntArray:
+    """Columns in every cover that costs at most ``root.upper``, hence in every answer of ``solve_cover``.
+
+    Reduced-cost fixing to 1 (step 3): a cover without column j costs at least
+    ``lower + |d_j|``; when that exceeds ``upper``, j is in every cover no worse than the
+    first incumbent, and ``solve_cover`` never returns a worse one. The margin keeps the
+    statement true under float rounding of ``lower`` and ``d``.
+    """
+    slack = root.upper - root.lower + FORCED_MARGIN * max(1.0, abs(root.upper))
+    return np.flatnonzero(root.d < -slack).astype(np.int64)
+
+
 def _solve_rows(
-    values: FloatArray, rhs: FloatArray, times: FloatArray, stats: CoverStats, deadline: float | None
+    values: FloatArray,
+    rhs: FloatArray,
+    times: FloatArray,
+    stats: CoverStats,
+    deadline: float | None,
+    root: Relaxation | None = None,
 ) -> CoverSolution:
     """All rows at once: sifted LP, incumbent, reduced-cost fixing, MIP on the free columns."""
     stats.rows = int(rhs.size)
-    got = _sifted_lp(values, rhs, times, stats, deadline)
-    if got is None:
+    root = root if root is not None else relax(values, rhs, times, stats)
+    if root is None:
         return CoverSolution(False, np.zeros(0, dtype=np.int64), math.inf, math.inf, stats)
-    x, y = got
-    best = _incumbent(values, rhs, times, x)
-    upper = float(times[best].sum())
-    d = times - values @ y
-    lower = float(rhs @ y + np.minimum(d, 0.0).sum())
+    best, upper, d, lower = root.best, root.upper, root.d, root.lower
     gap = upper - lower
     if gap <= _tol(upper):
         return CoverSolution(True, best, upper, min(lower, upper), stats)
@@ -439,22 +480,33 @@ def _solve_rows(
     return CoverSolution(True, best, upper, min(lower, upper), stats)
 
 
+def cover_rhs(needs: FloatArray) -> FloatArray:
+    """The right-hand side the covers are solved against: each need less ``EPSILON``."""
+    return np.asarray(needs, dtype=np.float64) - EPSILON
+
+
 def solve_cover(
-    values: FloatArray, needs: FloatArray, times: FloatArray, time_limit: float | None = None, mip: str = "cbc"
+    values: FloatArray,
+    needs: FloatArray,
+    times: FloatArray,
+    time_limit: float | None = None,
+    mip: str = "cbc",
+    root: Relaxation | None = None,
 ) -> CoverSolution:
     """Exact ``min times·x  s.t.  values^T x >= needs - EPSILON`` over binary x (see the module docstring).
 
     ``mip`` picks the solver of the residue left after fixing: ``"cbc"`` (measured fastest on
-    the hard families) or ``"highs"``.
+    the hard families) or ``"highs"``. ``root`` is this problem's ``relax(values, rhs(needs), times)``
+    when the caller already has it (with at most ``ROWS_AT_ONCE`` rows).
     """
     started = time.perf_counter()
     deadline = None if time_limit is None else started + time_limit
     values = np.asarray(values, dtype=np.float64)
-    rhs = np.asarray(needs, dtype=np.float64) - EPSILON
+    rhs = cover_rhs(needs)
     times = np.asarray(times, dtype=np.float64)
     stats = CoverStats(columns=int(values.shape[0]), mip=mip)
     if rhs.size <= ROWS_AT_ONCE:
-        out = _solve_rows(values, rhs, times, stats, deadline)
+        out = _solve_rows(values, rhs, times, stats, deadline, root)
         stats.seconds = time.perf_counter() - started
         return out
     # Row generation: the rows hardest to cover first (need against the best robots' values).

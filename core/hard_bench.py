@@ -129,6 +129,11 @@ class Recording:
         self.results.append(result)
         return result
 
+    def surely_chosen(self, problem: AllocationProblem) -> Any:
+        """The inner allocator's ``surely_chosen`` (an LP, not an ILP: not recorded), when it has one."""
+        ask = getattr(self.inner, "surely_chosen", None)
+        return ask(problem) if ask is not None else None
+
 
 def _search(world: World, inference: CachedInference, allocator: str) -> tuple[float, Any, Recording]:
     recorder = Recording(registry.create("allocator", allocator))

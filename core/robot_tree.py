@@ -111,6 +111,8 @@ class _Node:
     # A first task node whose ILP is not solved yet: ``cost`` is a lower bound (the fastest
     # capable robot's travel time), so the ILP runs only if the node could still be cheapest.
     pending: bool = False
+    # A pending node whose bound was tightened by the allocator's surely-chosen robots.
+    refined: bool = False
 
     @property
     def key(self) -> _Key:
@@ -133,6 +135,7 @@ class TreeStats:
     rejected_leaves: int = 0
     ilp_solved: int = 0
     ilp_memo_hits: int = 0
+    refined: int = 0  # pending first task nodes re-queued at a tighter bound instead of solving their ILP
 
 
 class RoboticPlanningTree:
@@ -144,6 +147,7 @@ class RoboticPlanningTree:
         self.fleet = fleet if fleet is not None else fleet_of(world)
         self.stats = TreeStats()
         self._ilp_memo: dict[tuple[str, tuple[tuple[str, float], ...], Positions], AllocationResult] = {}
+        self._factors: dict[tuple[int, ...], float] = {}
         self._home_times: dict[str, FloatArray] = {}
         self._start_times: dict[tuple[str, Positions], FloatArray] = {}
         self._accepts: dict[tuple[str, tuple[str, ...]], bool] = {}
@@ -229,12 +233,23 @@ class RoboticPlanningTree:
         h = self._to_go(aut, resting, vmax)
 
         def priority(n: _Node) -> float:
-            # A*: the cost so far plus a lower bound of the rest (the fastest capable robot, straight lines).
-            return round(n.cost + (h.get((n.state, n.at), 0.0) if n.at is not None else 0.0), 9)
+            # A*: the cost so far plus a lower bound of the rest: straight lines at the team's
+            # slowest speed (cost (11) exactly, hop by hop), so consistent for every node of one team.
+            if n.at is None or n.alloc is None:
+                return round(n.cost, 9)
+            return round(n.cost + h.get((n.state, n.at), 0.0) * self._slow_factor(n.alloc, vmax), 9)
 
         while heap:
-            _, _, index = heapq.heappop(heap)
+            popped, _, index = heapq.heappop(heap)
             node = nodes[index]
+            if node.pending and not node.refined:
+                # Before its ILP: a tighter bound from the robots surely in its team (an LP, no MIP).
+                tighter = self._refined_bound(nodes[node.parent], node, aut, need, bound, h, vmax, positions)
+                if tighter is not None and tighter > popped:
+                    self.stats.refined += 1
+                    node.refined = True
+                    heapq.heappush(heap, (tighter, node.hops, index))
+                    continue
             if node.pending:
                 # Popped at its lower bound: now solve the ILP (8) for this first task node.
                 real = self._first_task(nodes[node.parent], node, aut, need, positions)
@@ -295,6 +310,55 @@ class RoboticPlanningTree:
             return alloc
         cost = parent.cost + self._travel(alloc, None, region, positions)
         return _Node(node.state, node.letter, node.stage, cost, node.parent, alloc, region, node.hops)
+
+    def _slow_factor(self, alloc: AllocationResult, vmax: float) -> float:
+        """``vmax`` over the team's slowest speed: ``h`` (hops at ``vmax``) times it is the team's own hops."""
+        if not alloc.chosen or not math.isfinite(vmax):
+            return 0.0 if not alloc.chosen else 1.0
+        key = alloc.chosen
+        factor = self._factors.get(key)
+        if factor is None:
+            factor = vmax / float(self.fleet.speeds[list(key)].min())
+            self._factors[key] = factor
+        return factor
+
+    def _refined_bound(
+        self,
+        parent: _Node,
+        node: _Node,
+        aut: ltl.Automaton,
+        need: dict[str, float],
+        bound: dict[str, float],
+        h: dict[tuple[int, str], float],
+        vmax: float,
+        positions: Positions,
+    ) -> float | None:
+        """A lower bound on every plan through pending first task ``node``, from the robots surely in its team.
+
+        An allocator may say which robots every answer to a problem contains
+        (``surely_chosen``, from the LP root: reduced-cost fixing to 1). The team then
+        arrives no sooner than the slowest of them, and drives the rest no faster than the
+        slowest of them: ``h`` scaled to that speed. The node's real priority after its ILP
+        (the team's own arrival and speed) is never below this, so A* stays exact.
+        """
+        ask = getattr(self.allocator, "surely_chosen", None)
+        if ask is None:
+            return None
+        region = aut.alphabet[node.letter - 1]
+        key = (region, tuple(sorted((c, float(a)) for c, a in need.items())), positions)
+        if key in self._ilp_memo:
+            return None  # the ILP is solved already: nothing to save
+        times = self.start_times(region, positions)
+        problem = AllocationProblem(self.fleet, region, times, dict(need))
+        surely = ask(problem)
+        if surely is None or len(surely) == 0:
+            return None
+        idx = np.asarray(surely, dtype=np.int64)
+        leg = max(bound[region], float(times[idx].max()))
+        rest = h.get((node.state, region), 0.0)
+        if rest > 0 and math.isfinite(vmax):
+            rest *= vmax / float(self.fleet.speeds[idx].min())
+        return round(parent.cost + leg + rest, 9)
 
     def _first_leg_bound(
         self, regions: Sequence[str], need: Mapping[str, float], positions: Positions

@@ -293,3 +293,89 @@ def test_makespan_plan_refits_the_team_for_its_whole_route(chemlab) -> None:
     assert plan.cost == pytest.approx(span, abs=1e-9)
     by_sum = RoboticPlanningTree(chemlab, registry.create("allocator", "ortools")).plan("F(p7 & F p1)", need)
     assert plan.cost <= by_sum.cost + 1e-9
+
+
+# --- robots surely chosen (the robotic planning tree's bound before an ILP) ----------------
+def test_surely_chosen_columns_are_in_every_cover_no_worse_than_the_first_incumbent() -> None:
+    """Brute force over subsets: every cover costing at most the first incumbent holds them."""
+    nonempty = 0
+    for seed in range(40):
+        values, needs, times = _random_cover(100 + seed, rows=1 + seed % 3, n=12)
+        rhs = cover.cover_rhs(needs)
+        root = cover.relax(values, rhs, times)
+        if root is None:
+            continue
+        surely = cover.surely_chosen(root)
+        nonempty += surely.size > 0
+        masks = ((np.arange(1 << 12)[:, None] >> np.arange(12)) & 1).astype(bool)
+        ok = (masks.astype(float) @ values >= rhs - 1e-12).all(axis=1) & (
+            masks.astype(float) @ times <= root.upper + 1e-9
+        )
+        assert ok.any()  # the incumbent itself
+        assert masks[ok][:, surely].all(), seed
+        got = cover.solve_cover(values, needs, times, root=root)
+        assert set(surely.tolist()) <= set(got.chosen.tolist())
+    assert nonempty >= 10  # the check above is not vacuous
+
+
+def test_the_allocator_surely_chosen_are_in_its_answer_on_the_bench_families() -> None:
+    seen = 0
+    for family in ("fleet", "fleet10", "robots-real"):
+        for problem in captured_problems(SMALL_FAMILIES[family]()):
+            fresh = registry.create("allocator", "ortools")
+            surely = fresh.surely_chosen(problem)
+            answer = fresh.solve(problem)  # takes the root kept by surely_chosen
+            assert answer.objective == pytest.approx(plain_ilp(problem), rel=1e-9, abs=1e-9)
+            if surely is not None:
+                seen += len(surely)
+                assert set(surely.tolist()) <= set(answer.chosen)
+    assert seen > 0
+
+
+class _NoBound:
+    """The OR-Tools allocator without ``surely_chosen``: the tree then bounds a first leg as before."""
+
+    name = "nobound"
+
+    def __init__(self) -> None:
+        self.inner = registry.create("allocator", "ortools")
+
+    def solve(self, problem: AllocationProblem):
+        return self.inner.solve(problem)
+
+
+def test_the_tighter_first_leg_bound_keeps_the_tree_exact(chemlab) -> None:
+    """Real-valued fleets of 6–9 robots: the same plan cost as brute force and as the tree without it."""
+    import random
+
+    import msgspec
+
+    from .test_robot_tree import TEMPLATES, _brute_force
+
+    rng = random.Random(5)
+    regions = [r.id for r in chemlab.regions]
+    refined = checked = 0
+    for trial in range(36):
+        robots = [
+            msgspec.structs.replace(
+                chemlab.robots[0],
+                id=f"b{i}",
+                position=(rng.uniform(0, 16), rng.uniform(0, 10)),
+                speed=rng.uniform(0.4, 1.6),
+                capabilities={"carry_water": round(rng.uniform(0.5, 3.0), 3)},
+            )
+            for i in range(rng.randint(6, 9))
+        ]
+        world = msgspec.structs.replace(chemlab, robots=robots)
+        a, b, c, d = rng.sample(regions, 4)
+        formula = TEMPLATES[trial % len(TEMPLATES)].format(a=a, b=b, c=c, d=d)
+        need = {"carry_water": round(rng.uniform(1.0, 5.0), 3)}
+        tree = RoboticPlanningTree(world, registry.create("allocator", "ortools"))
+        plan = tree.plan(formula, need)
+        plain = RoboticPlanningTree(world, _NoBound()).plan(formula, need)
+        assert plan.feasible and plan.cost == pytest.approx(plain.cost, rel=1e-9), (formula, need)
+        assert plan.cost == pytest.approx(_brute_force(tree, formula, need, max_len=5), rel=1e-9)
+        assert plan.ilp_calls <= plain.ilp_calls
+        refined += tree.stats.refined
+        checked += 1
+    assert checked == 36 and refined > 0  # the tighter bound was used, and was right

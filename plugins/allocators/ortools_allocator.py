@@ -78,6 +78,8 @@ class OrToolsAllocator:
         self.memo_hits = 0
         # Values hold the fleet too, so its id() in the key cannot be reused while the entry lives.
         self._memo: OrderedDict[tuple[Any, ...], tuple[Any, AllocationResult]] = OrderedDict()
+        # Reductions and LP roots computed by ``surely_chosen``, taken by the next ``solve`` of that problem.
+        self._roots: OrderedDict[tuple[Any, ...], tuple[Any, Reduced, cover.Relaxation | None]] = OrderedDict()
 
     def _key(self, problem: AllocationProblem) -> tuple[Any, ...]:
         digest = hashlib.blake2b(np.ascontiguousarray(problem.times).tobytes(), digest_size=16).digest()
@@ -98,10 +100,41 @@ class OrToolsAllocator:
             self._memo.popitem(last=False)
         return result
 
+    def surely_chosen(self, problem: AllocationProblem) -> np.ndarray | None:
+        """Fleet indices in every allocation ``solve(problem)`` can return, or None when it cannot say.
+
+        The summed-time objective with the default backend: the LP root of the cover and its
+        first incumbent, then reduced-cost fixing to 1 (``cover.surely_chosen``) — a robot
+        without which no cover is as cheap as that incumbent is in the answer, since
+        ``solve`` never returns a costlier one (nor does the class enumeration: it is
+        exact). Costs the LP only; the root is kept for the ``solve`` that follows. The
+        robotic planning tree bounds a first leg with it before spending an ILP on it.
+        """
+        if self.objective != "sum" or self.backend != "auto":
+            return None
+        key = self._key(problem)
+        hit = self._memo.get(key)
+        if hit is not None:
+            return np.asarray(hit[1].chosen, dtype=np.int64)
+        if shortfalls(problem):
+            return None
+        reduced = reduce(problem, cap_classes=self.reduce_problem)
+        root = None
+        if 0 < reduced.needs.size <= cover.ROWS_AT_ONCE and (reduced.needs > EPSILON).any():
+            root = cover.relax(reduced.values, cover.cover_rhs(reduced.needs), reduced.times)
+        self._roots[key] = (problem.fleet, reduced, root)
+        if len(self._roots) > MEMO_SIZE:
+            self._roots.popitem(last=False)
+        if root is None:
+            return None
+        return reduced.candidates[cover.surely_chosen(root)]
+
     def _solve(self, problem: AllocationProblem) -> AllocationResult:
         if shortfalls(problem):
             return infeasible(problem, self.name)
-        reduced = reduce(problem, cap_classes=self.reduce_problem)
+        kept = self._roots.pop(self._key(problem), None)
+        reduced = kept[1] if kept is not None else reduce(problem, cap_classes=self.reduce_problem)
+        root = kept[2] if kept is not None else None
         if reduced.needs.size == 0 or not (reduced.needs > EPSILON).any():
             return result_for(problem, [], f"{self.name}:trivial")
         if self.objective == "makespan":
@@ -110,13 +143,17 @@ class OrToolsAllocator:
             picked = enumerate_classes(reduced)
             if picked is not None:
                 return result_for(problem, picked, f"{self.name}:exact-classes")
-        return self._cover(problem, reduced)
+        return self._cover(problem, reduced, root=root)
 
-    def _cover(self, problem: AllocationProblem, reduced: Reduced, label: str = "") -> AllocationResult:
-        """The cover ILP over ``reduced`` with the chosen backend."""
+    def _cover(
+        self, problem: AllocationProblem, reduced: Reduced, label: str = "", root: cover.Relaxation | None = None
+    ) -> AllocationResult:
+        """The cover ILP over ``reduced`` with the chosen backend (``root``: its LP root, when known)."""
         if self.backend != "auto":
             return self._ilp(problem, reduced.candidates, reduced.values, reduced.needs, reduced.times)
-        solution = cover.solve_cover(reduced.values, reduced.needs, reduced.times, self.time_limit_s, self.mip)
+        solution = cover.solve_cover(
+            reduced.values, reduced.needs, reduced.times, self.time_limit_s, self.mip, root=root
+        )
         name = f"{self.name}:{label or ('HiGHS' if self.mip == 'cbc' else 'HiGHS-MIP')}"
         if not solution.feasible:
             return infeasible(problem, name, detail="HiGHS found no cover")
