@@ -10,8 +10,9 @@ its time on the k columns, yet almost all of them are provably out of every opti
    cost are added until none is left: that is the LP optimum of the whole problem.
 2. **Incumbent.** Rounding the LP solution up is feasible (values are non-negative);
    dropping chosen robots that are not needed, slowest first, and one-for-one swaps
-   improve it; when many robots would survive step 3, a small MIP over the 32 robots of
-   least |reduced cost| (the rest of the incumbent kept) improves it again: cost UB.
+   improve it (steps 1–2 are ``relax``: the root, which a caller may compute first);
+   when many robots would survive step 3, a small MIP over the 32 robots of least
+   |reduced cost| (the rest of the incumbent kept) improves it again: cost UB.
 3. **Reduced-cost fixing, exactly.** For *any* y >= 0 and any feasible x,
    ``t·x >= b·y + sum_j d_j x_j >= LB := b·y + sum_j min(0, d_j)``. So a solution no
    worse than the incumbent has ``d_j <= UB - LB`` for each chosen j: every robot with a
@@ -404,7 +405,7 @@ class Relaxation:
     y: FloatArray  # row duals, >= 0
     d: FloatArray  # reduced costs t - V y
     lower: float  # b·y + sum min(0, d): a lower bound on the optimum, recomputed in float64
-    best: IntArray  # the first incumbent (the LP rounded up, unneeded robots dropped)
+    best: IntArray  # the first incumbent (the LP rounded up, unneeded robots dropped, one-for-one swaps)
     upper: float  # its cost; every answer of ``solve_cover`` costs at most this
 
 
@@ -418,7 +419,14 @@ def relax(values: FloatArray, rhs: FloatArray, times: FloatArray, stats: CoverSt
     best = _incumbent(values, rhs, times, x)
     d = times - values @ y
     lower = float(rhs @ y + np.minimum(d, 0.0).sum())
-    return Relaxation(x, y, d, lower, best, float(times[best].sum()))
+    upper = float(times[best].sum())
+    if upper - lower > _tol(upper):
+        # A better incumbent shrinks the columns that survive the fixing: swap robots, one for one.
+        pool = np.flatnonzero(d <= upper - lower + _tol(upper))
+        pool = pool[np.argsort(d[pool], kind="stable")[:SWAP_POOL]]  # bounded: pairs x rows are materialised
+        best = _swaps(values, rhs, times, best, np.sort(pool))
+        upper = float(times[best].sum())
+    return Relaxation(x, y, d, lower, best, upper)
 
 
 FORCED_MARGIN = 1e-7  # relative: a column is called surely chosen only this far inside the fixing rule
@@ -434,6 +442,16 @@ def surely_chosen(root: Relaxation) -> IntArray:
     """
     slack = root.upper - root.lower + FORCED_MARGIN * max(1.0, abs(root.upper))
     return np.flatnonzero(root.d < -slack).astype(np.int64)
+
+
+def possibly_chosen(root: Relaxation) -> IntArray:
+    """Columns that some cover costing at most ``root.upper`` may hold: the rest are fixed to 0 (step 3).
+
+    A cover holding column j costs at least ``lower + d_j``; above ``upper`` it is never an
+    answer of ``solve_cover``. Every answer is a subset of these (and holds ``surely_chosen``).
+    """
+    slack = root.upper - root.lower + FORCED_MARGIN * max(1.0, abs(root.upper))
+    return np.flatnonzero(root.d <= slack).astype(np.int64)
 
 
 def _solve_rows(
@@ -453,13 +471,6 @@ def _solve_rows(
     gap = upper - lower
     if gap <= _tol(upper):
         return CoverSolution(True, best, upper, min(lower, upper), stats)
-    # A small core first (the incumbent and the columns of least |reduced cost|): its optimum
-    # is a far better incumbent, which halves the columns that survive the fixing below.
-    # A better incumbent shrinks the columns that survive the fixing: swap robots, one for one.
-    pool = np.flatnonzero(d <= gap + _tol(upper))
-    pool = pool[np.argsort(d[pool], kind="stable")[:SWAP_POOL]]  # bounded: pairs x rows are materialised
-    best = _swaps(values, rhs, times, best, np.sort(pool))
-    upper = float(times[best].sum())
     if NEIGHBOURHOOD:
         best, upper = _neighbourhood(values, rhs, times, d, best, upper, lower, stats, deadline)
     gap = upper - lower

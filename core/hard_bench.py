@@ -129,9 +129,9 @@ class Recording:
         self.results.append(result)
         return result
 
-    def surely_chosen(self, problem: AllocationProblem) -> Any:
-        """The inner allocator's ``surely_chosen`` (an LP, not an ILP: not recorded), when it has one."""
-        ask = getattr(self.inner, "surely_chosen", None)
+    def team_bounds(self, problem: AllocationProblem) -> Any:
+        """The inner allocator's ``team_bounds`` (an LP, not an ILP: not recorded), when it has one."""
+        ask = getattr(self.inner, "team_bounds", None)
         return ask(problem) if ask is not None else None
 
 

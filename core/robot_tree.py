@@ -41,6 +41,7 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
+import numpy.typing as npt
 
 from mrta.core import logistics, ltl, makespan
 from mrta.core.allocation import AllocationProblem, AllocationResult, Allocator, Shortfall, bottleneck
@@ -49,7 +50,7 @@ from mrta.core.fleet import Fleet, FloatArray, fleet_of
 from mrta.core.logistics import SiteRule
 from mrta.core.resource_tree import HOME, Positions, Stage, partition, stage_label
 from mrta.core.verify import resting_states
-from mrta.core.world import World
+from mrta.core.world import EPSILON, World
 
 AT_HOME = "home"  # ``RobotPlan.starts`` entry of a robot that starts from its home position
 
@@ -333,15 +334,19 @@ class RoboticPlanningTree:
         vmax: float,
         positions: Positions,
     ) -> float | None:
-        """A lower bound on every plan through pending first task ``node``, from the robots surely in its team.
+        """A lower bound on every plan through pending first task ``node``, from what the allocator knows of its team.
 
-        An allocator may say which robots every answer to a problem contains
-        (``surely_chosen``, from the LP root: reduced-cost fixing to 1). The team then
-        arrives no sooner than the slowest of them, and drives the rest no faster than the
-        slowest of them: ``h`` scaled to that speed. The node's real priority after its ILP
-        (the team's own arrival and speed) is never below this, so A* stays exact.
+        An allocator may say, from its LP root, which robots every answer to a problem
+        holds (F) and which it may hold (A ⊇ team ⊇ F): ``team_bounds``, reduced-cost
+        fixing to 1 and to 0. Such a team arrives at its slowest robot's time T and drives
+        the rest (``h``, straight lines at ``vmax``) at its slowest speed v, and the team
+        "every robot of A with t <= T and speed >= v" covers too; so the least
+        ``T + rest / v`` over speed thresholds v <= min speed of F, with T at least F's
+        slowest arrival and the least T at which A's robots as fast as v cover the need,
+        bounds every plan through the node (``team_makespan``). The node's real priority
+        after its ILP (its team's own arrival and speed) is never below it: A* stays exact.
         """
-        ask = getattr(self.allocator, "surely_chosen", None)
+        ask = getattr(self.allocator, "team_bounds", None)
         if ask is None:
             return None
         region = aut.alphabet[node.letter - 1]
@@ -349,16 +354,24 @@ class RoboticPlanningTree:
         if key in self._ilp_memo:
             return None  # the ILP is solved already: nothing to save
         times = self.start_times(region, positions)
-        problem = AllocationProblem(self.fleet, region, times, dict(need))
-        surely = ask(problem)
-        if surely is None or len(surely) == 0:
+        got = ask(AllocationProblem(self.fleet, region, times, dict(need)))
+        if got is None:
             return None
-        idx = np.asarray(surely, dtype=np.int64)
-        leg = max(bound[region], float(times[idx].max()))
+        surely, possibly = (np.asarray(a, dtype=np.int64) for a in got)
+        if possibly.size == 0:
+            return None
         rest = h.get((node.state, region), 0.0)
-        if rest > 0 and math.isfinite(vmax):
-            rest *= vmax / float(self.fleet.speeds[idx].min())
-        return round(parent.cost + leg + rest, 9)
+        distance = rest * vmax if rest > 0 and math.isfinite(vmax) else 0.0
+        column = self.fleet.column_of
+        columns = [column[c] for c, a in need.items() if a > 0 and c in column]
+        values = self.fleet.capabilities[np.ix_(possibly, np.asarray(columns, dtype=np.int64))]
+        needs = np.array([need[self.fleet.capability_names[j]] for j in columns], dtype=float)
+        least = team_makespan(
+            values, needs, times[possibly], self.fleet.speeds[possibly], distance, surely_in(possibly, surely)
+        )
+        if least is None:
+            return None
+        return round(parent.cost + max(bound[region] + rest, least), 9)
 
     def _first_leg_bound(
         self, regions: Sequence[str], need: Mapping[str, float], positions: Positions
@@ -494,6 +507,48 @@ class RoboticPlanningTree:
             message=message,
             ilp_calls=self.stats.ilp_solved - solved_before,
         )
+
+
+def surely_in(possibly: npt.NDArray[np.int64], surely: npt.NDArray[np.int64]) -> npt.NDArray[np.bool_]:
+    """Mask over ``possibly`` of the robots in ``surely``."""
+    return np.isin(possibly, surely)
+
+
+def team_makespan(
+    values: FloatArray,
+    needs: FloatArray,
+    times: FloatArray,
+    speeds: FloatArray,
+    distance: float,
+    forced: npt.NDArray[np.bool_],
+) -> float | None:
+    """Least ``max_T t + distance / min_T v`` over teams T of these robots that cover ``needs`` and hold ``forced``.
+
+    Covering is monotone, so for a speed threshold v the best team is every robot as fast
+    as v up to the least time T at which they cover (and at least the forced robots'
+    slowest arrival); v ranges over the speeds no faster than the slowest forced robot,
+    fastest first, and the scan stops once even the least T of all plus ``distance / v``
+    cannot win. None when no team covers. Needs are taken 1e-9 low, so float noise only
+    lowers the bound.
+    """
+    low = needs - EPSILON - 1e-9
+    t_floor = float(times[forced].max()) if forced.any() else 0.0
+    v_cap = float(speeds[forced].min()) if forced.any() else math.inf
+    order = np.argsort(times, kind="stable").astype(np.int64)
+    t_all = bottleneck(values, low, times, order)
+    if t_all is None:
+        return None
+    t_all = max(t_all, t_floor)
+    if distance <= 0:
+        return t_all
+    best = math.inf
+    for v in np.unique(speeds[speeds <= v_cap])[::-1].tolist():
+        if t_all + distance / v >= best:
+            break
+        t = bottleneck(values, low, times, order[speeds[order] >= v])
+        if t is not None:
+            best = min(best, max(t, t_floor) + distance / v)
+    return best if math.isfinite(best) else None
 
 
 def _point(xy: FloatArray) -> tuple[float, float]:

@@ -379,3 +379,24 @@ def test_the_tighter_first_leg_bound_keeps_the_tree_exact(chemlab) -> None:
         refined += tree.stats.refined
         checked += 1
     assert checked == 36 and refined > 0  # the tighter bound was used, and was right
+
+
+@pytest.mark.parametrize("seed", range(8))
+def test_team_makespan_is_the_least_over_covering_teams_holding_the_forced(seed: int) -> None:
+    from mrta.core.robot_tree import team_makespan
+
+    rng = np.random.default_rng(seed)
+    n = 9
+    values = rng.uniform(0.5, 3.0, size=(n, 2)) * (rng.random((n, 2)) < 0.7)
+    needs = values.sum(axis=0) * 0.4
+    times, speeds = rng.uniform(1, 10, n), np.round(rng.uniform(0.5, 1.5, n), 1)
+    forced = rng.random(n) < 0.2
+    distance = float(rng.uniform(0, 20))
+    best = np.inf
+    for mask in range(1, 1 << n):
+        team = np.array([mask >> i & 1 for i in range(n)], dtype=bool)
+        if (forced & ~team).any() or not (values[team].sum(axis=0) + EPSILON >= needs).all():
+            continue
+        best = min(best, float(times[team].max() + distance / speeds[team].min()))
+    got = team_makespan(values, needs, times, speeds, distance, forced)
+    assert got == pytest.approx(best, rel=1e-6)

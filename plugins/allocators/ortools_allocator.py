@@ -100,22 +100,24 @@ class OrToolsAllocator:
             self._memo.popitem(last=False)
         return result
 
-    def surely_chosen(self, problem: AllocationProblem) -> np.ndarray | None:
-        """Fleet indices in every allocation ``solve(problem)`` can return, or None when it cannot say.
+    def team_bounds(self, problem: AllocationProblem) -> tuple[np.ndarray, np.ndarray] | None:
+        """(surely, possibly): fleet indices in every answer ``solve(problem)`` can return, and a
+        superset of every such answer; None when it cannot say.
 
         The summed-time objective with the default backend: the LP root of the cover and its
-        first incumbent, then reduced-cost fixing to 1 (``cover.surely_chosen``) — a robot
-        without which no cover is as cheap as that incumbent is in the answer, since
-        ``solve`` never returns a costlier one (nor does the class enumeration: it is
-        exact). Costs the LP only; the root is kept for the ``solve`` that follows. The
-        robotic planning tree bounds a first leg with it before spending an ILP on it.
+        first incumbent, then reduced-cost fixing (``cover.surely_chosen``,
+        ``cover.possibly_chosen``) — ``solve`` never returns a cover costlier than that
+        incumbent (nor does the class enumeration: it is exact). Costs the LP only; the root
+        is kept for the ``solve`` that follows. The robotic planning tree bounds a first leg
+        with it before spending an ILP on it.
         """
         if self.objective != "sum" or self.backend != "auto":
             return None
         key = self._key(problem)
         hit = self._memo.get(key)
         if hit is not None:
-            return np.asarray(hit[1].chosen, dtype=np.int64)
+            chosen = np.asarray(hit[1].chosen, dtype=np.int64)
+            return chosen, chosen
         if shortfalls(problem):
             return None
         reduced = reduce(problem, cap_classes=self.reduce_problem)
@@ -127,7 +129,12 @@ class OrToolsAllocator:
             self._roots.popitem(last=False)
         if root is None:
             return None
-        return reduced.candidates[cover.surely_chosen(root)]
+        return reduced.candidates[cover.surely_chosen(root)], reduced.candidates[cover.possibly_chosen(root)]
+
+    def surely_chosen(self, problem: AllocationProblem) -> np.ndarray | None:
+        """Fleet indices in every allocation ``solve(problem)`` can return (``team_bounds``)."""
+        got = self.team_bounds(problem)
+        return None if got is None else got[0]
 
     def _solve(self, problem: AllocationProblem) -> AllocationResult:
         if shortfalls(problem):
