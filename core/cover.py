@@ -444,6 +444,11 @@ def surely_chosen(root: Relaxation) -> IntArray:
     return np.flatnonzero(root.d < -slack).astype(np.int64)
 
 
+def settled(root: Relaxation) -> bool:
+    """Is the root's incumbent proven optimal? Then ``solve_cover`` returns it as it is."""
+    return root.upper - root.lower <= _tol(root.upper)
+
+
 def possibly_chosen(root: Relaxation) -> IntArray:
     """Columns that some cover costing at most ``root.upper`` may hold: the rest are fixed to 0 (step 3).
 
@@ -469,7 +474,7 @@ def _solve_rows(
         return CoverSolution(False, np.zeros(0, dtype=np.int64), math.inf, math.inf, stats)
     best, upper, d, lower = root.best, root.upper, root.d, root.lower
     gap = upper - lower
-    if gap <= _tol(upper):
+    if settled(root):
         return CoverSolution(True, best, upper, min(lower, upper), stats)
     if NEIGHBOURHOOD:
         best, upper = _neighbourhood(values, rhs, times, d, best, upper, lower, stats, deadline)

@@ -362,6 +362,9 @@ class RoboticPlanningTree:
             return None
         rest = h.get((node.state, region), 0.0)
         distance = rest * vmax if rest > 0 and math.isfinite(vmax) else 0.0
+        if surely.size == possibly.size:  # the answer itself (memoised or settled by enumeration)
+            exact = float(times[possibly].max()) + distance / float(self.fleet.speeds[possibly].min())
+            return round(parent.cost + max(bound[region] + rest, exact), 9)
         column = self.fleet.column_of
         columns = [column[c] for c, a in need.items() if a > 0 and c in column]
         values = self.fleet.capabilities[np.ix_(possibly, np.asarray(columns, dtype=np.int64))]

@@ -78,7 +78,7 @@ class OrToolsAllocator:
         self.memo_hits = 0
         # Values hold the fleet too, so its id() in the key cannot be reused while the entry lives.
         self._memo: OrderedDict[tuple[Any, ...], tuple[Any, AllocationResult]] = OrderedDict()
-        # Reductions and LP roots computed by ``surely_chosen``, taken by the next ``solve`` of that problem.
+        # Reductions and LP roots computed by ``team_bounds``, taken by the next ``solve`` of that problem.
         self._roots: OrderedDict[tuple[Any, ...], tuple[Any, Reduced, cover.Relaxation | None]] = OrderedDict()
 
     def _key(self, problem: AllocationProblem) -> tuple[Any, ...]:
@@ -107,8 +107,8 @@ class OrToolsAllocator:
         The summed-time objective with the default backend: the LP root of the cover and its
         first incumbent, then reduced-cost fixing (``cover.surely_chosen``,
         ``cover.possibly_chosen``) — ``solve`` never returns a cover costlier than that
-        incumbent (nor does the class enumeration: it is exact). Costs the LP only; the root
-        is kept for the ``solve`` that follows. The robotic planning tree bounds a first leg
+        incumbent). Costs the LP only; the root is kept for the ``solve`` that follows. A
+        problem the class enumeration settles is solved here outright (cheaper than the LP). The robotic planning tree bounds a first leg
         with it before spending an ILP on it.
         """
         if self.objective != "sum" or self.backend != "auto":
@@ -121,6 +121,18 @@ class OrToolsAllocator:
         if shortfalls(problem):
             return None
         reduced = reduce(problem, cap_classes=self.reduce_problem)
+        if reduced.needs.size == 0 or not (reduced.needs > EPSILON).any():
+            return None  # nothing to move: solve() answers at once
+        picked = enumerate_classes(reduced) if self.fast_path else None
+        if picked is not None:
+            # A few classes: the exact answer costs less than an LP; solve() will find it memoised.
+            result = result_for(problem, picked, f"{self.name}:exact-classes")
+            self.solved += 1
+            self._memo[key] = (problem.fleet, result)
+            if len(self._memo) > MEMO_SIZE:
+                self._memo.popitem(last=False)
+            chosen = np.asarray(result.chosen, dtype=np.int64)
+            return chosen, chosen
         root = None
         if 0 < reduced.needs.size <= cover.ROWS_AT_ONCE and (reduced.needs > EPSILON).any():
             root = cover.relax(reduced.values, cover.cover_rhs(reduced.needs), reduced.times)
@@ -129,6 +141,9 @@ class OrToolsAllocator:
             self._roots.popitem(last=False)
         if root is None:
             return None
+        if cover.settled(root):  # solve() returns the root's incumbent itself
+            chosen = np.sort(reduced.candidates[root.best])
+            return chosen, chosen
         return reduced.candidates[cover.surely_chosen(root)], reduced.candidates[cover.possibly_chosen(root)]
 
     def surely_chosen(self, problem: AllocationProblem) -> np.ndarray | None:
