@@ -129,6 +129,11 @@ class Recording:
         self.results.append(result)
         return result
 
+    def team_bounds(self, problem: AllocationProblem) -> Any:
+        """The inner allocator's ``team_bounds`` (an LP, not an ILP: not recorded), when it has one."""
+        ask = getattr(self.inner, "team_bounds", None)
+        return ask(problem) if ask is not None else None
+
 
 def _search(world: World, inference: CachedInference, allocator: str) -> tuple[float, Any, Recording]:
     recorder = Recording(registry.create("allocator", allocator))

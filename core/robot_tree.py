@@ -41,6 +41,7 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
+import numpy.typing as npt
 
 from mrta.core import logistics, ltl, makespan
 from mrta.core.allocation import AllocationProblem, AllocationResult, Allocator, Shortfall, bottleneck
@@ -49,7 +50,7 @@ from mrta.core.fleet import Fleet, FloatArray, fleet_of
 from mrta.core.logistics import SiteRule
 from mrta.core.resource_tree import HOME, Positions, Stage, partition, stage_label
 from mrta.core.verify import resting_states
-from mrta.core.world import World
+from mrta.core.world import EPSILON, World
 
 AT_HOME = "home"  # ``RobotPlan.starts`` entry of a robot that starts from its home position
 
@@ -111,6 +112,8 @@ class _Node:
     # A first task node whose ILP is not solved yet: ``cost`` is a lower bound (the fastest
     # capable robot's travel time), so the ILP runs only if the node could still be cheapest.
     pending: bool = False
+    # A pending node whose bound was tightened by the allocator's surely-chosen robots.
+    refined: bool = False
 
     @property
     def key(self) -> _Key:
@@ -133,6 +136,7 @@ class TreeStats:
     rejected_leaves: int = 0
     ilp_solved: int = 0
     ilp_memo_hits: int = 0
+    refined: int = 0  # pending first task nodes re-queued at a tighter bound instead of solving their ILP
 
 
 class RoboticPlanningTree:
@@ -144,6 +148,7 @@ class RoboticPlanningTree:
         self.fleet = fleet if fleet is not None else fleet_of(world)
         self.stats = TreeStats()
         self._ilp_memo: dict[tuple[str, tuple[tuple[str, float], ...], Positions], AllocationResult] = {}
+        self._factors: dict[tuple[int, ...], float] = {}
         self._home_times: dict[str, FloatArray] = {}
         self._start_times: dict[tuple[str, Positions], FloatArray] = {}
         self._accepts: dict[tuple[str, tuple[str, ...]], bool] = {}
@@ -229,12 +234,23 @@ class RoboticPlanningTree:
         h = self._to_go(aut, resting, vmax)
 
         def priority(n: _Node) -> float:
-            # A*: the cost so far plus a lower bound of the rest (the fastest capable robot, straight lines).
-            return round(n.cost + (h.get((n.state, n.at), 0.0) if n.at is not None else 0.0), 9)
+            # A*: the cost so far plus a lower bound of the rest: straight lines at the team's
+            # slowest speed (cost (11) exactly, hop by hop), so consistent for every node of one team.
+            if n.at is None or n.alloc is None:
+                return round(n.cost, 9)
+            return round(n.cost + h.get((n.state, n.at), 0.0) * self._slow_factor(n.alloc, vmax), 9)
 
         while heap:
-            _, _, index = heapq.heappop(heap)
+            popped, _, index = heapq.heappop(heap)
             node = nodes[index]
+            if node.pending and not node.refined:
+                # Before its ILP: a tighter bound from the robots surely in its team (an LP, no MIP).
+                tighter = self._refined_bound(nodes[node.parent], node, aut, need, bound, h, vmax, positions)
+                if tighter is not None and tighter > popped:
+                    self.stats.refined += 1
+                    node.refined = True
+                    heapq.heappush(heap, (tighter, node.hops, index))
+                    continue
             if node.pending:
                 # Popped at its lower bound: now solve the ILP (8) for this first task node.
                 real = self._first_task(nodes[node.parent], node, aut, need, positions)
@@ -295,6 +311,70 @@ class RoboticPlanningTree:
             return alloc
         cost = parent.cost + self._travel(alloc, None, region, positions)
         return _Node(node.state, node.letter, node.stage, cost, node.parent, alloc, region, node.hops)
+
+    def _slow_factor(self, alloc: AllocationResult, vmax: float) -> float:
+        """``vmax`` over the team's slowest speed: ``h`` (hops at ``vmax``) times it is the team's own hops."""
+        if not alloc.chosen or not math.isfinite(vmax):
+            return 0.0 if not alloc.chosen else 1.0
+        key = alloc.chosen
+        factor = self._factors.get(key)
+        if factor is None:
+            factor = vmax / float(self.fleet.speeds[list(key)].min())
+            self._factors[key] = factor
+        return factor
+
+    def _refined_bound(
+        self,
+        parent: _Node,
+        node: _Node,
+        aut: ltl.Automaton,
+        need: dict[str, float],
+        bound: dict[str, float],
+        h: dict[tuple[int, str], float],
+        vmax: float,
+        positions: Positions,
+    ) -> float | None:
+        """A lower bound on every plan through pending first task ``node``, from what the allocator knows of its team.
+
+        An allocator may say, from its LP root, which robots every answer to a problem
+        holds (F) and which it may hold (A ⊇ team ⊇ F): ``team_bounds``, reduced-cost
+        fixing to 1 and to 0. Such a team arrives at its slowest robot's time T and drives
+        the rest (``h``, straight lines at ``vmax``) at its slowest speed v, and the team
+        "every robot of A with t <= T and speed >= v" covers too; so the least
+        ``T + rest / v`` over speed thresholds v <= min speed of F, with T at least F's
+        slowest arrival and the least T at which A's robots as fast as v cover the need,
+        bounds every plan through the node (``team_makespan``). The node's real priority
+        after its ILP (its team's own arrival and speed) is never below it: A* stays exact.
+        """
+        ask = getattr(self.allocator, "team_bounds", None)
+        if ask is None:
+            return None
+        region = aut.alphabet[node.letter - 1]
+        key = (region, tuple(sorted((c, float(a)) for c, a in need.items())), positions)
+        if key in self._ilp_memo:
+            return None  # the ILP is solved already: nothing to save
+        times = self.start_times(region, positions)
+        got = ask(AllocationProblem(self.fleet, region, times, dict(need)))
+        if got is None:
+            return None
+        surely, possibly = (np.asarray(a, dtype=np.int64) for a in got)
+        if possibly.size == 0:
+            return None
+        rest = h.get((node.state, region), 0.0)
+        distance = rest * vmax if rest > 0 and math.isfinite(vmax) else 0.0
+        if surely.size == possibly.size:  # the answer itself (memoised or settled by enumeration)
+            exact = float(times[possibly].max()) + distance / float(self.fleet.speeds[possibly].min())
+            return round(parent.cost + max(bound[region] + rest, exact), 9)
+        column = self.fleet.column_of
+        columns = [column[c] for c, a in need.items() if a > 0 and c in column]
+        values = self.fleet.capabilities[np.ix_(possibly, np.asarray(columns, dtype=np.int64))]
+        needs = np.array([need[self.fleet.capability_names[j]] for j in columns], dtype=float)
+        least = team_makespan(
+            values, needs, times[possibly], self.fleet.speeds[possibly], distance, surely_in(possibly, surely)
+        )
+        if least is None:
+            return None
+        return round(parent.cost + max(bound[region] + rest, least), 9)
 
     def _first_leg_bound(
         self, regions: Sequence[str], need: Mapping[str, float], positions: Positions
@@ -430,6 +510,48 @@ class RoboticPlanningTree:
             message=message,
             ilp_calls=self.stats.ilp_solved - solved_before,
         )
+
+
+def surely_in(possibly: npt.NDArray[np.int64], surely: npt.NDArray[np.int64]) -> npt.NDArray[np.bool_]:
+    """Mask over ``possibly`` of the robots in ``surely``."""
+    return np.isin(possibly, surely)
+
+
+def team_makespan(
+    values: FloatArray,
+    needs: FloatArray,
+    times: FloatArray,
+    speeds: FloatArray,
+    distance: float,
+    forced: npt.NDArray[np.bool_],
+) -> float | None:
+    """Least ``max_T t + distance / min_T v`` over teams T of these robots that cover ``needs`` and hold ``forced``.
+
+    Covering is monotone, so for a speed threshold v the best team is every robot as fast
+    as v up to the least time T at which they cover (and at least the forced robots'
+    slowest arrival); v ranges over the speeds no faster than the slowest forced robot,
+    fastest first, and the scan stops once even the least T of all plus ``distance / v``
+    cannot win. None when no team covers. Needs are taken 1e-9 low, so float noise only
+    lowers the bound.
+    """
+    low = needs - EPSILON - 1e-9
+    t_floor = float(times[forced].max()) if forced.any() else 0.0
+    v_cap = float(speeds[forced].min()) if forced.any() else math.inf
+    order = np.argsort(times, kind="stable").astype(np.int64)
+    t_all = bottleneck(values, low, times, order)
+    if t_all is None:
+        return None
+    t_all = max(t_all, t_floor)
+    if distance <= 0:
+        return t_all
+    best = math.inf
+    for v in np.unique(speeds[speeds <= v_cap])[::-1].tolist():
+        if t_all + distance / v >= best:
+            break
+        t = bottleneck(values, low, times, order[speeds[order] >= v])
+        if t is not None:
+            best = min(best, max(t, t_floor) + distance / v)
+    return best if math.isfinite(best) else None
 
 
 def _point(xy: FloatArray) -> tuple[float, float]:
