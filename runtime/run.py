@@ -174,10 +174,13 @@ class RunWatcher:
         if self.state is not None:
             lines.append("  final readings:")
             for region in self.world.regions:
-                if not region.thresholds:
-                    continue
                 held = self.state.readings.get(region.id, {})
-                cells = ", ".join(f"{res}={held.get(res, 0.0):g}" for res in region.thresholds)
+                # A region with requirements: those; a supply or an acceptor: what it holds
+                # (so a run that lost cargo or drained a supplier twice shows it here too).
+                names = list(region.thresholds) or sorted(held)
+                if not names:
+                    continue
+                cells = ", ".join(f"{res}={held.get(res, 0.0):g}" for res in names)
                 lines.append(f"    {region.id:<4} {region.name:<34} {cells}")
         for f in {f.region: f for f in self.failsafes}.values():  # the latest per region
             lines.append(f"  fail-safe at {f.region}: {f.message}")

@@ -226,9 +226,12 @@ def test_a_working_state_from_the_simulator_clears_an_earlier_failure(chemlab):
         tap.publish(tap.keys.robot_failure(lost), m.RobotFailure(robot=lost, reason="battery"))
         tap.wait(lambda x: isinstance(x, m.AllocationPlan) and x.revision == 1)
         assert _until(lambda: allocate.failed == {lost})
-        # The simulator, the authority on robot status, still has it moving on its old task.
-        state = m.RobotState(robot=lost, status="moving", position=(1.0, 1.0), task_id="t1")
-        tap.publish(tap.keys.robot_state(lost), state)
+        # The simulator, the authority on robot status, applies the report, then (repaired) has
+        # it moving on its old task again. (A state it sent before applying the report would
+        # say nothing: tests/test_recovery.py.)
+        for seq, status in ((1, "failed"), (2, "moving")):
+            state = m.RobotState(robot=lost, status=status, position=(1.0, 1.0), task_id="t1", seq=seq, epoch=1)
+            tap.publish(tap.keys.robot_state(lost), state)
         assert _until(lambda: not allocate.failed), allocate.status()
         assert "failed robots 0" in allocate.status()
         # Not failed, but busy until the simulator frees it: no new plan may take it yet.

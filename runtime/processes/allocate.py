@@ -488,7 +488,8 @@ class AllocateProcess(Process):
             self._robot_lost(s.robot, "reported failed")
         elif s.status != "failed" and s.robot in self.failed and s.robot not in self.unconfirmed:
             # The simulator is the authority on a robot's status: any later working state
-            # (repaired, or heard again after a silence) clears the failure. A robot still on
+            # (repaired, or heard again after a silence) clears the failure, once it has
+            # applied a failure reported by someone else (``unconfirmed``). A robot still on
             # a task stays out of new plans through ``_busy`` until the simulator frees it.
             self.failed.discard(s.robot)
             self._dispatch()
