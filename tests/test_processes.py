@@ -185,6 +185,27 @@ def test_allocator_plans_a_task_and_reallocates_the_rest_when_a_robot_fails(chem
         assert sum(again.capabilities[r].get("carry_water", 0) for r in again.robots) >= 5.0
 
 
+def test_a_robot_lost_after_the_last_visit_gets_a_revision_round_the_whole_sequence(chemlab):
+    """The survivors made every visit but delivered only their shares: the executor holds the
+    task for a revision, which must come (going round again), not silence until it gives up."""
+    hub = MemoryHub()
+    tap = Tap(hub, "chemlab")
+    with running(build("allocate", chemlab, hub, allocator="ortools", silence_timeout=60.0)):
+        tap.publish(tap.keys.task("t1"), _task(chemlab, "p1", "F(p6 & F(p7 & F p1))"))
+        plan = tap.wait(lambda x: isinstance(x, m.AllocationPlan))
+        every = m.ExecutionProgress(
+            task_id="t1", status="visited", visited=["p6", "p7", "p1"], delivered={"water": 2.5}
+        )
+        tap.publish(tap.keys.progress("t1"), every)
+        time.sleep(0.1)
+        lost = plan.robots[0]
+        tap.publish(tap.keys.robot_failure(lost), m.RobotFailure(robot=lost, reason="battery"))
+        again = tap.wait(lambda x: isinstance(x, m.AllocationPlan) and x.revision == 1)
+        assert lost not in again.robots and again.done == [] and again.task_visits == ["p6", "p7", "p1"]
+        assert again.visits == ["p6", "p7", "p1"]
+        assert sum(again.capabilities[r].get("carry_water", 0) for r in again.robots) >= 2.5
+
+
 def _until(pred: Callable[[], bool], timeout: float = 10.0) -> bool:
     deadline = time.monotonic() + timeout
     while not pred():

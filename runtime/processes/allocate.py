@@ -515,18 +515,19 @@ class AllocateProcess(Process):
         assert job.plan is not None
         full = list(job.plan.task_visits or job.plan.visits)
         done = list(job.done)
-        remaining = full[len(done) :] if full[: len(done)] == done else [v for v in full if v not in done]
-        if not remaining:
-            job.awaiting = None
-            return
-        survivors = [r for r in job.plan.robots if r not in self.failed]
-        free = [r for r in self.fleet.ids if r not in self.failed and r not in self._busy()]
-        candidates = survivors + [r for r in free if r not in survivors]
-        formula = sequence_formula(remaining)
         needed = self._still_needed(job)
         if not needed:
             job.awaiting = None
             return  # what the task needs is at the region already: the survivors finish it
+        remaining = full[len(done) :] if full[: len(done)] == done else [v for v in full if v not in done]
+        if not remaining:
+            # Every visit made, yet the region still lacks the lost robot's share: the executor
+            # holds the task for a revision, which goes round the whole sequence again.
+            remaining, done = full, []
+        survivors = [r for r in job.plan.robots if r not in self.failed]
+        free = [r for r in self.fleet.ids if r not in self.failed and r not in self._busy()]
+        candidates = survivors + [r for r in free if r not in survivors]
+        formula = sequence_formula(remaining)
         plan = self._plan(formula, needed, candidates) if candidates else None
         if job.awaiting is None:  # a retry while waiting for robots says nothing new
             self.log.warning(
