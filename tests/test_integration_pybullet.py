@@ -218,7 +218,7 @@ def _ends_as_a_fault_free_run(site, state: m.VerificationState) -> None:
         assert got == pytest.approx(held), (region, state.readings[region])
     # One task per region (by id: inference publishes a task again until it hears its plan).
     tasks = {x.id: x.region for x in site.after(0, m.VerifiedTask)}
-    assert sorted(tasks.values()) == ["p1", "p2", "p3", "p4", "p5"], tasks
+    assert sorted(tasks.values()) == ["p1", "p2", "p3", "p4", "p5"], (tasks, site.out.getvalue()[-4000:])
     for p in site.after(0, m.ExecutionProgress):  # loaded = delivered + removed + lost + carried
         for r in p.loaded:
             moved = p.delivered.get(r, 0) + p.removed.get(r, 0) + p.lost.get(r, 0) + p.carried.get(r, 0)
