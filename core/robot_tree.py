@@ -158,6 +158,7 @@ class RoboticPlanningTree:
         times = self._home_times.get(region)
         if times is None:
             times = self.fleet.travel_times(self.world.region(region).center)
+            times.setflags(write=False)  # cached and shared: read-only, so allocators may hash it once
             self._home_times[region] = times
         return times
 
@@ -173,6 +174,7 @@ class RoboticPlanningTree:
             starts = np.array([self.world.region(r).center for _, r in positions], dtype=float).reshape(-1, 2)
             target = self.world.region(region).center
             times[idx] = np.hypot(starts[:, 0] - target[0], starts[:, 1] - target[1]) / self.fleet.speeds[idx]
+            times.setflags(write=False)
             self._start_times[key] = times
         return times
 

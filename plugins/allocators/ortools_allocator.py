@@ -80,9 +80,10 @@ class OrToolsAllocator:
         self._memo: OrderedDict[tuple[Any, ...], tuple[Any, AllocationResult]] = OrderedDict()
         # Reductions and LP roots computed by ``team_bounds``, taken by the next ``solve`` of that problem.
         self._roots: OrderedDict[tuple[Any, ...], tuple[Any, Reduced, cover.Relaxation | None]] = OrderedDict()
+        self._last_digest: tuple[np.ndarray, bytes] | None = None
 
     def _key(self, problem: AllocationProblem) -> tuple[Any, ...]:
-        digest = hashlib.blake2b(np.ascontiguousarray(problem.times).tobytes(), digest_size=16).digest()
+        digest = self._digest(problem.times)
         needs = tuple(sorted((c, float(a)) for c, a in problem.required.items()))
         return (id(problem.fleet), problem.region, needs, digest, float(problem.tail))
 
@@ -93,7 +94,7 @@ class OrToolsAllocator:
             self.memo_hits += 1
             self._memo.move_to_end(key)
             return hit[1]
-        result = self._solve(problem)
+        result = self._solve(problem, key)
         self.solved += 1
         self._memo[key] = (problem.fleet, result)
         if len(self._memo) > MEMO_SIZE:
@@ -151,10 +152,21 @@ class OrToolsAllocator:
         got = self.team_bounds(problem)
         return None if got is None else got[0]
 
-    def _solve(self, problem: AllocationProblem) -> AllocationResult:
+    def _digest(self, times: np.ndarray) -> bytes:
+        """The times' content hash; remembered for the last read-only array (a planner's cache:
+        ``team_bounds`` and ``solve`` of one problem hash it once)."""
+        last = self._last_digest
+        if last is not None and last[0] is times:
+            return last[1]
+        digest = hashlib.blake2b(np.ascontiguousarray(times).tobytes(), digest_size=16).digest()
+        if not times.flags.writeable:  # nobody can change it under the digest
+            self._last_digest = (times, digest)
+        return digest
+
+    def _solve(self, problem: AllocationProblem, key: tuple[Any, ...]) -> AllocationResult:
         if shortfalls(problem):
             return infeasible(problem, self.name)
-        kept = self._roots.pop(self._key(problem), None)
+        kept = self._roots.pop(key, None)
         reduced = kept[1] if kept is not None else reduce(problem, cap_classes=self.reduce_problem)
         root = kept[2] if kept is not None else None
         if reduced.needs.size == 0 or not (reduced.needs > EPSILON).any():
