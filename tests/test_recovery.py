@@ -501,6 +501,35 @@ def test_a_reported_failure_holds_until_the_executor_has_applied_it(chemlab):
     allocate.bus.close()
 
 
+def test_a_robot_is_lost_for_silence_only_while_the_executor_talks_about_others(chemlab):
+    """The sim publishes a moving robot more often than a waiting one: when the whole sim
+    stalls for a while, the quieter robots must not look lost before it does."""
+    hub = MemoryHub()
+    tap = Tap(hub, "chemlab")
+    allocate = build("allocate", chemlab, hub, silence_timeout=0.6)
+    with running(allocate):
+        tap.publish(tap.keys.task("t1"), _task(chemlab, "p1", "F(p6 & F(p7 & F p1))"))
+        plan = tap.wait(lambda x: isinstance(x, m.AllocationPlan))
+        team = list(plan.robots)
+        seq = iter(range(1, 10_000))
+
+        def say(robots, rounds):
+            for _ in range(rounds):
+                for r in robots:
+                    state = m.RobotState(robot=r, status="moving", task_id="t1", seq=next(seq), epoch=1)
+                    tap.publish(tap.keys.robot_state(r), state)
+                time.sleep(0.1)
+
+        others = [r for r in allocate.fleet.ids if r not in team]
+        say(team + others, 3)
+        say(others, 4)  # the team is quiet for 0.4 s while the others are heard
+        tap.drain(0.5)  # then the whole sim stalls: 0.9 s of the team's silence, 0.5 s of everyone's
+        assert not allocate.failed and not [p for p in tap.of(m.AllocationPlan) if p.revision > 0]
+        say(team[1:] + others, 10)  # team[0] stays silent while the rest talk: that is a loss
+        assert _until(lambda: team[0] in allocate.failed, timeout=5)
+        assert allocate.failed == {team[0]}
+
+
 def test_the_sim_applies_each_event_once_across_restarts(chemlab, tmp_path):
     hub = MemoryHub()
     key = "mrta/chemlab/disturbance/p4"

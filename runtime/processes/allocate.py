@@ -594,7 +594,10 @@ class AllocateProcess(Process):
         executor_up = now - self.last_heard <= self.silence_timeout
         active = {r for j in self.jobs.values() if j.plan is not None and not j.finished for r in j.plan.robots}
         for robot in active - self.failed:
-            if executor_up and now - self.robots[robot].last_seen > self.silence_timeout:
+            # Silent while the executor went on talking about others: robots are published at
+            # different rates (a moving one more often), so a stall of the whole executor
+            # shorter than the timeout must not make the quieter ones look lost.
+            if executor_up and self.last_heard - self.robots[robot].last_seen > self.silence_timeout:
                 self._robot_lost(robot, f"silent for {self.silence_timeout:g} s")
         if not executor_up:
             # Back from the silence, count it from when the executor is heard again.
