@@ -239,7 +239,7 @@ def test_three_hosts_follow_the_readme_and_end_verified_with_the_router_link_cut
     # message, not a second repair; one task per region is what "done once" means here.)
     tasks = {r["id"] for r in rows if r["type"] == "VerifiedTask"}
     done = {r["task_id"] for r in rows if r["type"] == "ExecutionProgress" and r["status"] == "completed"}
-    assert tasks and done == tasks, (tasks, done)
+    assert tasks and done == tasks, (tasks, done, out[-4000:])
     regions = [t.split("-", 1)[0] for t in tasks]
     assert len(regions) == len(set(regions)), f"a region repaired twice: {sorted(tasks)}"
 
