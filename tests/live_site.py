@@ -124,13 +124,37 @@ class Site:
         return self.clients[identity]
 
     def check_no_task_lost_or_done_twice(self) -> None:
+        """Every task completed once, or was given up out loud and its region repaired by a later one.
+
+        A task may end ``aborted`` (PyBullet: a supplier it counted on was drained by another
+        team first, so it delivers less; docs/report.md) or come back as ``TaskFailed``; the
+        monitor then reports what is still missing and a new task finishes the repair.
+        """
         self._pump(0.0)
-        tasks = {x.id for x in self.seen if isinstance(x, m.VerifiedTask)}
-        done = Counter(x.task_id for x in self.seen if isinstance(x, m.ExecutionProgress) and x.status == "completed")
-        assert set(done) == tasks, (tasks, done)
-        assert all(n == 1 for n in done.values()), done
+        problems = repair_problems(self.seen)
+        assert not problems, (problems, self.out.getvalue()[-4000:])
         first_plans = Counter(x.task_id for x in self.seen if isinstance(x, m.AllocationPlan) and x.revision == 0)
         assert all(n == 1 for n in first_plans.values()), first_plans
+
+
+def repair_problems(seen: list) -> list[str]:
+    """What breaks "nothing lost, nothing done twice" in a run's messages (empty when none)."""
+    tasks = [x for x in seen if isinstance(x, m.VerifiedTask)]
+    order = {t.id: i for i, t in reversed(list(enumerate(tasks)))}  # first heard
+    region_of = {t.id: t.region for t in tasks}
+    done = Counter(x.task_id for x in seen if isinstance(x, m.ExecutionProgress) and x.status == "completed")
+    given_up = {x.task_id for x in seen if isinstance(x, m.ExecutionProgress) and x.status == "aborted"}
+    given_up |= {x.task_id for x in seen if isinstance(x, m.TaskFailed)}
+    problems = [f"{t} completed {n} times" for t, n in done.items() if n > 1]
+    for task_id, region in region_of.items():
+        if task_id in done:
+            continue
+        later = [u for u, r in region_of.items() if r == region and u in done and order[u] > order[task_id]]
+        if task_id not in given_up:
+            problems.append(f"{task_id} ({region}) never ended")
+        elif not later:
+            problems.append(f"{task_id} ({region}) was given up and no later task repaired {region}")
+    return problems
 
 
 def writer_of(keys: Keys, key: str) -> str:

@@ -22,7 +22,7 @@ from mrta.runtime import messages as m
 from mrta.runtime.bus.config import loopback_endpoint
 from mrta.runtime.keys import Keys
 from tests.conftest import CHEMLAB, ROOT
-from tests.live_site import Site, running_site
+from tests.live_site import Site, repair_problems, running_site
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
 
@@ -216,9 +216,11 @@ def _ends_as_a_fault_free_run(site, state: m.VerificationState) -> None:
     for region, held in FINAL.items():
         got = {r: state.readings[region][r] for r in held}
         assert got == pytest.approx(held), (region, state.readings[region])
-    # One task per region (by id: inference publishes a task again until it hears its plan).
+    # One repair per region: each task completed once, or given up out loud and finished by a
+    # later one (a supplier drained by another team first); the readings above show nothing twice.
+    assert not repair_problems(site.seen), (repair_problems(site.seen), site.out.getvalue()[-4000:])
     tasks = {x.id: x.region for x in site.after(0, m.VerifiedTask)}
-    assert sorted(tasks.values()) == ["p1", "p2", "p3", "p4", "p5"], (tasks, site.out.getvalue()[-4000:])
+    assert set(tasks.values()) == {"p1", "p2", "p3", "p4", "p5"}, tasks
     for p in site.after(0, m.ExecutionProgress):  # loaded = delivered + removed + lost + carried
         for r in p.loaded:
             moved = p.delivered.get(r, 0) + p.removed.get(r, 0) + p.lost.get(r, 0) + p.carried.get(r, 0)
