@@ -233,3 +233,25 @@ def test_cargo_stranded_before_a_restart_is_recovered_after_it(chemlab):
         done, final = _progress(out)[-1], bridge.amounts()
     assert done.status == "completed" and done.recovered == pytest.approx({"water": 5.0}) and _balanced(done)
     assert final["p1"]["water"] == pytest.approx(8.0) and final["p6"]["wastewater"] == pytest.approx(38.75)
+
+
+def test_two_repairs_planned_on_the_same_reservoir_do_not_both_count_on_its_water(chemlab, bridge):
+    """p3's and p1's repairs are inferred from the same readings, and both visit the reservoir
+    p7 (4 L). Started together, the second is planned on what the first has not claimed: both
+    complete, and the site ends as a fault-free run (4 L from p7, the rest recycled at p6)."""
+    import msgspec
+
+    p3 = msgspec.structs.replace(_plan(chemlab, "p3", ["p6", "p2", "p7", "p3"], ["r3", "r6", "r7"]), task_id="t3")
+    p1 = msgspec.structs.replace(_plan(chemlab, "p1", ["p6", "p7", "p1"], ["r1", "r2"]), task_id="t1")
+    bridge.on_plan(p3)
+    bridge.on_plan(p1)
+    out: list = []
+    ends = lambda: {x.task_id: x.status for x in _progress(out) if _ended(x)}  # noqa: E731
+    while len(ends()) < 2:
+        assert bridge.sim.time < 900, "the simulation never got there"
+        out += bridge.pump(0.5)
+    assert ends() == {"t1": "completed", "t3": "completed"}, [x.detail for x in _progress(out) if _ended(x)]
+    final = bridge.sim.readings()
+    assert final["p1"]["water"] == pytest.approx(8.0) and final["p3"]["water"] == pytest.approx(16.0)
+    assert final["p7"]["water"] == pytest.approx(0.0) and final["p6"]["wastewater"] == pytest.approx(28.75)
+    assert all(_balanced(p) for p in _progress(out))

@@ -197,7 +197,9 @@ class PyBulletSimulator:
         bound = _totals(to_dest)
         capacity = {res: sum(c.get(self.world.capability_for(res), 0.0) for c in team.values()) for res in bound}
         covered = {res: min(amount, capacity[res]) for res, amount in bound.items()}
-        planned = fleet_actions(self.world, self._state, _less(task.issue, covered, capacity), task.visits)
+        # Planned on what the suppliers hold less what running teams are still on their way to
+        # load there: two repairs inferred from the same readings must not count on the same water.
+        planned = fleet_actions(self.world, self._unclaimed(), _less(task.issue, covered, capacity), task.visits)
         shares = robot_shares(self.world, team, planned)
         self._tasks[task.id] = _TaskRun(task=task, started=self.time, planned=planned)
         self._emit(EventKind.TASK_STARTED, task=task.id, region=task.region, detail=" -> ".join(task.visits))
@@ -863,6 +865,24 @@ class PyBulletSimulator:
             amount=amount,
             detail=f"from {action.source_robot} ({action.source_task})",
         )
+
+    def _unclaimed(self) -> dict[str, dict[str, float]]:
+        """The site state less what working robots of running tasks will still take at suppliers
+        and converters (their legs to come); a task's own region (a surplus picked up) is its own."""
+        state = {r: dict(v) for r, v in self._state.items()}
+        for robot in self._robots.values():
+            if robot.status is RobotStatus.FAILED:
+                continue  # a broken robot loads nothing more
+            for leg in robot.legs:
+                run = self._tasks.get(leg.task)
+                if run is None or run.status is not TaskStatus.RUNNING or leg.region == run.task.region:
+                    continue
+                for action in leg.actions:
+                    if action.kind == "load":
+                        held = state.setdefault(action.region, {})
+                        for resource, cost in action.costs.items():
+                            held[resource] = max(0.0, held.get(resource, 0.0) - cost)
+        return state
 
     def _available(self, region: str, resource: str) -> float:
         for s in self.world.suppliers_of(resource):
