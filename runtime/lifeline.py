@@ -82,7 +82,7 @@ def watch_parent() -> threading.Thread | None:
         return None
     parent = int(text)
     if os.getppid() != parent:
-        if _alive(parent):
+        if pid_alive(parent):
             return None  # started by a launcher's child (a command of its own), not by the launcher
         _terminate_self()  # the launcher died before we got here
         return None
@@ -107,7 +107,8 @@ def _terminate_self() -> None:
     timer.start()
 
 
-def _alive(pid: int) -> bool:
+def pid_alive(pid: int) -> bool:
+    """Is there a process ``pid`` (someone else's counts as alive)?"""
     try:
         os.kill(pid, 0)
     except ProcessLookupError:

@@ -15,6 +15,8 @@ import shutil
 import tempfile
 from pathlib import Path
 
+from mrta.runtime.lifeline import pid_alive
+
 log = logging.getLogger("mrta.scratch")
 
 PREFIXES = ("mrta-credentials", "mrta-state")
@@ -36,7 +38,7 @@ def sweep(folder: str | Path | None = None) -> list[Path]:
         return removed
     for entry in entries:
         match = _NAME.match(entry.name)
-        if match is None or _alive(int(match.group(1))):
+        if match is None or pid_alive(int(match.group(1))):
             continue
         try:
             if entry.is_symlink() or not entry.is_dir() or entry.stat().st_uid != os.getuid():
@@ -49,13 +51,3 @@ def sweep(folder: str | Path | None = None) -> list[Path]:
     if removed:
         log.info("removed %d directory(ies) left by runs that were killed", len(removed))
     return removed
-
-
-def _alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        return True  # someone else's process: alive
-    return True
