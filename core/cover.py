@@ -440,8 +440,7 @@ def surely_chosen(root: Relaxation) -> IntArray:
     first incumbent, and ``solve_cover`` never returns a worse one. The margin keeps the
     statement true under float rounding of ``lower`` and ``d``.
     """
-    slack = root.upper - root.lower + FORCED_MARGIN * max(1.0, abs(root.upper))
-    return np.flatnonzero(root.d < -slack).astype(np.int64)
+    return np.flatnonzero(root.d < -_fixing_slack(root)).astype(np.int64)
 
 
 def settled(root: Relaxation) -> bool:
@@ -455,8 +454,12 @@ def possibly_chosen(root: Relaxation) -> IntArray:
     A cover holding column j costs at least ``lower + d_j``; above ``upper`` it is never an
     answer of ``solve_cover``. Every answer is a subset of these (and holds ``surely_chosen``).
     """
-    slack = root.upper - root.lower + FORCED_MARGIN * max(1.0, abs(root.upper))
-    return np.flatnonzero(root.d <= slack).astype(np.int64)
+    return np.flatnonzero(root.d <= _fixing_slack(root)).astype(np.int64)
+
+
+def _fixing_slack(root: Relaxation) -> float:
+    """The gap the fixing rule allows, widened by ``FORCED_MARGIN`` against float rounding."""
+    return root.upper - root.lower + FORCED_MARGIN * max(1.0, abs(root.upper))
 
 
 def _solve_rows(
@@ -473,7 +476,6 @@ def _solve_rows(
     if root is None:
         return CoverSolution(False, np.zeros(0, dtype=np.int64), math.inf, math.inf, stats)
     best, upper, d, lower = root.best, root.upper, root.d, root.lower
-    gap = upper - lower
     if settled(root):
         return CoverSolution(True, best, upper, min(lower, upper), stats)
     if NEIGHBOURHOOD:

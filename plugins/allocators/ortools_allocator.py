@@ -94,7 +94,9 @@ class OrToolsAllocator:
             self.memo_hits += 1
             self._memo.move_to_end(key)
             return hit[1]
-        result = self._solve(problem, key)
+        return self._remember(key, problem, self._solve(problem, key))
+
+    def _remember(self, key: tuple[Any, ...], problem: AllocationProblem, result: AllocationResult) -> AllocationResult:
         self.solved += 1
         self._memo[key] = (problem.fleet, result)
         if len(self._memo) > MEMO_SIZE:
@@ -109,8 +111,8 @@ class OrToolsAllocator:
         first incumbent, then reduced-cost fixing (``cover.surely_chosen``,
         ``cover.possibly_chosen``) — ``solve`` never returns a cover costlier than that
         incumbent). Costs the LP only; the root is kept for the ``solve`` that follows. A
-        problem the class enumeration settles is solved here outright (cheaper than the LP). The robotic planning tree bounds a first leg
-        with it before spending an ILP on it.
+        problem the class enumeration settles is solved here outright (cheaper than the LP).
+        The robotic planning tree bounds a first leg with it before spending an ILP on it.
         """
         if self.objective != "sum" or self.backend != "auto":
             return None
@@ -127,15 +129,11 @@ class OrToolsAllocator:
         picked = enumerate_classes(reduced) if self.fast_path else None
         if picked is not None:
             # A few classes: the exact answer costs less than an LP; solve() will find it memoised.
-            result = result_for(problem, picked, f"{self.name}:exact-classes")
-            self.solved += 1
-            self._memo[key] = (problem.fleet, result)
-            if len(self._memo) > MEMO_SIZE:
-                self._memo.popitem(last=False)
+            result = self._remember(key, problem, result_for(problem, picked, f"{self.name}:exact-classes"))
             chosen = np.asarray(result.chosen, dtype=np.int64)
             return chosen, chosen
         root = None
-        if 0 < reduced.needs.size <= cover.ROWS_AT_ONCE and (reduced.needs > EPSILON).any():
+        if reduced.needs.size <= cover.ROWS_AT_ONCE:  # non-empty, and something to move: checked above
             root = cover.relax(reduced.values, cover.cover_rhs(reduced.needs), reduced.times)
         self._roots[key] = (problem.fleet, reduced, root)
         if len(self._roots) > MEMO_SIZE:

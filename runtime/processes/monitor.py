@@ -175,9 +175,9 @@ class MonitorProcess(Process):
         if hb.process_kind in HOLDERS:
             self._holders[hb.process] = (hb.process_kind, time.monotonic())
 
-    def holders_up(self, now: float | None = None) -> bool:
+    def holders_up(self) -> bool:
         """Is every kind of task holder beating, so that its answer to ``task/*`` counts?"""
-        now = time.monotonic() if now is None else now
+        now = time.monotonic()
         return {kind for kind, at in self._holders.values() if now - at <= HOLDER_FRESH} >= HOLDERS
 
     def _forget_finished(self, open_tasks: dict[str, m.VerifiedTask]) -> None:

@@ -155,10 +155,11 @@ class SimProcess(Process):
         # still has to reach its acceptor (or it would vanish with the old life).
         carrying = {s.task_id for s in robots if s.task_id and any(a > EPSILON for a in s.cargo.values())}
         resumed, over = [], []
+        amounts = self.engine.amounts()  # resuming a plan moves nothing yet
         for plan in plans:
             if plan.task_id in self.ended or not self._valid(plan):
                 continue
-            if plan.task_id not in carrying and describe(self.world, self.engine.amounts(), plan.region) is None:
+            if plan.task_id not in carrying and describe(self.world, amounts, plan.region) is None:
                 over.append(plan)  # its region is fine and nothing of it is on board: it is over
             else:
                 self._resume_plan(plan)
