@@ -47,6 +47,9 @@ def test_a_process_killed_at_the_first_plan_is_resumed_and_nothing_is_repaired_t
     site = Site()
     try:
         site.wait(lambda x: isinstance(x, m.AllocationPlan))
+        # The sim journals a plan before it acknowledges it: after the ack, a restart has a journal
+        # to resume from (on a loaded machine the kill could otherwise beat the sim's first save).
+        site.wait(lambda x: isinstance(x, m.PlanAck) and x.status == "running")
         beat = site.heartbeat(victim, 0)
         os.kill(beat.pid, signal.SIGKILL)
         # The supervisor restarts it; the new life says where it resumed from.
