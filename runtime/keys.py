@@ -1,21 +1,28 @@
 """Every key expression mrta uses on the bus, in one module.
 
-All keys live under ``mrta/<site>/``; the last chunk names the thing (region, task,
-robot, process). Subscribers use ``*`` for one chunk, never ``**``, so that adding a
-deeper key later (``task/<id>/failed``) never reaches an old subscriber by surprise.
+All keys live under ``mrta/<site>/``; the last chunk names the thing (region, robot,
+process). Subscribers use ``*`` for one chunk, never ``**``, so that adding a deeper key
+later (``task/<region>/failed``) never reaches an old subscriber by surprise.
+
+A task's messages (its verified task, plans, acks, progress, failure) travel on its
+*region's* key and carry the task id in the payload: a region has at most one active task,
+so the keys of a site are as many as its regions, not one more per task. A key per task
+made every repair declare two advanced publishers (cache, heartbeat) on the path from
+reading to plan, and Zenoh's tables grew with every task for the life of the run: that
+cost 2-3 ms of `mrta bench latency`, more the longer the site ran.
 
     mrta/<site>/resource/<region>        ResourceReading   sensors, sim -> monitor, infer, sim (queryables on sim and monitor)
     mrta/<site>/disturbance/<region>     Disturbance       tests, CLI   -> sim
     mrta/<site>/violation/<region>       Violation         monitor      -> infer (queryable on infer: violations handled)
     mrta/<site>/verification             VerificationState monitor      -> run, supervise
-    mrta/<site>/task/<id>                VerifiedTask      infer        -> allocate (queryables on infer and allocate: open tasks)
-    mrta/<site>/task/<id>/failed         TaskFailed        allocate     -> infer, monitor
+    mrta/<site>/task/<region>            VerifiedTask      infer        -> allocate (queryables on infer and allocate: open tasks)
+    mrta/<site>/task/<region>/failed     TaskFailed        allocate     -> infer, monitor
     mrta/<site>/failsafe/<region>        FailSafe          infer        -> supervise, monitor (queryable on infer: engaged)
-    mrta/<site>/plan/<task>              AllocationPlan    allocate     -> sim (queryables on sim and allocate: plans running)
-    mrta/<site>/plan/<task>/ack          PlanAck           sim          -> allocate
+    mrta/<site>/plan/<region>            AllocationPlan    allocate     -> sim (queryables on sim and allocate: plans running)
+    mrta/<site>/plan/<region>/ack        PlanAck           sim          -> allocate
     mrta/<site>/robot/<id>/state         RobotState        sim          -> allocate
     mrta/<site>/robot/<id>/failure       RobotFailure      sim, tests   -> allocate, sim
-    mrta/<site>/progress/<task>          ExecutionProgress sim          -> monitor, infer, allocate
+    mrta/<site>/progress/<region>        ExecutionProgress sim          -> monitor, infer, allocate
     mrta/<site>/command/<target>         SupervisorCommand supervise    -> sim (``fleet``), processes
     mrta/<site>/human                    HumanInterventionRequest  supervise -> operators
     mrta/<site>/health                   Health            supervise    -> operators, run
@@ -59,20 +66,20 @@ class Keys:
     def verification(self) -> str:
         return f"{self.prefix}/verification"
 
-    def task(self, task_id: str = "*") -> str:
-        return f"{self.prefix}/task/{task_id}"
+    def task(self, region: str = "*") -> str:
+        return f"{self.prefix}/task/{region}"
 
-    def task_failed(self, task_id: str = "*") -> str:
-        return f"{self.prefix}/task/{task_id}/failed"
+    def task_failed(self, region: str = "*") -> str:
+        return f"{self.prefix}/task/{region}/failed"
 
     def failsafe(self, region: str = "*") -> str:
         return f"{self.prefix}/failsafe/{region}"
 
-    def plan(self, task_id: str = "*") -> str:
-        return f"{self.prefix}/plan/{task_id}"
+    def plan(self, region: str = "*") -> str:
+        return f"{self.prefix}/plan/{region}"
 
-    def plan_ack(self, task_id: str = "*") -> str:
-        return f"{self.prefix}/plan/{task_id}/ack"
+    def plan_ack(self, region: str = "*") -> str:
+        return f"{self.prefix}/plan/{region}/ack"
 
     def robot_state(self, robot: str = "*") -> str:
         return f"{self.prefix}/robot/{robot}/state"
@@ -80,8 +87,8 @@ class Keys:
     def robot_failure(self, robot: str = "*") -> str:
         return f"{self.prefix}/robot/{robot}/failure"
 
-    def progress(self, task_id: str = "*") -> str:
-        return f"{self.prefix}/progress/{task_id}"
+    def progress(self, region: str = "*") -> str:
+        return f"{self.prefix}/progress/{region}"
 
     def command(self, target: str = "*") -> str:
         return f"{self.prefix}/command/{target}"
@@ -105,14 +112,14 @@ class Keys:
             self.disturbance("p1"),
             self.violation("p1"),
             self.verification(),
-            self.task("t-x"),
-            self.task_failed("t-x"),
+            self.task("p1"),
+            self.task_failed("p1"),
             self.failsafe("p1"),
-            self.plan("t-x"),
-            self.plan_ack("t-x"),
+            self.plan("p1"),
+            self.plan_ack("p1"),
             self.robot_state("r1"),
             self.robot_failure("r1"),
-            self.progress("t-x"),
+            self.progress("p1"),
             self.command("fleet"),
             self.human(),
             self.health(),

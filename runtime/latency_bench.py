@@ -97,7 +97,7 @@ def run(n: int = 200, world_path: str | Path = CHEMLAB, region: str = "p1", reso
                 # A plan of the initial violations, out before every heartbeat: complete it too,
                 # or its robots stay busy and the allocator reports them lost.
                 publish(
-                    keys.progress(msg.task_id),
+                    keys.progress(msg.region),
                     m.ExecutionProgress(task_id=msg.task_id, region=msg.region, status="completed"),
                 )
         for r in world.regions:
@@ -128,7 +128,7 @@ def run(n: int = 200, world_path: str | Path = CHEMLAB, region: str = "p1", reso
             restore = m.ResourceReading(region=region, resource=resource, amount=restored)
             publish(keys.resource(region), restore)
             publish(
-                keys.progress(plan.task_id),
+                keys.progress(plan.region),
                 m.ExecutionProgress(task_id=plan.task_id, region=region, status="completed", readings=[restore]),
             )
             time.sleep(0.02)
@@ -188,7 +188,7 @@ def _drain_plans(inbox: queue.Queue[m.Message], publish, keys: Keys, seconds: fl
             continue
         if isinstance(msg, m.AllocationPlan):
             publish(
-                keys.progress(msg.task_id),
+                keys.progress(msg.region),
                 m.ExecutionProgress(task_id=msg.task_id, region=msg.region, status="completed"),
             )
             deadline = time.monotonic() + seconds

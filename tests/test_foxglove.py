@@ -221,7 +221,7 @@ def test_the_live_view_serves_the_scene_to_a_websocket_client(chemlab):
 
         # A plan for p1 turns it amber for a viewer that is already watching.
         plan = m.AllocationPlan(task_id="t1", region="p1", visits=["p7", "p1"], robots=["r1"], issue=_issue())
-        publisher.publish(f"mrta/{site}/plan/t1", m.encode(plan))
+        publisher.publish(f"mrta/{site}/plan/p1", m.encode(plan))
         hub.flush()
 
         def repairing(got):

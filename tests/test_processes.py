@@ -149,7 +149,7 @@ def test_infer_turns_a_violation_into_one_verified_task_even_when_repeated(cheml
         assert task.violation_id == "v1" and "p1" in task.formula and task.required == {"carry_water": 5.0}
         # The open task is answered to a restarted allocator.
         replies = tap.bus.query(tap.keys.task())
-        assert [tap.keys.last_chunk(r.key) for r in replies] == [task.id]
+        assert [(r.key, m.Decoder().decode(r.payload).id) for r in replies] == [(tap.keys.task("p1"), task.id)]
 
 
 def _task(world, region: str, formula: str, task_id: str = "t1") -> m.VerifiedTask:
@@ -170,7 +170,7 @@ def test_allocator_plans_a_task_and_reallocates_the_rest_when_a_robot_fails(chem
     hub = MemoryHub()
     tap = Tap(hub, "chemlab")
     with running(build("allocate", chemlab, hub, allocator="ortools")):
-        tap.publish(tap.keys.task("t1"), _task(chemlab, "p1", "F(p6 & F(p7 & F p1))"))
+        tap.publish(tap.keys.task("p1"), _task(chemlab, "p1", "F(p6 & F(p7 & F p1))"))
         plan = tap.wait(lambda x: isinstance(x, m.AllocationPlan))
         assert plan.visits == ["p6", "p7", "p1"] and plan.revision == 0
         assert sum(plan.capabilities[r].get("carry_water", 0) for r in plan.robots) >= 5.0
@@ -191,7 +191,7 @@ def test_a_robot_lost_after_the_last_visit_gets_a_revision_round_the_whole_seque
     hub = MemoryHub()
     tap = Tap(hub, "chemlab")
     with running(build("allocate", chemlab, hub, allocator="ortools", silence_timeout=60.0)):
-        tap.publish(tap.keys.task("t1"), _task(chemlab, "p1", "F(p6 & F(p7 & F p1))"))
+        tap.publish(tap.keys.task("p1"), _task(chemlab, "p1", "F(p6 & F(p7 & F p1))"))
         plan = tap.wait(lambda x: isinstance(x, m.AllocationPlan))
         every = m.ExecutionProgress(
             task_id="t1", status="visited", visited=["p6", "p7", "p1"], delivered={"water": 2.5}
@@ -220,7 +220,7 @@ def test_a_restarted_allocator_takes_its_view_of_the_fleet_from_the_simulator(ch
     tap = Tap(hub, "chemlab")
     with running(build("sim", chemlab, hub, speedup=2.0)):  # slow: the task outlasts the restart
         with running(build("allocate", chemlab, hub)):
-            tap.publish(tap.keys.task("t1"), _task(chemlab, "p1", "F(p6 & F(p7 & F p1))"))
+            tap.publish(tap.keys.task("p1"), _task(chemlab, "p1", "F(p6 & F(p7 & F p1))"))
             plan = tap.wait(lambda x: isinstance(x, m.AllocationPlan))
         # While the allocator is down, a robot of the running plan breaks.
         lost = plan.robots[0]
@@ -241,7 +241,7 @@ def test_a_working_state_from_the_simulator_clears_an_earlier_failure(chemlab):
     tap = Tap(hub, "chemlab")
     allocate = build("allocate", chemlab, hub, silence_timeout=60.0)  # no simulator here to report states
     with running(allocate):
-        tap.publish(tap.keys.task("t1"), _task(chemlab, "p1", "F(p6 & F(p7 & F p1))"))
+        tap.publish(tap.keys.task("p1"), _task(chemlab, "p1", "F(p6 & F(p7 & F p1))"))
         plan = tap.wait(lambda x: isinstance(x, m.AllocationPlan))
         lost = plan.robots[0]
         tap.publish(tap.keys.robot_failure(lost), m.RobotFailure(robot=lost, reason="battery"))

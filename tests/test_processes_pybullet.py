@@ -40,8 +40,8 @@ def _formula(visits: list[str]) -> str:
 
 def _send_plan(tap: Tap, world, plan: m.AllocationPlan) -> None:
     """A plan, after its verified task: the executor runs plans only of tasks it verified."""
-    tap.publish(tap.keys.task(plan.task_id), _task(world, plan.region, plan.formula, plan.task_id))
-    tap.publish(tap.keys.plan(plan.task_id), plan)
+    tap.publish(tap.keys.task(plan.region), _task(world, plan.region, plan.formula, plan.task_id))
+    tap.publish(tap.keys.plan(plan.region), plan)
 
 
 def _sim(
@@ -95,7 +95,7 @@ def test_a_robot_failure_mid_task_is_reallocated_by_the_allocator_and_the_region
     hub = MemoryHub()
     tap = Tap(hub, "chemlab")
     with running(_sim(chemlab, hub, speedup=20.0), build("allocate", chemlab, hub)):
-        tap.publish(tap.keys.task("t1"), _task(chemlab, "p1", "F(p6 & F(p7 & F p1))"))
+        tap.publish(tap.keys.task("p1"), _task(chemlab, "p1", "F(p6 & F(p7 & F p1))"))
         plan = tap.wait(lambda x: isinstance(x, m.AllocationPlan) and x.revision == 0)
         tap.wait(lambda x: isinstance(x, m.ExecutionProgress) and x.status == "visited")
         lost = plan.robots[0]

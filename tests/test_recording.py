@@ -39,7 +39,7 @@ def _simulate_on_bus(world, path):
             robots=["r5"],
             issue=m.IssueData.of(describe(world, sim.readings(), "p5")),
         )
-        sim_bus.publish(f"mrta/{world.site.name}/plan/t-1", m.encode(plan))
+        sim_bus.publish(f"mrta/{world.site.name}/plan/p5", m.encode(plan))
         task = bridge.on_plan(plan)
         assert task is not None
         while not sim.idle:
@@ -60,7 +60,7 @@ def test_a_recording_replays_to_the_same_final_readings(chemlab, tmp_path):
     assert count_messages(path) == count
     assert metadata(path)["site"] == "chemlab"
     keys = {r.key for r in read_recording(path)}
-    assert "mrta/chemlab/resource/p5" in keys and "mrta/chemlab/progress/t-1" in keys
+    assert "mrta/chemlab/resource/p5" in keys and "mrta/chemlab/progress/p5" in keys
 
     # Replay onto a fresh bus and rebuild the readings from what a subscriber hears.
     hub = MemoryHub()
@@ -104,12 +104,12 @@ def test_a_run_log_from_a_recording_is_on_simulated_time(chemlab, tmp_path):
     issue = m.IssueData.of(describe(chemlab, chemlab.initial_state(), "p1"))
     recorded: list[tuple[int, str, m.Message]] = [
         (0, "robot/r1/state", m.RobotState(robot="r1", status="idle", position=(0.0, 0.0), sim_time=30.0)),
-        (s // 2, "plan/t1", m.AllocationPlan(task_id="t1", region="p1", visits=["p1"], robots=["r1"], issue=issue)),
-        (s, "progress/t1", m.ExecutionProgress(task_id="t1", region="p1", status="started", sim_time=40.0)),
+        (s // 2, "plan/p1", m.AllocationPlan(task_id="t1", region="p1", visits=["p1"], robots=["r1"], issue=issue)),
+        (s, "progress/p1", m.ExecutionProgress(task_id="t1", region="p1", status="started", sim_time=40.0)),
         (s, "robot/r1/state", m.RobotState(robot="r1", status="moving", position=(1.0, 0.0), sim_time=40.0)),
         (3 * s // 2, "robot/r1/failure", m.RobotFailure(robot="r1", reason="battery")),
         (2 * s, "resource/p1", m.ResourceReading(region="p1", resource="water", amount=8.0)),
-        (2 * s, "progress/t1", m.ExecutionProgress(task_id="t1", region="p1", status="completed", sim_time=50.0)),
+        (2 * s, "progress/p1", m.ExecutionProgress(task_id="t1", region="p1", status="completed", sim_time=50.0)),
         (3 * s, "disturbance/p1", m.Disturbance(region="p1", resource="water", amount=2.0)),
     ]
     path = tmp_path / "sim-time.mcap"

@@ -153,7 +153,7 @@ def test_a_restarted_sim_without_a_journal_recovers_from_the_bus(chemlab):
         with running(build("sim", chemlab, hub, speedup=2.0)):
             tap.publish(tap.keys.disturbance("p4"), m.Disturbance(region="p4", resource="reagent", amount=7.0))
             assert _until(lambda: monitor.readings["p4"]["reagent"] == 7.0)
-            tap.publish(tap.keys.task("t1"), _task(chemlab, "p1", "F(p6 & F(p7 & F p1))"))
+            tap.publish(tap.keys.task("p1"), _task(chemlab, "p1", "F(p6 & F(p7 & F p1))"))
             tap.wait(lambda x: isinstance(x, m.ExecutionProgress) and x.status == "visited", timeout=30)
         sim = build("sim", chemlab, hub, speedup=20.0)
         with running(sim):
@@ -259,7 +259,7 @@ def test_an_unacknowledged_plan_is_sent_again_until_acknowledged(chemlab):
     tap = Tap(hub, "chemlab")
     allocate = build("allocate", chemlab, hub, ack_timeout=0.2, silence_timeout=60.0)
     with running(allocate):
-        tap.publish(tap.keys.task("t1"), _task(chemlab, "p1", "F(p6 & F(p7 & F p1))"))
+        tap.publish(tap.keys.task("p1"), _task(chemlab, "p1", "F(p6 & F(p7 & F p1))"))
         deadline = time.monotonic() + 20
         while len(tap.of(m.AllocationPlan)) < 3 and time.monotonic() < deadline:
             tap.drain(0.1)
@@ -281,7 +281,7 @@ def test_a_plan_the_executor_forgot_is_sent_again(chemlab, monkeypatch):
     tap = Tap(hub, "chemlab")
     allocate = build("allocate", chemlab, hub, silence_timeout=60.0)
     with running(allocate):
-        tap.publish(tap.keys.task("t1"), _task(chemlab, "p1", "F(p6 & F(p7 & F p1))"))
+        tap.publish(tap.keys.task("p1"), _task(chemlab, "p1", "F(p6 & F(p7 & F p1))"))
         plan = tap.wait(lambda x: isinstance(x, m.AllocationPlan))
         tap.publish(tap.keys.plan_ack("t1"), m.PlanAck(task_id="t1", revision=0))
         assert _until(lambda: allocate.jobs["t1"].acked == 0)
@@ -300,7 +300,7 @@ def test_a_stalled_task_is_stuck_sent_to_the_failsafe_and_raised_as_an_alarm(che
     tap = Tap(hub, "chemlab")
     allocate = build("allocate", chemlab, hub, silence_timeout=60.0)
     with running(allocate, build("supervise", chemlab, hub)):
-        tap.publish(tap.keys.task("t1"), _task(chemlab, "p1", "F(p6 & F(p7 & F p1))"))
+        tap.publish(tap.keys.task("p1"), _task(chemlab, "p1", "F(p6 & F(p7 & F p1))"))
         plan = tap.wait(lambda x: isinstance(x, m.AllocationPlan))
         tap.publish(tap.keys.plan_ack("t1"), m.PlanAck(task_id="t1", revision=0))
         bound = 3 * plan.cost + 5.0
@@ -328,7 +328,7 @@ def test_a_stuck_task_goes_to_the_failsafe_not_to_a_second_task(chemlab):
     with running(infer):
         tap.publish(tap.keys.violation("p1"), _violation(chemlab, "p1", "v1"))
         task = tap.wait(lambda x: isinstance(x, m.VerifiedTask))
-        tap.publish(tap.keys.task_failed(task.id), m.TaskFailed(task_id=task.id, region="p1", reason="stuck"))
+        tap.publish(tap.keys.task_failed("p1"), m.TaskFailed(task_id=task.id, region="p1", reason="stuck"))
         fs = tap.wait(lambda x: isinstance(x, m.FailSafe))
         assert fs.region == "p1" and "stuck" in fs.message
         tap.drain(0.3)
@@ -508,7 +508,7 @@ def test_a_robot_is_lost_for_silence_only_while_the_executor_talks_about_others(
     tap = Tap(hub, "chemlab")
     allocate = build("allocate", chemlab, hub, silence_timeout=0.6)
     with running(allocate):
-        tap.publish(tap.keys.task("t1"), _task(chemlab, "p1", "F(p6 & F(p7 & F p1))"))
+        tap.publish(tap.keys.task("p1"), _task(chemlab, "p1", "F(p6 & F(p7 & F p1))"))
         plan = tap.wait(lambda x: isinstance(x, m.AllocationPlan))
         team = list(plan.robots)
         seq = iter(range(1, 10_000))
@@ -596,7 +596,7 @@ def test_a_restarted_allocator_does_not_serve_a_task_finished_in_its_last_life(c
     with running(first):
         tap.publish(tap.keys.task("t1"), task)
         tap.wait(lambda x: isinstance(x, m.AllocationPlan))
-        tap.publish(tap.keys.progress("t1"), m.ExecutionProgress(task_id="t1", region="p1", status="completed"))
+        tap.publish(tap.keys.progress("p1"), m.ExecutionProgress(task_id="t1", region="p1", status="completed"))
         assert _until(lambda: first.jobs["t1"].finished)
     second = build("allocate", chemlab, hub, state_dir=tmp_path, silence_timeout=60.0)
     with running(second):

@@ -32,7 +32,7 @@ def test_progress_line_counts_repairs_and_names_broken_regions(chemlab):
             task_id="t2", region="p3", formula="F(p2 & F p3)", visits=["p2", "p3"], robots=["r3"], issue=ISSUE
         ),
     )
-    send(keys.progress("t1"), m.ExecutionProgress(task_id="t1", region="p1", status="completed"))
+    send(keys.progress("p1"), m.ExecutionProgress(task_id="t1", region="p1", status="completed"))
     hub.flush()
     watcher.pump(0.5)
     line = watcher.progress()

@@ -201,7 +201,7 @@ def test_the_allocator_refuses_a_forged_task_and_counts_it(chemlab):
     allocate = build("allocate", chemlab, hub)
     with running(allocate):
         tap.publish(tap.keys.task("forged"), _task(chemlab, "p1", UNVERIFIED, task_id="forged"))
-        tap.publish(tap.keys.task("t1"), _task(chemlab, "p1", VERIFIED))
+        tap.publish(tap.keys.task("p1"), _task(chemlab, "p1", VERIFIED))
         tap.wait(lambda x: isinstance(x, m.AllocationPlan) and x.task_id == "t1")
         tap.drain(0.3)
         assert [p.task_id for p in tap.of(m.AllocationPlan)] == ["t1"]

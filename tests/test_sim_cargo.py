@@ -154,7 +154,7 @@ def test_through_the_allocator_a_failure_mid_repair_drains_no_supplier_beyond_th
     bridge = BusBridge(chemlab, PyBulletSimulator(chemlab, time_factor=20.0), revision_wait=60.0)
     sim = SimProcess(chemlab, MemoryBus(hub), speedup=20.0, engine=bridge)
     with running(sim, build("allocate", chemlab, hub)):
-        tap.publish(tap.keys.task("t1"), _task(chemlab, "p1", "F(p6 & F(p7 & F p1))"))
+        tap.publish(tap.keys.task("p1"), _task(chemlab, "p1", "F(p6 & F(p7 & F p1))"))
         plan = tap.wait(lambda x: isinstance(x, m.AllocationPlan) and x.revision == 0)
         full = tap.wait(lambda x: isinstance(x, m.RobotState) and x.robot in plan.robots and x.cargo, timeout=30)
         tap.publish(tap.keys.robot_failure(full.robot), m.RobotFailure(robot=full.robot, reason="test: battery"))

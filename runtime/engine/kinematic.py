@@ -244,7 +244,7 @@ class KinematicEngine:
         plan = e.plan
         self._progress.append(
             (
-                self.keys.progress(plan.task_id),
+                self.keys.progress(plan.region),
                 m.ExecutionProgress(
                     task_id=plan.task_id,
                     revision=plan.revision,

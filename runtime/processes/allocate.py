@@ -192,11 +192,11 @@ class AllocateProcess(Process):
         k = self.keys
         running = [j for j in self.jobs.values() if not j.finished]
         plans = [
-            (k.plan(j.task.id), m.encode(msgspec.structs.replace(j.plan, done=list(j.done))))
+            (k.plan(j.task.region), m.encode(msgspec.structs.replace(j.plan, done=list(j.done))))
             for j in running
             if j.plan is not None
         ]
-        tasks = [(k.task(j.task.id), m.encode(j.task)) for j in running if j.task.violation_id]
+        tasks = [(k.task(j.task.region), m.encode(j.task)) for j in running if j.task.violation_id]
         with self._answers_lock:
             self._answers["plan"], self._answers["task"] = plans, tasks
         self.journal.touch()
@@ -394,7 +394,7 @@ class AllocateProcess(Process):
     def _fail(self, task: m.VerifiedTask, reason: str, detail: str) -> None:
         """Hand ``task`` back to inference (``TaskFailed``): infeasible or stuck, with why."""
         self.publish(
-            self.keys.task_failed(task.id),
+            self.keys.task_failed(task.region),
             m.TaskFailed(
                 task_id=task.id,
                 violation_id=task.violation_id,
@@ -432,7 +432,7 @@ class AllocateProcess(Process):
             view.last_seen = max(view.last_seen, now)
         job.sent_at, job.resends, job.progress_sim, job.free_since = now, 0, self.sim_clock, 0.0
         self._changed()
-        self.publish(self.keys.plan(task.id), out)
+        self.publish(self.keys.plan(task.region), out)
         self.log.info(
             "plan %s r%d: %s with %s (makespan %.1f)",
             task.id,
@@ -625,7 +625,7 @@ class AllocateProcess(Process):
                 "plan %s r%d sent again (%s; send %d)", job.task.id, job.plan.revision, why, job.resends + 1
             )
             again = msgspec.structs.replace(job.plan, done=list(job.done), sends=job.resends + 1)
-            self.publish(self.keys.plan(job.task.id), again)
+            self.publish(self.keys.plan(job.task.region), again)
             if unacked and job.resends >= STUCK_RESENDS:
                 job.stuck = f"plan {job.task.id} not acknowledged after {job.resends + 1} sends"
         if job.progress_sim is None:

@@ -189,7 +189,7 @@ class InferProcess(Process):
     def _changed(self) -> None:
         """Handling changed: refresh what the queryables answer, and journal it soon."""
         k = self.keys
-        tasks = [(k.task(t.id), m.encode(t)) for t in self._tasks_open.values()]
+        tasks = [(k.task(t.region), m.encode(t)) for t in self._tasks_open.values()]
         violations = [(k.violation(r), m.encode(h.violation)) for r, h in self.handling.items()]
         failsafes = [(k.failsafe(r), m.encode(h.failsafe)) for r, h in self.handling.items() if h.failsafe]
         with self._answers_lock:
@@ -376,7 +376,7 @@ class InferProcess(Process):
         self._changed()
         # Journaled before it goes out: a restart must not infer a second task for the region.
         self.journal.save(self._journal_state(), force=True)
-        self.bus.publish(self.keys.task(h.task_id), m.encode(stamped))
+        self.bus.publish(self.keys.task(v.region), m.encode(stamped))
         self.published += 1
         self.log.info("task %s for %s: %s (%.3f s)", h.task_id, v.region, result.formula, seconds)
 
@@ -462,7 +462,7 @@ class InferProcess(Process):
                 if task is not None:
                     h.sent_at, h.sends = now, h.sends + 1
                     self.log.info("task %s published again (no plan heard; send %d)", h.task_id, h.sends)
-                    self.bus.publish(self.keys.task(h.task_id), m.encode(task))
+                    self.bus.publish(self.keys.task(task.region), m.encode(task))
                     self.published += 1
         for region, (v, since) in list(self.deferred.items()):
             if now - since >= DEFER:

@@ -255,7 +255,7 @@ class SimProcess(Process):
             self._snapshot[what] = encoded
 
     def _refresh_plans(self) -> None:
-        self._refresh("plan", [(self.keys.plan(p.task_id), p) for p in self.engine.plans()])
+        self._refresh("plan", [(self.keys.plan(p.region), p) for p in self.engine.plans()])
 
     # --- publishing what the engine says ---------------------------------------------------
     def _send(self, out: list[tuple[str, m.Message]]) -> None:
@@ -409,14 +409,13 @@ class SimProcess(Process):
         def ask() -> None:
             # Every open task: the queryables answer all they hold, whatever the selector.
             for sample in self.bus.query(self.keys.task(), timeout=1.0):
-                if self.keys.last_chunk(sample.key) == task_id:
-                    self.post(lambda s=sample: self._heard_task(s.payload, s.key))  # type: ignore[misc]
+                self.post(lambda s=sample: self._heard_task(s.payload, s.key, task_id))  # type: ignore[misc]
 
         threading.Thread(target=ask, name=f"ask-{task_id}", daemon=True).start()
 
-    def _heard_task(self, payload: bytes, key: str) -> None:
+    def _heard_task(self, payload: bytes, key: str, wanted: str) -> None:
         task = self.decoder.decode(payload, key)
-        if isinstance(task, m.VerifiedTask):
+        if isinstance(task, m.VerifiedTask) and task.id == wanted:
             self.on_task(task, key)
 
     def _expire_pending(self, now: float) -> None:
@@ -444,7 +443,7 @@ class SimProcess(Process):
                 # Over already, and the allocator missed the end (it sent the plan again): say
                 # it again — not for a copy redelivered from history, nor for every resend.
                 self._repeated[plan.task_id] = now
-                self.publish(self.keys.progress(plan.task_id), ended)
+                self.publish(self.keys.progress(plan.region), ended)
             self._ack(plan, "ended", ended.revision)
             return
         if not self._plan_trusted(plan, key):
@@ -482,12 +481,12 @@ class SimProcess(Process):
         )
         self._ended(over)
         self.journal.save(self._journal_state(), force=True)
-        self.publish(self.keys.progress(plan.task_id), over)
+        self.publish(self.keys.progress(plan.region), over)
         self.log.info("plan %s: %s already meets its thresholds; nothing to do", plan.task_id, plan.region)
 
     def _ack(self, plan: m.AllocationPlan, status: str, executing: int) -> None:
         self.publish(
-            self.keys.plan_ack(plan.task_id),
+            self.keys.plan_ack(plan.region),
             m.PlanAck(task_id=plan.task_id, revision=plan.revision, status=status, executing=executing),  # type: ignore[arg-type]
         )
 

@@ -348,7 +348,7 @@ class BusBridge:
         return {**sums, "carried": self.sim.carried(bus_task.engine_tasks)}
 
     def _message(self, bus_id: str, **fields: Any) -> tuple[str, m.Message]:
-        return (self.keys.progress(bus_id), m.ExecutionProgress(task_id=bus_id, **fields))
+        return (self.keys.progress(fields["region"]), m.ExecutionProgress(task_id=bus_id, **fields))
 
     def close(self) -> None:
         self.sim.close()
