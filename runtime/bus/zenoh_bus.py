@@ -53,7 +53,7 @@ log = logging.getLogger("mrta.bus")
 # last sample learns of it (and fetches it from the cache) within about this long.
 HEARTBEAT = 0.5
 # One advanced publisher per key, the least recently used ones undeclared beyond this
-# (``plan/<task>`` makes a key per task; old tasks' caches are not worth keeping).
+# (keys outside mrta's layout can be many; mrta's own are per region, see ``mrta.runtime.keys``).
 MAX_PUBLISHERS = 512
 # How long ``close`` waits for the router to return when samples were published without it.
 LINGER = 10.0
