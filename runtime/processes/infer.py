@@ -12,7 +12,8 @@ the monitor stops reporting it.
 
 **Bounded.** Regions are inferred concurrently, at most ``--workers`` at a time and one
 per region, each on a daemon thread (a hung model call never holds up the process or its
-exit). Each run of the loop — waiting for a worker, generation and every regeneration —
+exit); a backend without a model call (``IN_PROCESS_BACKENDS``) runs on the process
+thread, since it holds the core lock throughout and could overlap nothing. Each run of the loop — waiting for a worker, generation and every regeneration —
 has ``--deadline`` seconds; past it the region goes to the fail-safe, no further model
 call is made for that run and its late answer is ignored. The
 inference core (Spot, the verifier) runs under one lock, which the model call lets go,
@@ -324,14 +325,24 @@ class InferProcess(Process):
         started, deadline = time.monotonic(), h.deadline
         h.launched = True
 
-        def work() -> None:
+        def infer() -> tuple[Any, Exception | None]:
             self._bounded.local.deadline = deadline
             try:
                 with self._core:
-                    result = self.inference.infer(state, v.region, feedback=feedback, rejected=rejected)
-                error = None
+                    return self.inference.infer(state, v.region, feedback=feedback, rejected=rejected), None
             except Exception as exc:  # a backend crash is reported like a fail-safe, not fatal
-                result, error = None, exc
+                return None, exc
+
+        if not self._bounded.release:
+            # No model call (symbolic, replay): the run holds the core lock from start to end
+            # and waits on nobody, so a thread would overlap nothing and only add its start
+            # and the hand-back (0.5 ms of the reading-to-plan latency).
+            result, error = infer()
+            self._inferred(h, run, result, error, time.monotonic() - started)
+            return
+
+        def work() -> None:
+            result, error = infer()
             if not self.stopping:
                 self.post(lambda: self._inferred(h, run, result, error, time.monotonic() - started))
 
