@@ -12,12 +12,12 @@ the monitor stops reporting it.
 
 **Bounded.** Regions are inferred concurrently, at most ``--workers`` at a time and one
 per region, each on a daemon thread (a hung model call never holds up the process or its
-exit); a backend without a model call (``IN_PROCESS_BACKENDS``) runs on the process
-thread, since it holds the core lock throughout and could overlap nothing. Each run of the loop — waiting for a worker, generation and every regeneration —
+exit). Each run of the loop — waiting for a worker, generation and every regeneration —
 has ``--deadline`` seconds; past it the region goes to the fail-safe, no further model
-call is made for that run and its late answer is ignored. The
-inference core (Spot, the verifier) runs under one lock, which the model call lets go,
-so only the model calls overlap.
+call is made for that run and its late answer is ignored. The inference core (Spot, the
+verifier) runs under one lock, which the model call lets go, so only the model calls
+overlap; a backend without a model call (``IN_PROCESS_BACKENDS``) holds the lock
+throughout, overlaps nothing, and so runs on the process thread.
 
 An allocator that cannot serve a task (``TaskFailed``) sends it back here: the formula
 is rejected with the allocator's reason as feedback and inference runs again, until
