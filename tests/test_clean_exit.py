@@ -14,7 +14,7 @@ from pathlib import Path
 import psutil
 import pytest
 
-from .conftest import CHEMLAB, ROOT
+from .conftest import CHEMLAB, ROOT, still_running
 
 MRTA = [sys.executable, "-m", "mrta.runtime"]
 WORKERS = ("monitor", "infer", "allocate", "sim")
@@ -34,9 +34,7 @@ def gone_after_parent_killed(parent: subprocess.Popen[str], child_pid: int, time
     assert child.is_running()
     parent.kill()
     parent.wait()
-    try:
-        child.wait(timeout=timeout)
-    except psutil.TimeoutExpired:
+    if still_running([child], timeout):
         child.kill()
         return False
     return True
@@ -124,10 +122,11 @@ def _sigkill_mid_run(argv: list[str]) -> None:
     assert len(tree) >= 2 + len(WORKERS), commands  # router, supervisor, workers
     proc.send_signal(signal.SIGKILL)
     proc.wait()
-    _, alive = psutil.wait_procs(tree, timeout=30)
+    alive = still_running(tree, timeout=30)
+    commands = [" ".join(p.cmdline()) for p in alive]
     for p in alive:
         p.kill()
-    assert not alive, [" ".join(p.cmdline()) for p in alive]
+    assert not alive, commands
 
 
 @pytest.mark.integration

@@ -15,6 +15,8 @@ from mrta.core.errors import InputError
 from mrta.runtime.launcher import Launcher, ProcessGroup, process_argv
 from mrta.runtime.launchfile import ProcessSpec, load_launch_file
 
+from .conftest import still_running
+
 
 def py(code: str) -> list[str]:
     return [sys.executable, "-c", textwrap.dedent(code)]
@@ -241,11 +243,9 @@ def test_shutdown_reaches_what_a_child_started_itself(group):
         time.sleep(0.02)
     grandchild = psutil.Process(int(group.out.getvalue().split("grandchild")[1].split()[0]))
     group.stop()
-    try:
-        grandchild.wait(timeout=10)
-    except psutil.TimeoutExpired:
+    if still_running([grandchild], timeout=10):
         grandchild.kill()
-        raise AssertionError("the grandchild outlived the shutdown") from None
+        raise AssertionError("the grandchild outlived the shutdown")
 
 
 def test_directories_of_killed_runs_are_swept_and_live_ones_kept(tmp_path):
