@@ -1,4 +1,4 @@
-"""Exact covering ILPs of problem (8): HiGHS LP bound, reduced-cost fixing, a small CBC MIP.
+"""Exact covering ILPs of problem (8): HiGHS LP bound, reduced-cost fixing, a small CP-SAT MIP.
 
 Problem (8) after reduction is ``min t·x  s.t.  V^T x >= b, x in {0,1}^k``: k candidate
 robots (up to 10^5), m capability rows (usually <= 10, up to 10^4). A MIP solver spends
@@ -19,7 +19,8 @@ its time on the k columns, yet almost all of them are provably out of every opti
    larger reduced cost is fixed to 0, and every robot with ``-d_j > UB - LB`` to 1. The
    bound is recomputed here in float64 from y, so it does not depend on the LP solver's
    tolerances.
-4. **MIP on what is left** (CBC, relative gap 0), hinted with the incumbent; at most 14
+4. **MIP on what is left** (CP-SAT on an integer relaxation that keeps it exact, see
+   ``_mip_cpsat``; or CBC or HiGHS, relative gap 0), hinted with the incumbent; at most 14
    columns left are enumerated instead (2^14 subsets in one matrix product).
 
 With many rows (10^4 resource types) the rows are generated lazily instead: solve on a
@@ -35,6 +36,7 @@ import math
 import os
 import sys
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import highspy
@@ -60,7 +62,7 @@ class CoverStats:
     free: int = 0  # columns left for the MIP after reduced-cost fixing
     rows: int = 0  # rows in the last solve (row generation)
     seconds: float = 0.0
-    mip: str = "cbc"  # the solver the residue goes to: "cbc" (default) or "highs"
+    mip: str = "cpsat"  # the solver the residue goes to: a key of ``MIPS``
 
 
 @dataclass(frozen=True)
@@ -252,11 +254,11 @@ def _mip(
     upper: float,
     time_limit: float | None,
 ) -> tuple[IntArray, float, float] | None:
-    """The small MIP left after fixing, relative gap 0, hinted with the incumbent ``start``.
+    """The small MIP left after fixing with CBC, relative gap 0, hinted with the incumbent ``start``.
 
-    CBC through OR-Tools: on these few-row covers of 40–200 robots it proved optimality
-    3–10x faster than HiGHS's MIP and 2–5x faster than SCIP (measured on the hard fleet
-    family). Returns (chosen, objective, proven bound) or None when it finds no point.
+    On these few-row covers of 40–200 robots it proved optimality 3–10x faster than HiGHS's
+    MIP and 2–5x faster than SCIP, but half as fast as CP-SAT with 3 rows (measured on the
+    hard fleet family). Returns (chosen, objective, proven bound) or None when it finds no point.
     """
     solver = pywraplp.Solver.CreateSolver("CBC")
     if time_limit is not None:
@@ -285,6 +287,74 @@ def _mip(
     value = float(times[chosen].sum())
     bound = value if status == pywraplp.Solver.OPTIMAL else float(objective.BestBound())
     return chosen, value, bound
+
+
+CPSAT_BITS = 40  # integer scale: the largest time, and the largest need, become about 2^40
+
+
+def _scale(largest: float) -> float:
+    """A power of two taking ``largest`` to about 2^CPSAT_BITS: products with it are exact in float64."""
+    if largest <= 0:
+        return 1.0
+    return math.ldexp(1.0, max(-1000, min(1000, CPSAT_BITS - math.frexp(largest)[1])))
+
+
+def _mip_cpsat(
+    values: FloatArray,
+    rhs: FloatArray,
+    times: FloatArray,
+    start: IntArray,
+    upper: float,
+    time_limit: float | None,
+) -> tuple[IntArray, float, float] | None:
+    """The residual MIP with CP-SAT (one worker, no presolve), on integers that keep it exact.
+
+    CP-SAT takes integer coefficients only. Times, values and needs are scaled by powers of
+    two (exact in float64); values are rounded up and needs down, so every true cover is a
+    cover of the integer problem, a relaxation (a value above its need is cut to the need,
+    which changes no 0/1 point). Times are rounded down, so the integer optimum over the
+    scale is a lower bound on the true one, and the answer's true cost exceeds that bound
+    by under 2^-40 of the largest time per robot. An answer that is not a true cover (the
+    relaxation is looser by as much) goes to CBC instead.
+
+    Measured on the residues of the hard fleets (3–4 rows, 40–360 columns): twice as fast
+    as CBC with 3 rows, as fast with 4. Presolve costs more than it saves on models this
+    small, and a second worker was no faster on 2 cores (and is not deterministic).
+    """
+    from ortools.sat.python import cp_model  # 0.3 s to import: only a residue MIP needs it
+
+    active = np.flatnonzero(rhs > 0)
+    # One scale for every row: a scale per row was slower on the hard fleet (0.9 s against 0.7 s).
+    scale = _scale(float(rhs[active].max(initial=0.0)))
+    model = cp_model.CpModel()
+    x = [model.new_bool_var(f"x{i}") for i in range(values.shape[0])]
+    for j in active.tolist():
+        column = values[:, j]
+        nz = np.flatnonzero(column > 0)
+        need = math.floor(rhs[j] * scale)
+        weights = np.minimum(np.ceil(column[nz] * scale), need).astype(np.int64)
+        model.add(cp_model.LinearExpr.weighted_sum([x[i] for i in nz.tolist()], weights.tolist()) >= need)
+    scale_t = _scale(float(times.max(initial=0.0)))
+    cost = np.floor(times * scale_t).astype(np.int64)
+    model.minimize(cp_model.LinearExpr.weighted_sum(x, cost.tolist()))
+    hinted = np.zeros(len(x), dtype=bool)
+    hinted[start] = True
+    for var, on in zip(x, hinted.tolist(), strict=True):
+        model.add_hint(var, on)
+    solver = cp_model.CpSolver()
+    solver.parameters.num_workers = 1
+    solver.parameters.cp_model_presolve = False
+    if time_limit is not None:
+        solver.parameters.max_time_in_seconds = max(0.01, float(time_limit))
+    status = solver.solve(model)
+    if status not in (cp_model.OPTIMAL, cp_model.FEASIBLE):
+        return None  # infeasible (the relaxation has no cover, so neither has the problem), or out of time
+    chosen = np.flatnonzero(np.array([solver.value(v) for v in x], dtype=bool)).astype(np.int64)
+    if not _covers(values, rhs, chosen):
+        return _mip(values, rhs, times, start, upper, time_limit)
+    value = float(times[chosen].sum())
+    bound = (solver.objective_value if status == cp_model.OPTIMAL else solver.best_objective_bound) / scale_t
+    return chosen, value, min(float(bound), value)
 
 
 def _mip_highs(
@@ -320,6 +390,14 @@ def _mip_highs(
     return chosen, value, bound
 
 
+# The solvers a residue can go to (``solve_cover``'s ``mip``); CP-SAT measured fastest on the hard fleets.
+MIPS: dict[str, Callable[..., tuple[IntArray, float, float] | None]] = {
+    "cpsat": _mip_cpsat,
+    "cbc": _mip,
+    "highs": _mip_highs,
+}
+
+
 def _covers(values: FloatArray, rhs: FloatArray, chosen: IntArray) -> bool:
     return bool((values[chosen].sum(axis=0) >= rhs - 1e-12).all())
 
@@ -348,10 +426,8 @@ def _restricted(
     stats.mips += 1
     if cols.size <= ENUMERATE:
         got = _enumerate(values[cols], rest, times[cols])
-    elif stats.mip == "highs":
-        got = _mip_highs(values[cols], rest, times[cols], start, upper - fixed, left)
     else:
-        got = _mip(values[cols], rest, times[cols], start, upper - fixed, left)
+        got = MIPS[stats.mip](values[cols], rest, times[cols], start, upper - fixed, left)
     if got is None:
         return None
     local, _, bound = got
@@ -508,13 +584,13 @@ def solve_cover(
     needs: FloatArray,
     times: FloatArray,
     time_limit: float | None = None,
-    mip: str = "cbc",
+    mip: str = "cpsat",
     root: Relaxation | None = None,
 ) -> CoverSolution:
     """Exact ``min times·x  s.t.  values^T x >= needs - EPSILON`` over binary x (see the module docstring).
 
-    ``mip`` picks the solver of the residue left after fixing: ``"cbc"`` (measured fastest on
-    the hard families) or ``"highs"``. ``root`` is this problem's ``relax(values, rhs(needs), times)``
+    ``mip`` picks the solver of the residue left after fixing, a key of ``MIPS``: ``"cpsat"``
+    (measured fastest on the hard families), ``"cbc"`` or ``"highs"``. ``root`` is this problem's ``relax(values, rhs(needs), times)``
     when the caller already has it (with at most ``ROWS_AT_ONCE`` rows).
     """
     started = time.perf_counter()

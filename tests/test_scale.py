@@ -71,10 +71,69 @@ def test_allocation_is_the_plain_ilp_optimum_on_every_bench_family(family: str) 
         assert ours.objective == pytest.approx(plain_ilp(problem), rel=1e-9, abs=1e-9)
 
 
-def test_the_highs_plugin_is_exact_too() -> None:
-    allocator = registry.create("allocator", "highs")
+@pytest.mark.parametrize("plugin", ["highs", "cbc"])
+def test_the_other_residue_solvers_are_exact_too(plugin: str) -> None:
+    allocator = registry.create("allocator", plugin)
     for problem in captured_problems(SMALL_FAMILIES["fleet"]()):
         assert allocator.solve(problem).objective == pytest.approx(plain_ilp(problem), rel=1e-9, abs=1e-9)
+
+
+def test_an_unknown_residue_solver_is_named_in_the_error() -> None:
+    from mrta.core.errors import AllocationError
+
+    with pytest.raises(AllocationError, match="'gurobi'.*cpsat"):
+        registry.create("allocator", "ortools", mip="gurobi")
+
+
+def _least_cover(values: np.ndarray, rhs: np.ndarray, times: np.ndarray) -> float:
+    """The cheapest subset covering ``rhs``, by enumerating every subset (independent of the solvers)."""
+    n = len(times)
+    masks = ((np.arange(1 << n)[:, None] >> np.arange(n)) & 1).astype(np.float64)
+    ok = (masks @ values >= rhs - 1e-12).all(axis=1)
+    return float((masks @ times)[ok].min()) if ok.any() else np.inf
+
+
+@pytest.mark.parametrize("seed", range(12))
+def test_the_cpsat_residue_is_exact_on_real_values(seed: int) -> None:
+    # Residues of 16-18 columns, 1-4 rows; some robots cost nothing, and some values dwarf
+    # their need (cut to it on the integer model) or lie far below the scale of the largest.
+    rng = np.random.default_rng(100 + seed)
+    n, rows = 16 + seed % 3, 1 + seed % 4
+    values = rng.uniform(0.01, 4.0, size=(n, rows)) * (rng.random((n, rows)) < 0.7)
+    values[0, 0] = 1e9 if seed % 2 else values[0, 0]
+    times = rng.uniform(0.0, 10.0, size=n) * (rng.random(n) < 0.9)
+    rhs = values.clip(max=4.0).sum(axis=0) * rng.uniform(0.2, 0.6, size=rows)
+    rhs[-1] *= 1e-6 if seed % 3 == 0 else 1.0
+    got = cover._mip_cpsat(values, rhs, times, np.arange(n), float(times.sum()), None)
+    assert got is not None
+    chosen, objective, bound = got
+    assert cover._covers(values, rhs, chosen)
+    assert objective == pytest.approx(_least_cover(values, rhs, times), rel=1e-9, abs=1e-12)
+    assert bound <= objective and objective - bound <= cover._tol(objective)
+
+
+def test_the_cpsat_residue_says_when_nothing_covers() -> None:
+    values = np.array([[1.0, 0.0], [1.0, 0.0], [0.0, 0.5]])
+    assert cover._mip_cpsat(values, np.array([1.5, 1.0]), np.ones(3), np.arange(3), 3.0, None) is None
+
+
+def test_a_cpsat_answer_that_only_covers_the_integer_model_goes_to_cbc(monkeypatch) -> None:
+    # Three cheap robots fall short of 0.75 by 1.5 units of 2^-40 together: the rounded-up
+    # values of the integer model cover, the true ones do not. The dear robot covers alone.
+    short = 0.25 - 2.0**-41
+    values = np.array([[short], [short], [short], [0.75]])
+    times = np.array([1.0, 1.0, 1.0, 10.0])
+    rhs = np.array([0.75])
+    asked: list[int] = []
+
+    def cbc(values, rhs, times, start, upper, time_limit):
+        asked.append(len(times))
+        return np.array([3]), 10.0, 10.0
+
+    monkeypatch.setattr(cover, "_mip", cbc)
+    assert not cover._covers(values, rhs, np.arange(3))
+    chosen, objective, _ = cover._mip_cpsat(values, rhs, times, np.array([3]), 10.0, None)
+    assert asked == [4] and chosen.tolist() == [3] and objective == 10.0
 
 
 def _random_cover(seed: int, rows: int, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

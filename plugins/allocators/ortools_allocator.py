@@ -10,8 +10,9 @@ Before any solver runs the problem is reduced without changing its optimum
   robots left, with lazily generated rows when there are thousands of capability rows.
   Measured on the hard bench families it is 20–100x faster than SCIP on the same ILPs;
 - ``backend="SCIP"`` (or ``"CBC"``, ``"CP-SAT"``) builds the plain ILP in OR-Tools
-  instead, with a relative gap of 0; the ``highs`` plugin sends the residue to HiGHS's
-  MIP instead of CBC (CBC was 3–10x faster on it, measured on the hard families).
+  instead, with a relative gap of 0. The residue left after fixing goes to CP-SAT; the
+  ``cbc`` and ``highs`` plugins send it to CBC or HiGHS's MIP instead (on the hard fleets
+  CP-SAT was up to 2x faster than CBC, and CBC 3–10x faster than HiGHS).
 
 Objectives: ``"sum"`` is the paper's (8), the summed travel time. ``"makespan"`` first
 minimises the team's makespan exactly — its slowest robot's travel time to the region,
@@ -64,10 +65,12 @@ class OrToolsAllocator:
         reduce_problem: bool = True,
         time_limit_s: float | None = None,
         objective: str = "sum",
-        mip: str = "cbc",
+        mip: str = "cpsat",
     ) -> None:
         if objective not in OBJECTIVES:
             raise AllocationError(f"allocator objective {objective!r} is unknown; use one of {', '.join(OBJECTIVES)}")
+        if mip not in cover.MIPS:
+            raise AllocationError(f"allocator mip {mip!r} is unknown; use one of {', '.join(cover.MIPS)}")
         self.backend = backend
         self.fast_path = fast_path
         self.reduce_problem = reduce_problem
@@ -186,7 +189,7 @@ class OrToolsAllocator:
         solution = cover.solve_cover(
             reduced.values, reduced.needs, reduced.times, self.time_limit_s, self.mip, root=root
         )
-        name = f"{self.name}:{label or ('HiGHS' if self.mip == 'cbc' else 'HiGHS-MIP')}"
+        name = f"{self.name}:{label or ('HiGHS-MIP' if self.mip == 'highs' else 'HiGHS')}"
         if not solution.feasible:
             return infeasible(problem, name, detail="HiGHS found no cover")
         result = result_for(problem, reduced.candidates[solution.chosen], name)
@@ -274,8 +277,13 @@ def makespan_factory(**config: Any) -> OrToolsAllocator:
 
 
 def highs_factory(**config: Any) -> OrToolsAllocator:
-    """HiGHS alone: the LP and the residual MIP (the default sends the residue to CBC)."""
+    """HiGHS alone: the LP and the residual MIP (the default sends the residue to CP-SAT)."""
     return OrToolsAllocator(**{"mip": "highs", **config})
+
+
+def cbc_factory(**config: Any) -> OrToolsAllocator:
+    """The residual MIP on CBC, the default before CP-SAT: for comparison (``mrta bench --allocator cbc``)."""
+    return OrToolsAllocator(**{"mip": "cbc", **config})
 
 
 @hookimpl
@@ -283,3 +291,4 @@ def register_allocators(register: Callable[..., None]) -> None:
     register("ortools", factory)
     register("makespan", makespan_factory)
     register("highs", highs_factory)
+    register("cbc", cbc_factory)
