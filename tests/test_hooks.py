@@ -145,7 +145,9 @@ def test_hook_register_robot_types():
 def test_unknown_names_list_what_is_installed():
     with pytest.raises(InputError, match=r"unknown backend 'gpt9'; installed: .*symbolic"):
         registry.lookup("backend", "gpt9")
-    with pytest.raises(InputError, match=r"unknown allocator 'magic'; installed: cbc, greedy, highs, makespan, ortools"):
+    with pytest.raises(
+        InputError, match=r"unknown allocator 'magic'; installed: cbc, greedy, highs, makespan, ortools"
+    ):
         registry.create("allocator", "magic")
 
 
