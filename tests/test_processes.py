@@ -341,3 +341,23 @@ def test_infer_falls_back_to_the_failsafe_after_repeated_infeasibility():
     assert len(failed) == 1
     assert "carry_instruments" in failed[0].detail
     assert "carry_instruments" in fs.message
+
+
+def test_the_allocate_process_imports_the_residue_solver_before_its_first_plan():
+    # In a fresh interpreter: this one may have imported CP-SAT already.
+    import subprocess
+    import sys
+
+    code = (
+        "import sys\n"
+        "from mrta.core.loader import load_world\n"
+        "from mrta.runtime.bus import MemoryBus, MemoryHub\n"
+        "from mrta.runtime.processes.allocate import AllocateProcess\n"
+        f"world = load_world({str(CHEMLAB)!r})\n"
+        "assert 'ortools.sat.python.cp_model' not in sys.modules\n"
+        "AllocateProcess(world, MemoryBus(MemoryHub()))\n"
+        "print('ortools.sat.python.cp_model' in sys.modules)\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip() == "True"

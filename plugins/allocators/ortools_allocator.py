@@ -85,6 +85,11 @@ class OrToolsAllocator:
         self._roots: OrderedDict[tuple[Any, ...], tuple[Any, Reduced, cover.Relaxation | None]] = OrderedDict()
         self._last_digest: tuple[np.ndarray, bytes] | None = None
 
+    def warm_up(self) -> None:
+        """Import the residue's solver now: a live process would otherwise pay it (0.3 s) on its first plan."""
+        if self.mip == "cpsat" and self.backend == "auto":
+            from ortools.sat.python import cp_model  # noqa: F401
+
     def _key(self, problem: AllocationProblem) -> tuple[Any, ...]:
         digest = self._digest(problem.times)
         needs = tuple(sorted((c, float(a)) for c, a in problem.required.items()))

@@ -136,6 +136,7 @@ class AllocateProcess(Process):
     ) -> None:
         super().__init__(world, bus, process_id)
         self.allocator = registry.create("allocator", allocator)
+        getattr(self.allocator, "warm_up", lambda: None)()  # off the first plan's path
         self.fleet = fleet_of(world)
         self.silence_timeout = silence_timeout
         self.ack_timeout = ack_timeout
