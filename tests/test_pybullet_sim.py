@@ -170,3 +170,30 @@ def test_snapshot_renders_a_png_off_screen(chemlab, sim, tmp_path):
     data = out.read_bytes()
     assert data[:8] == b"\x89PNG\r\n\x1a\n"
     assert len(data) > 5_000
+
+
+def test_a_robot_boxed_in_by_broken_robots_fails_with_no_path_instead_of_backing_out_for_ever():
+    from mrta.core.loader import world_from_toml
+    from mrta.runtime.pybullet_sim.engine import HEMMED_GIVE_UP
+    from tests.conftest import CHEMLAB
+
+    # r1 stands in the open, in a closed ring of 12 robots that break at once.
+    text = CHEMLAB.read_text().replace("position = [0.5, 0.5]", "position = [8.0, 6.0]", 1)
+    ring = [(8.0 + 0.75 * math.cos(math.pi * k / 6), 6.0 + 0.75 * math.sin(math.pi * k / 6)) for k in range(12)]
+    text += "".join(
+        f'\n[[robots]]\nid = "b{k}"\nclass = "generic"\nposition = [{x:.3f}, {y:.3f}]\n'
+        "speed = 1.0\ncapabilities = { carry_water = 1.0 }\n"
+        for k, (x, y) in enumerate(ring)
+    )
+    world = world_from_toml(text, "ringed")
+    with PyBulletSimulator(world, service_time=1.0) as sim:
+        for k in range(len(ring)):
+            sim.fail_robot(f"b{k}")
+        task = sim.execute(_task(world, sim, "p2", ["r1"]))
+        sim.run(max_time=4 * HEMMED_GIVE_UP)
+        assert sim.time < 2 * HEMMED_GIVE_UP
+        assert str(sim.robot("r1").status) == "failed"
+        outcome = sim.task(task.id)
+        assert outcome.status is TaskStatus.INCOMPLETE and outcome.remainder.failed_robots == ("r1",)
+        said = [e for e in sim.events if e.robot == "r1" and e.kind is EventKind.NO_PATH]
+        assert said and "boxed in" in said[0].detail

@@ -58,6 +58,10 @@ TRACE_INTERVAL = 0.25  # seconds of simulated time between recorded path points
 CORNER_TOLERANCE = 0.03
 # Simulated seconds between path searches of a robot backing out of a tight spot.
 HEMMED_REPLAN = 0.2
+# Simulated seconds a robot may stay boxed in before it fails with "no path", when even the
+# robots that will not move (parked or broken) leave it no way out: a broken robot stays for
+# good and a parked one moves only when a task needs it. The allocator then reallocates.
+HEMMED_GIVE_UP = 30.0
 # A moving robot that has not come STALL_PROGRESS metres closer to its goal for STALL_TIME
 # simulated seconds (plus a little, different per robot) plans round everyone.
 STALL_PROGRESS = 0.05
@@ -733,7 +737,7 @@ class PyBulletSimulator:
         return True
 
     def _start_leg(self, robot: SimRobot, leg: Leg) -> bool:
-        robot.best, robot.stalled, robot.around = math.inf, 0.0, False
+        robot.best, robot.stalled, robot.around, robot.hemmed_for = math.inf, 0.0, False, 0.0
         self._retarget(robot, leg)
         path = self.grid.plan(robot.position, leg.goal, discs=self._discs(robot, only_parked=True))
         if path is None:
@@ -777,15 +781,30 @@ class PyBulletSimulator:
         self._emit(EventKind.REPLANNED, robot=robot.id, task=leg.task, region=leg.region)
         return True
 
+    def _way_past_parked(self, robot: SimRobot, leg: Leg) -> bool:
+        """Is there a path to the goal round the robots that will not move (moving ones ignored)?"""
+        return self.grid.plan(robot.position, leg.goal, discs=self._discs(robot, only_parked=True)) is not None
+
     def _escape(self, robot: SimRobot, robots: list[SimRobot], leg: Leg, dt: float) -> bool:
         """A hemmed-in robot: True once a path round the others exists; until then it backs
         out, one step at a time, in the direction that leaves it the most room."""
         robot.waited += dt
+        robot.hemmed_for += dt
         if robot.waited >= HEMMED_REPLAN:  # A* is dear: try again a few times a second, not every tick
             robot.waited = 0.0
             if self._replan_around(robot, robots, leg):
-                robot.hemmed = False
+                robot.hemmed, robot.hemmed_for = False, 0.0
                 return True
+            if robot.hemmed_for >= HEMMED_GIVE_UP and not self._way_past_parked(robot, leg):
+                self._emit(
+                    EventKind.NO_PATH,
+                    robot=robot.id,
+                    task=leg.task,
+                    region=leg.region,
+                    detail=f"boxed in by parked or broken robots for {robot.hemmed_for:.0f} s",
+                )
+                self.fail_robot(robot.id, reason=f"no path to {leg.region}")
+                return False
         step = robot.speed * dt
         near = [o for o in robots if o is not robot and math.dist(o.position, robot.position) < 2.0]
         best: tuple[float, Point] | None = None

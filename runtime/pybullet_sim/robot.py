@@ -55,8 +55,10 @@ class SimRobot:
     target: Point | None = None
     # Took a sidestep around another robot since the path was planned.
     detoured: bool = False
-    # Boxed in by parked robots with no path round them: backing out until there is one.
+    # Boxed in by parked robots with no path round them: backing out until there is one
+    # (``hemmed_for`` simulated seconds so far; see ``HEMMED_GIVE_UP``).
     hemmed: bool = False
+    hemmed_for: float = 0.0
     # Closest it came to its goal this leg, and for how long it has not come closer (see _unstall);
     # ``around``: it gave up on its course and keeps to a path round the moving robots too.
     best: float = math.inf
