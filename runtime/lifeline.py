@@ -14,6 +14,13 @@ twice over:
   process, so the ordinary shutdown runs (a supervisor stops its children in order);
   if that has not ended the process within ``HARD_EXIT_AFTER`` seconds, it exits hard.
 
+The hard exit is the kernel's: an interval timer whose SIGALRM, with no handler, ends the
+process. A Python timer thread is not enough, since once the interpreter finalises no
+daemon thread runs again, and a shutdown can hang there (a bus closing towards a router
+that died in the same instant). Every stop signal that finds the parent gone arms it too
+(``hard_exit_if_orphaned``, from the processes' signal handlers): the kernel's SIGTERM
+may start a shutdown that ends the interpreter before the watchdog thread wakes.
+
 ``preexec`` also starts mrta's own children with SIGINT ignored: Python then installs no
 ``KeyboardInterrupt`` handler at start-up, so a SIGINT that lands while a child is still
 importing or already finalising cannot end in "Fatal Python error … KeyboardInterrupt".
@@ -100,11 +107,25 @@ def _watch(parent: int) -> None:
 
 
 def _terminate_self() -> None:
-    os.kill(os.getpid(), signal.SIGTERM)
-    # A handler runs the orderly shutdown; without one SIGTERM has already ended us.
-    timer = threading.Timer(HARD_EXIT_AFTER, lambda: os._exit(1))
-    timer.daemon = True  # an orderly exit before then must not wait for it
-    timer.start()
+    _hard_exit_later()  # first: the SIGTERM may start a shutdown that ends this thread
+    os.kill(os.getpid(), signal.SIGTERM)  # a handler runs the orderly shutdown; without one we are gone
+
+
+def _hard_exit_later() -> None:
+    """SIGALRM in ``HARD_EXIT_AFTER`` s; mrta installs no handler for it, so it ends the process."""
+    signal.setitimer(signal.ITIMER_REAL, HARD_EXIT_AFTER)
+
+
+def orphaned() -> bool:
+    """Has the launcher that started us (``MRTA_PARENT_PID``) gone?"""
+    text = os.environ.get(PARENT_ENV, "")
+    return text.isdigit() and os.getppid() != int(text)
+
+
+def hard_exit_if_orphaned() -> None:
+    """For a stop signal's handler: when the launcher is gone, end hard if the shutdown hangs."""
+    if orphaned():
+        _hard_exit_later()
 
 
 def pid_alive(pid: int) -> bool:

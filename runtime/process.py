@@ -28,7 +28,7 @@ from collections.abc import Callable
 from typing import Any, ClassVar
 
 from mrta.core.world import World
-from mrta.runtime import messages
+from mrta.runtime import lifeline, messages
 from mrta.runtime.bus.base import Bus, Handle, Sample
 from mrta.runtime.keys import Keys
 
@@ -187,8 +187,7 @@ class Process:
 
     def _orphaned(self) -> bool:
         # A launcher killed with SIGKILL cannot stop its children; they notice here.
-        parent = os.environ.get("MRTA_PARENT_PID")
-        return bool(parent) and os.getppid() != int(parent)  # type: ignore[arg-type]
+        return lifeline.orphaned()
 
     def _heartbeat(self, now: float) -> None:
         self.publish(
@@ -217,6 +216,7 @@ def install_signal_handlers(process: Process) -> None:
     """SIGINT and SIGTERM end ``run`` cleanly (then ``shutdown`` and close follow)."""
 
     def handler(signum: int, _frame: object) -> None:
+        lifeline.hard_exit_if_orphaned()  # the kernel's SIGTERM after a SIGKILLed launcher
         process.stop(wake=False)  # never the inbox's lock: see ``Process.stop``
 
     signal.signal(signal.SIGINT, handler)

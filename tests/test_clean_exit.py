@@ -95,6 +95,31 @@ def test_an_orphan_stuck_in_its_shutdown_is_ended_hard():
     assert gone_after_parent_killed(parent, child)
 
 
+def test_an_orphan_whose_shutdown_hangs_in_finalisation_is_ended_by_the_kernel():
+    # Only the kernel's SIGTERM, no watchdog thread: the process's own handler must arm the
+    # hard exit, since the hang (an exit handler here, a bus closing in real life) comes
+    # after the interpreter has stopped running daemon threads. The child prints its pid
+    # itself, once its handlers are in place.
+    parent, child = start_parent(f"""
+        import os, subprocess, sys, time
+        code = (
+            "import atexit, os, sys, time, types\\n"
+            "from mrta.runtime import lifeline\\n"
+            "from mrta.runtime.process import install_signal_handlers\\n"
+            "lifeline.HARD_EXIT_AFTER = 1.0\\n"
+            "install_signal_handlers(types.SimpleNamespace(stop=lambda wake: sys.exit(0)))\\n"
+            "atexit.register(time.sleep, 120)\\n"
+            "lifeline.die_with_parent()\\n"
+            "print(os.getpid(), flush=True)\\n"
+            "time.sleep(120)\\n"
+        )
+        env = {{**os.environ, "MRTA_PARENT_PID": str(os.getpid())}}
+        subprocess.Popen([sys.executable, "-c", code], env=env, cwd={str(ROOT)!r})
+        time.sleep(120)
+    """)
+    assert gone_after_parent_killed(parent, child)
+
+
 def _sigkill_mid_run(argv: list[str]) -> None:
     """Start ``argv``, wait until every worker is up, SIGKILL it, and check its whole tree ends."""
     proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, cwd=ROOT)

@@ -145,9 +145,16 @@ def run_router(args: argparse.Namespace) -> int:
     listen = None if from_file else (args.listen or [DEFAULT_ENDPOINT])
     check_listen(from_file or listen or [], args.allow_remote, "the router")
     connect = None if args.zenoh_config and not args.connect else args.connect
+    from mrta.runtime import lifeline
+
     stop = threading.Event()
+
+    def on_signal(*_: object) -> None:
+        lifeline.hard_exit_if_orphaned()
+        stop.set()
+
     for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda *_: stop.set())
+        signal.signal(sig, on_signal)
     with Router(listen, connect, config_file=args.zenoh_config) as router:
         print(f"router listening on {', '.join(router.listen)}", flush=True)
         stop.wait()
