@@ -143,6 +143,7 @@ class Process:
                 self._heartbeat(now)
                 if self._orphaned():
                     self.log.warning("the process that started me is gone; stopping")
+                    lifeline.hard_exit_if_orphaned()
                     break
             if now - self._last_tick >= self.tick:
                 self._last_tick = now
