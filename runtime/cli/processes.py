@@ -132,6 +132,7 @@ def run_process(module_name: str, args: argparse.Namespace) -> int:
 
 
 def run_router(args: argparse.Namespace) -> int:
+    from mrta.runtime import lifeline
     from mrta.runtime.bus import config as zconfig
     from mrta.runtime.bus.zenoh_bus import Router
     from mrta.runtime.process import configure_logging
@@ -145,8 +146,6 @@ def run_router(args: argparse.Namespace) -> int:
     listen = None if from_file else (args.listen or [DEFAULT_ENDPOINT])
     check_listen(from_file or listen or [], args.allow_remote, "the router")
     connect = None if args.zenoh_config and not args.connect else args.connect
-    from mrta.runtime import lifeline
-
     stop = threading.Event()
 
     def on_signal(*_: object) -> None:
