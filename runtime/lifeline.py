@@ -43,8 +43,11 @@ from collections.abc import Callable
 PARENT_ENV = "MRTA_PARENT_PID"
 PR_SET_PDEATHSIG = 1
 POLL_PERIOD = 0.5
-# Enough for a supervisor's orderly shutdown (SIGINT, then SIGTERM, grace seconds apart).
-HARD_EXIT_AFTER = 20.0
+# Enough for a supervisor's orderly shutdown at the default grace (SIGINT, SIGTERM, SIGKILL
+# 3 s apart). A longer grace may cut it short, but then its children are orphans that end
+# by themselves. Short, since what it ends is a hang: CI saw a router and a monitor stuck
+# closing the bus for over 15 s after their launcher was SIGKILLed.
+HARD_EXIT_AFTER = 10.0
 
 log = logging.getLogger("mrta.lifeline")
 
