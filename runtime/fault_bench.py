@@ -201,11 +201,7 @@ def _kill_run(run: Run, outcome: Outcome) -> None:
     children = run.descendants()
     names = {p.pid: _name(p) for p in children}
     run.popen.kill()
-    # Polled rather than psutil.wait_procs: they are not our children, and one that has exited
-    # but is not reaped yet (a zombie, until init gets to it) is gone, not left running.
-    deadline = time.monotonic() + 15.0
-    while (alive := [p for p in children if _running(p)]) and time.monotonic() < deadline:
-        time.sleep(0.2)
+    alive = still_running(children, timeout=15.0)
     outcome.left_running = [f"{names[p.pid]} ({_state(p)})" for p in alive]
     for proc in alive:
         with contextlib.suppress(Exception):
@@ -218,6 +214,18 @@ def _name(proc: Any) -> str:
         return " ".join(proc.cmdline()[2:5])
     except Exception:
         return f"pid {proc.pid}"
+
+
+def still_running(procs: list[Any], timeout: float) -> list[Any]:
+    """The psutil processes of ``procs`` still running after up to ``timeout`` s of waiting.
+
+    Polled rather than psutil.wait_procs: they are not our children, and one that has exited
+    but is not reaped yet (a zombie, until init gets to it) is gone, not left running.
+    """
+    deadline = time.monotonic() + timeout
+    while (alive := [p for p in procs if _running(p)]) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    return alive
 
 
 def _running(proc: Any) -> bool:

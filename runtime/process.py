@@ -141,7 +141,7 @@ class Process:
             if now - self._last_heartbeat >= HEARTBEAT_PERIOD:
                 self._last_heartbeat = now
                 self._heartbeat(now)
-                if self._orphaned():
+                if lifeline.orphaned():  # a launcher killed with SIGKILL cannot stop us
                     self.log.warning("the process that started me is gone; stopping")
                     lifeline.hard_exit_if_orphaned()
                     break
@@ -185,10 +185,6 @@ class Process:
             fn(*args)
         except Exception:
             self.log.exception("%s failed", getattr(fn, "__name__", "handler"))
-
-    def _orphaned(self) -> bool:
-        # A launcher killed with SIGKILL cannot stop its children; they notice here.
-        return lifeline.orphaned()
 
     def _heartbeat(self, now: float) -> None:
         self.publish(

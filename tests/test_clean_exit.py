@@ -14,7 +14,9 @@ from pathlib import Path
 import psutil
 import pytest
 
-from .conftest import CHEMLAB, ROOT, still_running
+from mrta.runtime.fault_bench import still_running
+
+from .conftest import CHEMLAB, ROOT
 
 MRTA = [sys.executable, "-m", "mrta.runtime"]
 WORKERS = ("monitor", "infer", "allocate", "sim")

@@ -12,10 +12,9 @@ import time
 import pytest
 
 from mrta.core.errors import InputError
+from mrta.runtime.fault_bench import still_running
 from mrta.runtime.launcher import Launcher, ProcessGroup, process_argv
 from mrta.runtime.launchfile import ProcessSpec, load_launch_file
-
-from .conftest import still_running
 
 
 def py(code: str) -> list[str]:

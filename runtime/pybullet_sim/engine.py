@@ -743,15 +743,17 @@ class PyBulletSimulator:
         if path is None:
             path = self.grid.plan(robot.position, leg.goal)
         if path is None:
-            self._emit(
-                EventKind.NO_PATH, robot=robot.id, task=leg.task, region=leg.region, detail="no path on the floor plan"
-            )
-            self.fail_robot(robot.id, reason=f"no path to {leg.region}")
+            self._no_path(robot, leg, "no path on the floor plan")
             return False
         robot.path = path[1:]
         self._emit(EventKind.DEPARTED, robot=robot.id, task=leg.task, region=leg.region)
         self._set_status(robot, RobotStatus.MOVING, leg)
         return True
+
+    def _no_path(self, robot: SimRobot, leg: Leg, why: str) -> None:
+        """The robot cannot reach its goal: it fails, so the allocator reallocates its share."""
+        self._emit(EventKind.NO_PATH, robot=robot.id, task=leg.task, region=leg.region, detail=why)
+        self.fail_robot(robot.id, reason=f"no path to {leg.region}")
 
     def _discs(self, robot: SimRobot, only_parked: bool) -> list[Disc]:
         """Other robots near ``robot`` as discs for the planner (parked ones only, or all)."""
@@ -796,14 +798,7 @@ class PyBulletSimulator:
                 robot.hemmed, robot.hemmed_for = False, 0.0
                 return True
             if robot.hemmed_for >= HEMMED_GIVE_UP and not self._way_past_parked(robot, leg):
-                self._emit(
-                    EventKind.NO_PATH,
-                    robot=robot.id,
-                    task=leg.task,
-                    region=leg.region,
-                    detail=f"boxed in by parked or broken robots for {robot.hemmed_for:.0f} s",
-                )
-                self.fail_robot(robot.id, reason=f"no path to {leg.region}")
+                self._no_path(robot, leg, f"boxed in by parked or broken robots for {robot.hemmed_for:.0f} s")
                 return False
         step = robot.speed * dt
         near = [o for o in robots if o is not robot and math.dist(o.position, robot.position) < 2.0]
