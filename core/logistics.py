@@ -17,6 +17,7 @@ loop without a bus.
 
 from __future__ import annotations
 
+import itertools
 import math
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
@@ -179,6 +180,107 @@ def plan(world: World, state: State, issue: Issue) -> Plan:
         shortfall=shortfall,
         overflow=overflow,
     )
+
+
+# --- what can meet each need: the choices a task leaves to the planner ------------------
+
+# Beyond this many candidate regions for one need, enumerating covering sets would be
+# exponential; the verifier then asks for "some candidate" and the symbolic planner names
+# the plan's nearest cover instead.
+MAX_COVER_CANDIDATES = 10
+
+
+@dataclass(frozen=True)
+class Candidate:
+    """A region that can give (supplier, converter) or take (acceptor) some of one resource now."""
+
+    region: str
+    role: str  # "supplier", "converter", "acceptor" or "supplier and converter"
+    amount: float
+
+
+def source_candidates(world: World, state: State, resource: str, dest: str) -> list[Candidate]:
+    """Suppliers with spare and converters with input of ``resource``, one per region."""
+    index = site_index(world)
+    found = [
+        Candidate(s.region, "supplier", world.spare(s, state))
+        for s in index.suppliers_of(resource)
+        if s.region != dest and world.spare(s, state) > EPSILON
+    ]
+    found += [
+        Candidate(c.region, "converter", world.convertible(c, state))
+        for c in index.converters_to(resource)
+        if c.region != dest and world.convertible(c, state) > EPSILON
+    ]
+    return _merge_candidates(found)
+
+
+def sink_candidates(world: World, state: State, resource: str, dest: str) -> list[Candidate]:
+    """Acceptors of ``resource`` with room, one per region."""
+    found = [
+        Candidate(a.region, "acceptor", world.room(a, state))
+        for a in site_index(world).acceptors_of(resource)
+        if a.region != dest and world.room(a, state) > EPSILON
+    ]
+    return _merge_candidates(found)
+
+
+def _merge_candidates(found: list[Candidate]) -> list[Candidate]:
+    """One candidate per region (a region that both supplies and converts offers the sum)."""
+    merged: dict[str, Candidate] = {}
+    for c in found:
+        old = merged.get(c.region)
+        merged[c.region] = c if old is None else Candidate(c.region, f"{old.role} and {c.role}", old.amount + c.amount)
+    return list(merged.values())
+
+
+def minimal_covers(candidates: Sequence[Candidate], amount: float) -> list[tuple[Candidate, ...]]:
+    """Minimal sets of candidates whose summed amount covers ``amount`` (smallest sets first)."""
+    minimal: list[tuple[Candidate, ...]] = []
+    for size in range(1, len(candidates) + 1):
+        for combo in itertools.combinations(candidates, size):
+            regions = {c.region for c in combo}
+            if any({c.region for c in m} <= regions for m in minimal):
+                continue
+            if sum(c.amount for c in combo) >= amount - EPSILON:
+                minimal.append(combo)
+    return minimal
+
+
+@dataclass(frozen=True)
+class Need:
+    """One need of a repair and the sets of regions any one of which meets it.
+
+    ``before``: a deficit, met by visiting every region of one cover before the region;
+    otherwise a surplus, met by visiting every region of one cover after it. ``exact``
+    says the covers are every minimal covering set (False: too many candidates to
+    enumerate, the covers are each candidate alone and only bound what must be visited).
+    """
+
+    resource: str
+    amount: float
+    before: bool
+    candidates: tuple[Candidate, ...]
+    covers: tuple[tuple[Candidate, ...], ...]
+    exact: bool
+
+
+def needs(world: World, state: State, issue: Issue) -> list[Need]:
+    """Every deficit and surplus of ``issue`` with what can meet it now (resources in name order)."""
+    out = []
+    for before, amounts in ((True, issue.deficits), (False, issue.surpluses)):
+        for resource, amount in sorted(amounts.items()):
+            find = source_candidates if before else sink_candidates
+            candidates = find(world, state, resource, issue.region)
+            if not candidates:
+                continue
+            exact = len(candidates) <= MAX_COVER_CANDIDATES
+            covers = minimal_covers(candidates, amount) if exact else [(c,) for c in candidates]
+            if not covers:
+                # Even all of them together fall short: ask for all (the plan's shortfall is reported apart).
+                covers = [tuple(candidates)]
+            out.append(Need(resource, amount, before, tuple(candidates), tuple(covers), exact))
+    return out
 
 
 def prerequisites(

@@ -24,7 +24,6 @@ same candidate twice costs a dictionary lookup.
 from __future__ import annotations
 
 import functools
-import itertools
 from collections import deque
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -36,12 +35,7 @@ import spot
 from mrta.core import logistics, ltl
 from mrta.core.errors import LTLError
 from mrta.core.issue import Issue, State
-from mrta.core.world import EPSILON, World
-
-# Beyond this many candidate sources for one resource, enumerating covering sets would be
-# exponential; fall back to "some source, plus a converter when suppliers fall short".
-_MAX_COVER_CANDIDATES = 10
-
+from mrta.core.world import World
 
 class Verdict(msgspec.Struct, frozen=True, kw_only=True):
     """The verifier's answer: ``reasons`` say why not; ``counterexample`` is a bypassing run (region ids)."""
@@ -90,92 +84,21 @@ def obligations(world: World, state: State, issue: Issue) -> list[Obligation]:
             f"the fleet can {{path}} and never visit {here}, the region to repair",
         )
     ]
-    for resource, need in sorted(issue.deficits.items()):
-        candidates = _sources(world, state, resource, dest)
-        if candidates:
-            out.append(_cover_obligation(world, resource, need, candidates, dest, before=True))
-    for resource, extra in sorted(issue.surpluses.items()):
-        candidates = _sinks(world, state, resource, dest)
-        if candidates:
-            out.append(_cover_obligation(world, resource, extra, candidates, dest, before=False))
+    for need in logistics.needs(world, state, issue):
+        out.append(_cover_obligation(world, need, dest))
     return out
 
 
-@dataclass(frozen=True)
-class _Candidate:
-    region: str
-    role: str  # "supplier", "converter" or "acceptor"
-    amount: float  # what it can give (or take) now
-
-
-def _sources(world: World, state: State, resource: str, dest: str) -> list[_Candidate]:
-    found = [
-        _Candidate(s.region, "supplier", world.spare(s, state))
-        for s in world.suppliers_of(resource)
-        if s.region != dest and world.spare(s, state) > EPSILON
-    ]
-    found += [
-        _Candidate(c.region, "converter", world.convertible(c, state))
-        for c in world.converters_to(resource)
-        if c.region != dest and world.convertible(c, state) > EPSILON
-    ]
-    return _merge_candidates(found)
-
-
-def _sinks(world: World, state: State, resource: str, dest: str) -> list[_Candidate]:
-    found = [
-        _Candidate(a.region, "acceptor", world.room(a, state))
-        for a in world.acceptors_of(resource)
-        if a.region != dest and world.room(a, state) > EPSILON
-    ]
-    return _merge_candidates(found)
-
-
-def _merge_candidates(found: list[_Candidate]) -> list[_Candidate]:
-    """One candidate per region (a region that both supplies and converts offers the sum)."""
-    merged: dict[str, _Candidate] = {}
-    for c in found:
-        if c.region in merged:
-            old = merged[c.region]
-            merged[c.region] = _Candidate(c.region, f"{old.role} and {c.role}", old.amount + c.amount)
-        else:
-            merged[c.region] = c
-    return list(merged.values())
-
-
-def _covers(candidates: list[_Candidate], amount: float) -> list[tuple[_Candidate, ...]]:
-    """Minimal sets of candidates whose summed amount covers ``amount`` (smallest sets first)."""
-    minimal: list[tuple[_Candidate, ...]] = []
-    for size in range(1, len(candidates) + 1):
-        for combo in itertools.combinations(candidates, size):
-            regions = {c.region for c in combo}
-            if any({c.region for c in m} <= regions for m in minimal):
-                continue
-            if sum(c.amount for c in combo) >= amount - EPSILON:
-                minimal.append(combo)
-    return minimal
-
-
-def _cover_obligation(
-    world: World, resource: str, amount: float, candidates: list[_Candidate], dest: str, before: bool
-) -> Obligation:
-    """Before (deficit) or after (surplus) ``dest``, visit candidates that together cover ``amount``.
+def _cover_obligation(world: World, need: logistics.Need, dest: str) -> Obligation:
+    """Before (deficit) or after (surplus) ``dest``, visit candidates that together cover the amount.
 
     With one candidate able to cover the amount alone this is the plain
     ``F((s1 | s2) & F o)``; when suppliers fall short it forces the converter (or a set
     of sources) too, which is what stops a formula fetching from an empty reservoir.
     """
-    qty = _quantity(world, resource, amount)
-    covers = [(c,) for c in candidates] if len(candidates) > _MAX_COVER_CANDIDATES else _covers(candidates, amount)
-    if not covers:
-        # Even all of them together fall short: ask for all (the plan's shortfall is reported apart).
-        covers = [tuple(candidates)]
-
-    def step(region: str) -> str:
-        return f"F({region} & F {dest})" if before else f"F({dest} & F {region})"
-
-    terms = [" & ".join(step(c.region) for c in cover) for cover in covers]
-    formula = terms[0] if len(terms) == 1 else " | ".join(f"({t})" for t in terms)
+    resource, before, covers, candidates = need.resource, need.before, need.covers, need.candidates
+    qty = _quantity(world, resource, need.amount)
+    formula = cover_formula(covers, dest, before)
     where = "before" if before else "after"
     direction = "source" if before else "acceptor"
     if all(len(cover) == 1 for cover in covers):
@@ -205,6 +128,25 @@ def _cover_obligation(
     return Obligation("deficit" if before else "surplus", formula, failure)
 
 
+def cover_formula(covers: Sequence[Sequence[logistics.Candidate]], dest: str, before: bool) -> str:
+    """``F((s1 | s2) & F o)``: every region of one of ``covers`` visited before (or after) ``dest``.
+
+    Covers of one region each are one disjunction inside one ``F`` (the planner picks the
+    supplier); a cover of several regions is a conjunction of one ``F(s & F o)`` per region,
+    in no order (the planner picks the order).
+    """
+
+    def step(regions: str) -> str:
+        return f"F({regions} & F {dest})" if before else f"F({dest} & F {regions})"
+
+    singles = [cover[0].region for cover in covers if len(cover) == 1]
+    terms = []
+    if singles:
+        terms.append(step(singles[0] if len(singles) == 1 else "(" + " | ".join(singles) + ")"))
+    terms += [" & ".join(step(c.region) for c in cover) for cover in covers if len(cover) > 1]
+    return terms[0] if len(terms) == 1 else " | ".join(f"({t})" for t in terms)
+
+
 def infeasibility(world: World, plan: logistics.Plan) -> list[str]:
     """Why no formula at all can repair the plan's issue (empty when the site has what it takes)."""
     dest = plan.issue.region
@@ -231,7 +173,7 @@ def _label(world: World, region_id: str) -> str:
     return f"{region_id} ({region.name})" if region is not None and region.name else region_id
 
 
-def _role_label(world: World, c: _Candidate) -> str:
+def _role_label(world: World, c: logistics.Candidate) -> str:
     return f"{c.role} {_label(world, c.region)}"
 
 

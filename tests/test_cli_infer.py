@@ -72,7 +72,7 @@ def test_infer_json(cli):
     r = cli("infer", str(CHEMLAB), "--region", "p4", *S2, "--json")
     assert r.code == 0, r.err
     doc = json.loads(r.out)
-    assert doc["ok"] is True and doc["formula"] == "F(p2 & F(p7 & F p4))"
+    assert doc["ok"] is True and doc["formula"] == "F(p2 & F p4) & F((p7 | p6) & F p4)"
     assert doc["fail_safe"] is None and doc["regenerations"] == 0
     assert doc["required"] == {"carry_reagent": 3.0, "carry_water": 3.0}
     assert doc["issue"]["region"] == "p4" and doc["attempts"][0]["reasons"] == []
@@ -83,7 +83,7 @@ def test_infer_json(cli):
 def test_infer_text_shows_the_trail(cli):
     r = cli("infer", str(CHEMLAB), "--region", "p1", "--no-cache")
     assert r.code == 0
-    assert "formula   F(p6 & F(p7 & F p1))" in r.out and "timings" in r.out and "NR 0" in r.out
+    assert "formula   F(p6 & F p1)" in r.out and "timings" in r.out and "NR 0" in r.out
 
 
 def test_infer_fail_safe_exits_1(cli, tmp_path):

@@ -60,12 +60,14 @@ def test_symbolic_solves_table_iii_first_time(chemlab, case):
     assert result.table_row()["NR"] == 0
 
 
-def test_symbolic_formulas_are_the_nested_plan(chemlab):
+def test_symbolic_formulas_leave_order_and_supplier_to_the_planner(chemlab):
+    # One F(source & F region) per need, in no order; a need two suppliers can each meet is their disjunction.
     world = world_of(chemlab, "S4")
-    assert Inference(world).infer(world.initial_state(), "p4").formula == "F(p1 & F(p2 & F(p7 & F p4)))"
-    # The paper's Fig. 6(b): the reservoir is short, so recycle at p6 first.
+    formula = Inference(world).infer(world.initial_state(), "p4").formula
+    assert formula == "F(p1 & F p4) & F(p2 & F p4) & F((p7 | p6) & F p4)"
+    # The paper's Fig. 6(b): the reservoir spares 4 L of the 5 L, recycling at p6 covers it all.
     state = chemlab.initial_state()
-    assert Inference(chemlab).infer(state, "p1").formula == "F(p6 & F(p7 & F p1))"
+    assert Inference(chemlab).infer(state, "p1").formula == "F(p6 & F p1)"
 
 
 def test_regeneration_gets_the_failures_as_negative_examples(chemlab):
