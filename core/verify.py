@@ -37,6 +37,7 @@ from mrta.core.errors import LTLError
 from mrta.core.issue import Issue, State
 from mrta.core.world import World
 
+
 class Verdict(msgspec.Struct, frozen=True, kw_only=True):
     """The verifier's answer: ``reasons`` say why not; ``counterexample`` is a bypassing run (region ids)."""
 

@@ -12,7 +12,8 @@ plan (the pump before the tank).
 
 Where enumerating the covering sets would blow up (many candidates, or more than
 ``MAX_CHOICES`` sets for one need) the need names the plan's cover instead: the nearest
-suppliers, then converters (``logistics.plan``).
+suppliers, then converters (``logistics.plan``); a task of more than ``MAX_CONJUNCTS``
+``F(…)`` terms is the plan's strict chain (the automaton of a conjunction doubles with each).
 
 On regeneration (say the Robot Module could not allocate the first one) it offers the
 strict nested chains of the plan's visits, ``F(p6 & F(p7 & F p1))``, one ordering after
@@ -33,6 +34,9 @@ from mrta.core.world import World
 
 # Orderings offered on regeneration; beyond this the loop has long hit its fail-safe.
 MAX_CANDIDATES = 48
+# Conjuncts of the open task: its automaton has 2^K + 1 states (K = 6: 65 states, 0.1 s
+# to translate; K = 8: 257, 0.7 s), so beyond this the task is the plan's strict chain.
+MAX_CONJUNCTS = 6
 # Covering sets offered for one need; beyond this the need names the plan's cover (the
 # automaton of a disjunction of conjunctions grows with every set).
 MAX_CHOICES = 6
@@ -62,9 +66,7 @@ def open_formula(world: World, state: State, issue: Issue) -> str:
             covers = (tuple(c for c in need.candidates if c.region in mine),) if mine else covers[:1]
         kept.append((need, covers))
     # A need whose cover the single-choice needs already visit on the same side adds nothing.
-    required = {
-        (c.region, need.before) for need, covers in kept if len(covers) == 1 for c in covers[0]
-    }
+    required = {(c.region, need.before) for need, covers in kept if len(covers) == 1 for c in covers[0]}
     terms: list[str] = []
     for need, covers in kept:
         implied = len(covers) > 1 and any(all((c.region, need.before) in required for c in cv) for cv in covers)
@@ -73,6 +75,8 @@ def open_formula(world: World, state: State, issue: Issue) -> str:
             terms.append(term)
     if not terms:
         return f"F {dest}"
+    if sum(t.count("F(") for t in terms) > MAX_CONJUNCTS:
+        return nested_eventually(next(visit_orders(plan)))
     # A term of several covering sets is a disjunction "(…) | (…)": parenthesised in the conjunction.
     return " & ".join(f"({t})" if t.startswith("(") and len(terms) > 1 else t for t in terms)
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+from pathlib import Path
 from typing import Any
 
 from mrta.core.loader import load_world, resolve_world_path
@@ -22,7 +23,9 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
             "paper's sweeps — robots, resource types, task regions — and print the median next to the paper's "
             "figure. 'hard' (or one hard-* family) times seeded hard instances cold (a fresh process, Spot "
             "included) and warm, beside the LP-relaxation floor of the same ILPs. 'objectives' compares the "
-            "summed-travel-time and makespan objectives on random plans. 'inference' times the Inference "
+            "summed-travel-time and makespan objectives on random plans. 'tasks' sets the plan of each inferred "
+            "task against the best plan of any formula the verifier accepts for the same repair (every order "
+            "and supplier), at the examples and --sites generated camps. 'inference' times the Inference "
             "Module; 'latency' the live loop over a router (--large: 10 regions x 3,000 robots); 'faults' the "
             "fault matrix."
         ),
@@ -31,7 +34,7 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
         "sweep",
         nargs="?",
         default="all",
-        choices=[*SWEEPS, *HARD, "hard", "objectives", "inference", "latency", "faults", "all"],
+        choices=[*SWEEPS, *HARD, "hard", "objectives", "tasks", "inference", "latency", "faults", "all"],
     )
     parser.add_argument("--repeat", type=int, default=3, metavar="N", help="runs per point; the median is shown")
     parser.add_argument("--points", default="", metavar="N,N,...", help="only these sizes (e.g. 6,60)")
@@ -51,6 +54,7 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     parser.add_argument(
         "--large", action="store_true", help="latency: a generated site of 10 regions x 3,000 real-valued robots"
     )
+    parser.add_argument("--sites", type=int, default=20, metavar="N", help="tasks: generated camps (default 20)")
     parser.add_argument("--plans", type=int, default=300, metavar="N", help="objectives: random plans (default 300)")
     parser.add_argument(
         "--only", default="", metavar="FAULT,...", help="'faults': only these (see mrta.runtime.fault_bench)"
@@ -98,6 +102,13 @@ def run(args: argparse.Namespace) -> int:
         doc["objectives"] = hard_bench.compare_objectives(args.plans, seed=args.seed)
         if not args.json:
             print(_objectives_text(doc["objectives"]))
+    if args.sweep == "tasks":
+        from mrta.core import task_bench
+
+        found = task_bench.run(args.sites, examples_dir=_examples(), allocator=args.allocator, say=_say)
+        doc["tasks"] = found.as_dict()
+        if not args.json:
+            print(task_bench.text(found))
     if args.sweep in ("inference", "all"):
         from mrta.core import inference_bench
 
@@ -137,6 +148,12 @@ def run(args: argparse.Namespace) -> int:
     if args.json:
         print_json(doc)
     return 0
+
+
+def _examples() -> Path | None:
+    """The examples folder of a source checkout (the bench then also measures them)."""
+    here = Path(__file__).resolve().parents[2] / "examples"
+    return here if here.is_dir() else (Path("examples") if Path("examples").is_dir() else None)
 
 
 def _say(text: str) -> None:
