@@ -97,7 +97,11 @@ def check_report(world: World, doc: Mapping[str, Any]) -> list[str]:
             if have + TOLERANCE < float(need):
                 failures.append(f"{where}: {capability} allocated {have:g} < required {float(need):g}")
     final: Mapping[str, Mapping[str, float]] = doc.get("final") or {}
-    for region_id in world.proposition_of_region:
+    # The environment LTL requires the regions its verified run inspects (docs/semantics.md,
+    # "Verified"); with no verified run, every watched region.
+    inspected = {str(n.get("region")) for n in doc.get("path") or [] if n.get("region")}
+    required = inspected if doc.get("satisfied") else set(world.proposition_of_region)
+    for region_id in (r for r in world.proposition_of_region if r in required):
         for resource, threshold in world.region(region_id).thresholds.items():
             amount = final.get(region_id, {}).get(resource)
             if threshold > 0 and (amount is None or amount < threshold - TOLERANCE):

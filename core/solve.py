@@ -22,6 +22,7 @@ from mrta.core import logistics, registry
 from mrta.core.issue import Issue, State, describe
 from mrta.core.resource_tree import HOME, Positions, Repair, ResourcePlan, ResourcePlanningTree, involved_key
 from mrta.core.robot_tree import RoboticPlanningTree, RobotPlan
+from mrta.core.verdict import EnvironmentVerdict, environment_verdict
 from mrta.core.world import World
 
 MODULES = ("environment", "inference", "allocation", "execution")
@@ -107,18 +108,14 @@ class SolveReport:
         return [r.detail for r in self.plan.repairs if isinstance(r.detail, RepairRecord)]
 
     @property
+    def verdict(self) -> EnvironmentVerdict:
+        """The environment LTL's verdict on the chosen branch's final readings (``core/verdict.py``)."""
+        return environment_verdict(self.world, self.plan, self.plan.final, self.failures)
+
+    @property
     def satisfied(self) -> bool:
-        """A lasso was verified and every watched region meets its thresholds at the end."""
-        return self.plan.satisfied and not watched_violations(self.world, self.plan.final)
-
-
-def watched_violations(world: World, state: Mapping[str, Mapping[str, float]]) -> dict[str, dict[str, float]]:
-    out = {}
-    for region in world.proposition_of_region:
-        broken = world.region(region).violations(state.get(region, {}))
-        if broken:
-            out[region] = broken
-    return out
+        """A lasso was verified and every region it inspects meets its thresholds at the end."""
+        return self.verdict.verified
 
 
 class Solver:
@@ -285,11 +282,14 @@ def report_json(report: SolveReport) -> dict[str, Any]:
                 "moves": [{"from": a, "to": b, "resource": r, "amount": _num(x)} for a, b, r, x in record.moves],
             }
         )
+    verdict = report.verdict
+    # The requirements the verified run inspects (every watched region when there is none).
+    required = verdict.inspected if verdict.verified else tuple(world.proposition_of_region)
     return {
         "site": world.site.name,
         "formula": world.environment.ltl,
         "suffix_cycles": plan.suffix_cycles,
-        "satisfied": report.satisfied,
+        "satisfied": verdict.verified,
         "path": [{"state": n.state, "region": n.region, "stage": n.stage} for n in plan.path],
         "stages": plan.stages,
         "repairs": repairs,
@@ -298,9 +298,12 @@ def report_json(report: SolveReport) -> dict[str, Any]:
         "thresholds": {
             region: {r: _num(v) for r, v in world.region(region).thresholds.items() if v}
             for region in world.proposition_of_region
+            if region in required
         },
+        # Watched regions broken at the end that the verified run never inspects (not required).
+        "unrequired": {r: {k: _num(v) for k, v in cells.items()} for r, cells in verdict.unrequired.items()},
         "timings": {k: round(v, 6) for k, v in report.timings.items()},
-        "failures": report.failures,
+        "failures": list(dict.fromkeys([*report.failures, *verdict.reasons])),
         "stats": {
             "expanded": plan.stats.expanded,
             "generated": plan.stats.generated,

@@ -236,3 +236,58 @@ def test_the_repair_memo_never_answers_for_other_positions(chemlab) -> None:
     assert after.cost == pytest.approx(_hop(p1, p5c) / 0.8) and after.cost < before.cost
     calls = tree.stats.repair_calls
     assert tree.search().cost == at_home.cost and tree.stats.repair_calls == calls  # home again: the memo
+
+
+# --- one meaning of "verified" (core/verdict.py), for solve and the live monitor ----------
+
+
+def _chemlab_with(ltl: str, sets=()):
+    from mrta.core.loader import world_from_toml
+
+    from .conftest import CHEMLAB
+
+    text = CHEMLAB.read_text().replace('ltl = "GF pi1 & GF pi2 & GF pi3 & GF pi4 & GF pi5"', f'ltl = "{ltl}"')
+    world = world_from_toml(text, "chemlab-ltl")
+    return apply_overrides(world, list(sets)) if sets else world
+
+
+def test_a_region_the_verified_run_never_inspects_does_not_decide_solve_or_run(cli, tmp_path) -> None:
+    # G(pi1 -> F pi2) & GF pi3 holds without ever inspecting p1: p1's shortage is noted, not a failure.
+    import time
+
+    from mrta.runtime import messages as m
+    from mrta.runtime.bus import MemoryHub
+
+    from .test_processes import Tap, build, running
+
+    world = _chemlab_with("G(pi1 -> F pi2) & GF pi3", ["p3.water=16", "p3.reagent=16"])
+    report = solve(world)
+    doc = report_json(report)
+    assert report.satisfied and doc["satisfied"] and not doc["failures"] and not doc["repairs"]
+    assert "p1" in doc["unrequired"] and set(doc["thresholds"]) == {"p3"}
+    assert check_report(world, doc) == []
+    hub = MemoryHub()
+    tap = Tap(hub, world.site.name)
+    with running(build("monitor", world, hub, republish=60.0)):
+        state = tap.wait(lambda x: isinstance(x, m.VerificationState))
+        time.sleep(0.2)
+        assert state.verified, state  # the monitor (mrta run) says the same on the same readings
+    path = tmp_path / "world.toml"
+    from .conftest import CHEMLAB
+
+    path.write_text(
+        CHEMLAB.read_text().replace("GF pi1 & GF pi2 & GF pi3 & GF pi4 & GF pi5", "G(pi1 -> F pi2) & GF pi3")
+    )
+    out = cli("solve", str(path))
+    assert out.code == 0 and "never inspects it" in out.out and out.out.rstrip().endswith("satisfied"), out.out
+
+
+def test_not_satisfied_always_says_why() -> None:
+    # One region at a time: no run inspects p2 at every step and p1, p3 infinitely often.
+    report = solve(_chemlab_with("GF pi1 & GF pi3 & G pi2"))
+    assert not report.satisfied
+    assert any("no accepting run" in f for f in report_json(report)["failures"])
+    # A region on every run that cannot be restored is named, with the reason.
+    stuck = solve(_chemlab_with("GF pi1", ["p7.water=0", "p6.wastewater=0"]))
+    failures = report_json(stuck)["failures"]
+    assert not stuck.satisfied and any("p1" in f for f in failures), failures

@@ -8,6 +8,7 @@ import sys
 from mrta.core.check import check_report
 from mrta.core.robot_tree import AT_HOME
 from mrta.core.solve import SolveReport, report_json, solve
+from mrta.core.verdict import broken_text
 from mrta.runtime.cli.common import add_override_arguments, add_world_argument, print_json, world_from_args
 
 
@@ -110,7 +111,10 @@ def render(report: SolveReport) -> str:
     lines.append("")
     lines.append(f"total cost {plan.cost:.3f}" if plan.satisfied else "total cost -")
     lines.append("timings    " + ", ".join(f"{m} {s * 1000:.1f} ms" for m, s in report.timings.items()))
-    for failure in report.failures:
+    verdict = report.verdict
+    for failure in dict.fromkeys([*report.failures, *verdict.reasons]):
         lines.append(f"problem    {failure}")
-    lines.append("satisfied" if report.satisfied else "NOT satisfied")
+    for region, broken in verdict.unrequired.items():
+        lines.append(f"note       {broken_text(world, region, broken)}, but the verified run never inspects it")
+    lines.append("satisfied" if verdict.verified else "NOT satisfied")
     return "\n".join(lines)

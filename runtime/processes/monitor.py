@@ -38,6 +38,7 @@ import msgspec
 
 from mrta.core.issue import describe
 from mrta.core.resource_tree import ResourcePlanningTree, assume_restored
+from mrta.core.verdict import environment_verdict
 from mrta.core.world import EPSILON, World
 from mrta.runtime import messages as m
 from mrta.runtime.bus.base import Bus
@@ -299,7 +300,8 @@ class MonitorProcess(Process):
             self.publish(self.keys.violation(region), v)
             self.log.info("violation %s: %s", v.id, issue.text(self.world))
         self._changed_at = 0.0
-        verified = plan.satisfied and not violated and not self.outstanding
+        # One meaning of verified for `mrta run` and `mrta solve` (core/verdict.py), and no repair under way.
+        verified = environment_verdict(self.world, plan, self.readings).verified and not self.outstanding
         self.publish(
             self.keys.verification(),
             m.VerificationState(
