@@ -179,3 +179,37 @@ def test_obstacle_over_a_region_centre_is_rejected(tmp_path: Path, cli):
     result = cli("world", "check", str(file))
     assert result.code == 2
     assert "obstacles[4]: covers the centre of region p1" in result.err
+
+
+# --- a site that loads but cannot work (core/world_check.py) -------------------------------
+
+
+def test_world_check_refuses_an_environment_ltl_with_no_run_one_region_at_a_time(tmp_path: Path, cli):
+    file = tmp_path / "unsat.toml"
+    file.write_text(CHEMLAB_TEXT.replace("GF pi1 & GF pi2 & GF pi3 & GF pi4 & GF pi5", "GF pi1 & GF pi3 & G pi2"))
+    result = cli("world", "check", str(file))
+    assert result.code == 2 and result.out == ""
+    assert f"{file}: environment.ltl:" in result.err and "no accepting run" in result.err
+    assert "Traceback" not in result.err
+
+
+def test_world_check_refuses_a_threshold_no_robot_can_carry(tmp_path: Path, cli):
+    import re
+
+    file = tmp_path / "noinstruments.toml"
+    file.write_text(re.sub(r"\[\[robots\]\]\nid = \"r[56]\"\n(?:[^\[\n].*\n)*", "", CHEMLAB_TEXT))
+    result = cli("world", "check", str(file))
+    assert result.code == 2 and result.out == ""
+    assert f"{file}: regions[5] (p5).thresholds.instruments: no robot can carry instruments" in result.err
+
+
+def test_world_check_warns_where_no_supplier_can_reach_a_threshold(tmp_path: Path, cli):
+    block = '[[suppliers]]\nregion = "p2"\nresource = "reagent"\n'
+    assert block in CHEMLAB_TEXT
+    file = tmp_path / "noreagent.toml"
+    file.write_text(CHEMLAB_TEXT.replace(block, '[[suppliers]]\nregion = "p2"\nresource = "water"\n'))
+    result = cli("world", "check", str(file))
+    assert result.code == 0, result.err
+    assert "regions[3] (p3).thresholds.reagent: no supplier or converter of reagent" in result.out
+    short = cli("world", "check", str(CHEMLAB), "--threshold", "p1.water=60")
+    assert short.code == 0 and "can give only 36 L now" in short.out

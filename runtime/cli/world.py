@@ -3,9 +3,10 @@
 from __future__ import annotations
 
 import argparse
+import sys
 from collections import Counter
 
-from mrta.core import ltl
+from mrta.core import ltl, world_check
 from mrta.core.fleet import fleet_of
 from mrta.core.world import World
 from mrta.runtime.cli.common import add_override_arguments, add_world_argument, show_help, world_from_args
@@ -19,7 +20,9 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
         help="validate a site and summarise it",
         description=(
             "Validate a site file: schema, references between tables, thresholds, capabilities "
-            "and the environment LTL. Exit 0 when valid (with a summary), 2 on any problem."
+            "and the environment LTL (it must have an accepting run, one region at a time); a watched threshold "
+            "needs a robot that can carry its resource. Warns where no supplier, converter or acceptor can "
+            "restore a threshold. Exit 0 when valid (with a summary), 2 on any problem."
         ),
     )
     add_world_argument(check)
@@ -30,7 +33,14 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
 
 def run_check(args: argparse.Namespace) -> int:
     world = world_from_args(args)
+    problems = world_check.errors(world)
+    for problem in problems:
+        print(f"mrta: error: {problem}", file=sys.stderr)
+    if problems:
+        return 2
     print(summary(world))
+    for warning in world_check.warnings(world):
+        print(f"warning: {warning}")
     return 0
 
 
