@@ -41,10 +41,13 @@ def rule_violations(
 ) -> list[str]:
     """The site's ordering rules that ``visits`` breaks.
 
-    A rule binds only the runs it speaks about: "visit v before entering t" binds a
-    sequence that enters t, "visit v before fetching r" one that takes r out of a region
-    (a move of r from it). Either way some visit of v must come before the first such
-    entry (for fetching: before some visit of a region the resource was taken from).
+    Each rule is the weak until ``!(targets) W v`` of docs/semantics.md, read from the
+    first visit: no target may be visited before the first visit of v. It binds only the
+    runs it speaks about: "visit v before entering t" binds a sequence that enters t (the
+    target), "visit v before fetching r" one that takes r out of a region (a move of r from
+    it; the targets are the regions r was taken from, and every visit to them counts, also
+    one that loaded nothing: fuelfarm → office → fuelfarm → drill breaks "the office before
+    fetching fuel").
     """
     problems = []
     for rule in world.rules:
@@ -61,7 +64,7 @@ def rule_violations(
                 if mv.get("resource") == rule.before_fetching and mv.get("from") != region
             }
             fetch_visits = [i for i, v in enumerate(visits) if v in sources]
-            if fetch_visits and (first_v is None or first_v > max(fetch_visits)):
+            if fetch_visits and (first_v is None or first_v > min(fetch_visits)):
                 problems.append(f"fetches {rule.before_fetching} without visiting {rule.visit} first")
     return problems
 

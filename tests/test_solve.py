@@ -114,6 +114,32 @@ def test_independent_check_binds_fetching_rules_only_to_runs_that_fetch(chemlab)
     assert rule_violations(world, ["p7", "p1", "p6"], fetch) == ["fetches water without visiting p6 first"]
 
 
+def test_independent_check_reads_a_fetching_rule_as_the_weak_until_from_the_first_visit() -> None:
+    # fuelfarm -> office -> fuelfarm -> drill: the rule region comes before the last visit to
+    # the source, not before the first; !fuelfarm W office does not hold.
+    from mrta.core.loader import world_from_dict
+
+    world = world_from_dict(
+        {
+            "site": {"name": "mine"},
+            "environment": {"ltl": "GF pi1", "propositions": {"pi1": "drill"}},
+            "resources": [{"name": "fuel", "unit": "L"}],
+            "regions": [
+                {"id": "drill", "center": [10.0, 0.0], "resources": {"fuel": 0.0}, "thresholds": {"fuel": 5.0}},
+                {"id": "fuelfarm", "center": [0.0, 10.0], "resources": {"fuel": 50.0}},
+                {"id": "office", "center": [0.0, 0.0]},
+            ],
+            "suppliers": [{"region": "fuelfarm", "resource": "fuel"}],
+            "rules": [{"visit": "office", "before_fetching": "fuel"}],
+            "robots": [{"id": "t1", "position": [0.0, 0.0], "capabilities": {"carry_fuel": 5.0}}],
+        }
+    )
+    fetch = [{"from": "fuelfarm", "to": "fleet", "resource": "fuel", "amount": 5.0}]
+    broken = rule_violations(world, ["fuelfarm", "office", "fuelfarm", "drill"], fetch)
+    assert broken == ["fetches fuel without visiting office first"]
+    assert rule_violations(world, ["office", "fuelfarm", "drill"], fetch) == []
+
+
 def test_solve_check_on_the_command_line(cli) -> None:
     from .conftest import CHEMLAB, WAREHOUSE
 
