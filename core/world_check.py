@@ -67,9 +67,9 @@ def warnings(world: World) -> list[str]:
             amount = held.get(resource, 0.0)
             if threshold > 0:
                 found = logistics.source_candidates(world, state, resource, region)
-                kinds = [s for s in world.suppliers if s.resource == resource and s.region != region]
-                kinds += [c for c in world.converters if c.output == resource and c.region != region]
-                if not kinds:
+                givers = [s.region for s in world.suppliers if s.resource == resource and s.region != region]
+                givers += [c.region for c in world.converters if c.output == resource and c.region != region]
+                if not givers:
                     out.append(
                         f"{where}: no supplier or converter of {resource}: a shortage here can never be repaired"
                     )

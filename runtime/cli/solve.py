@@ -114,7 +114,7 @@ def render(report: SolveReport) -> str:
     verdict = report.verdict
     for failure in dict.fromkeys([*report.failures, *verdict.reasons]):
         lines.append(f"problem    {failure}")
-    for region, broken in verdict.unrequired.items():
-        lines.append(f"note       {broken_text(world, region, broken)}, but the verified run never inspects it")
+    for region, cells in verdict.unrequired.items():
+        lines.append(f"note       {broken_text(world, region, cells)}, but the verified run never inspects it")
     lines.append("satisfied" if verdict.verified else "NOT satisfied")
     return "\n".join(lines)
