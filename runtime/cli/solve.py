@@ -19,7 +19,8 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
         description=(
             "Run the resource planning tree over a site without a bus: every region found broken on the "
             "chosen path gets a verified robot formula, an allocated fleet and an offline execution. "
-            "Exit 0 when the environment LTL is verified and every watched region ends within thresholds, 1 otherwise."
+            "Exit 0 when the environment LTL is verified — an accepting run whose inspected regions all end within "
+            "their thresholds (docs/semantics.md, 'Verified') — 1 otherwise, with the reason."
         ),
     )
     add_world_argument(parser)
