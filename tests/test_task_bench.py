@@ -77,3 +77,33 @@ def test_bench_tasks_meets_its_target(cli):
     assert summary["cases"] >= 15 and summary["max_ratio"] <= 1.05
     # The old strict chains did not: the measure can fail.
     assert summary["chain_max_ratio"] > 1.05
+
+
+def test_a_task_of_many_sources_falls_back_to_the_strict_chain():
+    # Seven resources from seven suppliers: the open task's automaton would have 2^7 + 1 states.
+    from mrta.plugins.backends.symbolic import MAX_CONJUNCTS, open_formula
+
+    names = [f"r{i}" for i in range(MAX_CONJUNCTS + 1)]
+    world = world_from_dict(
+        {
+            "site": {"name": "many"},
+            "environment": {"ltl": "GF pi1", "propositions": {"pi1": "o"}},
+            "resources": [{"name": n} for n in names],
+            "regions": [
+                {
+                    "id": "o",
+                    "center": [0.0, 0.0],
+                    "resources": dict.fromkeys(names, 0.0),
+                    "thresholds": dict.fromkeys(names, 1.0),
+                },
+                *({"id": f"s{i}", "center": [float(i), 5.0], "resources": {n: 9.0}} for i, n in enumerate(names)),
+            ],
+            "suppliers": [{"region": f"s{i}", "resource": n} for i, n in enumerate(names)],
+            "robots": [{"id": "a", "position": [0.0, 0.0], "capabilities": {f"carry_{n}": 1.0 for n in names}}],
+        }
+    )
+    state = world.initial_state()
+    issue = describe(world, state, "o")
+    formula = open_formula(world, state, issue)
+    assert " & F(" in formula and formula.count("F(") == len(names) and ") & F(" not in formula  # one nested chain
+    assert verify(world, state, issue, formula).ok
