@@ -10,6 +10,7 @@
 from __future__ import annotations
 
 import json
+import math
 import os
 import signal
 import subprocess
@@ -106,6 +107,7 @@ def test_a_model_that_answers_after_60_s_gives_failsafes_by_the_deadline_and_a_p
     router = Router([endpoint])
     keys = Keys("chemlab")
     child = bus = None
+    deadline, workers = 3.0, 2
     try:
         bus = ZenohBus.open([endpoint], timeout=15)
         seen: list[m.Message] = []
@@ -116,7 +118,7 @@ def test_a_model_that_answers_after_60_s_gives_failsafes_by_the_deadline_and_a_p
                 sys.executable, "-m", "mrta.runtime", "process", "infer", "--world", str(CHEMLAB),
                 "--connect", endpoint, "--backend", "openai",
                 "--backend-config", f"base_url=http://127.0.0.1:{server.server_address[1]}/v1",
-                "--deadline", "3", "--state-dir", str(tmp_path),
+                "--deadline", str(deadline), "--workers", str(workers), "--state-dir", str(tmp_path),
             ],
             stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
         )  # fmt: skip
@@ -137,11 +139,16 @@ def test_a_model_that_answers_after_60_s_gives_failsafes_by_the_deadline_and_a_p
         regions = ["p1", "p2", "p3", "p4", "p5"]
         from tests.test_recovery import _violation
 
+        start = time.time()
         for i, region in enumerate(regions):
             bus.publish(keys.violation(region), m.encode(m.stamp(_violation(world, region, f"v{i}"), "test")))
+        # By the deadline, however many regions wait for a worker: ceil(regions / workers) rounds at the most.
+        bound = deadline * math.ceil(len(regions) / workers) + 3.0
         for region in regions:
             fs = wait(lambda x, r=region: isinstance(x, m.FailSafe) and x.region == r)[0]
             assert "deadline" in fs.message
+            took = fs.sent - start  # stamped by the inference process as it published it
+            assert deadline <= took <= bound, f"{region}'s fail-safe after {took:.1f} s (deadline {deadline:g} s)"
         assert _Slow.answered == 0  # every fail-safe came while the model calls still hung
         child.send_signal(signal.SIGINT)
         code = child.wait(timeout=20)  # far less than the 60 s the calls hang

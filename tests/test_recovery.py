@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import threading
 import time
 
@@ -177,9 +178,12 @@ def test_a_restarted_monitor_forgets_a_task_only_when_its_holders_are_up_and_do_
     )
     hub = MemoryHub()
     tap = Tap(hub, "chemlab")
+    # A holder answering ``task/*`` as inference does: t1 while it still holds it.
+    held = {"t1": _task(chemlab, "p1", "F(p6 & F(p7 & F p1))")}
+    tap.bus.queryable(tap.keys.task(), lambda _s: [(tap.keys.task(t.region), m.encode(t)) for t in held.values()])
     monitor = build("monitor", chemlab, hub, state_dir=tmp_path)
     with running(monitor):
-        tap.drain(1.0)  # several reconciliations, nobody answering
+        tap.drain(1.0)  # several reconciliations, nobody beating
         assert "p1" in monitor.outstanding and not monitor.holders_up()
 
         def beat() -> None:
@@ -188,7 +192,13 @@ def test_a_restarted_monitor_forgets_a_task_only_when_its_holders_are_up_and_do_
 
         beat()
         assert _until(lambda: monitor.holders_up())
-        # Both up and neither holds t1: it ended while we were away.
+        # Both up and t1 still held: several reconciliations later it is still under way.
+        reconciled = monitor._last_reconcile
+        assert _until(lambda: (beat(), monitor._last_reconcile > reconciled + 0.5)[1], timeout=10)
+        o = monitor.outstanding.get("p1")
+        assert monitor.holders_up() and o is not None and o.task_id == "t1", "a task still held was forgotten"
+        # Both up and neither holds t1 any more: it ended while we were away.
+        held.clear()
         assert _until(lambda: (beat(), "p1" not in monitor.outstanding)[1], timeout=5)
 
 
@@ -234,10 +244,14 @@ def test_a_violation_that_overtakes_its_reading_waits_for_it(chemlab):
         assert task.violation_id == "v1"
 
 
-def test_a_restarted_monitor_keeps_the_violations_under_way(chemlab):
+def test_a_restarted_monitor_keeps_the_violations_under_way(chemlab, monkeypatch):
+    from mrta.runtime.processes import monitor as monitor_module
+
+    monkeypatch.setattr(monitor_module, "RECONCILE_PERIOD", 0.2)
     hub = MemoryHub()
     tap = Tap(hub, "chemlab")
-    with running(build("infer", chemlab, hub)):
+    # Both holders run (the allocator has no executor: its plans stay unacknowledged, its tasks open).
+    with running(build("infer", chemlab, hub), build("allocate", chemlab, hub, silence_timeout=60.0)):
         with running(build("monitor", chemlab, hub, republish=60.0)):
             tasks = {
                 tap.wait(lambda x, r=r: isinstance(x, m.VerifiedTask) and x.region == r).region for r in THRESHOLDS
@@ -251,6 +265,13 @@ def test_a_restarted_monitor_keeps_the_violations_under_way(chemlab):
             assert not [v for _, v in tap.seen[n:] if isinstance(v, m.Violation)]
             assert {r: o.violation.id for r, o in monitor.outstanding.items()} == first
             assert all(monitor.outstanding[r].task_id for r in tasks)
+            # Reconciled again with both holders beating: the tasks they hold are still under way.
+            assert _until(monitor.holders_up)
+            reconciled = monitor._last_reconcile
+            assert _until(lambda: monitor._last_reconcile > reconciled + 0.5)
+            under_way = {r: o.task_id for r, o in monitor.outstanding.items()}
+            assert set(under_way) == set(first) and all(under_way[r] for r in tasks), f"under way: {under_way}"
+            assert not [v for _, v in tap.seen[n:] if isinstance(v, m.Violation)]
 
 
 # --- never silently stuck -----------------------------------------------------------------------
@@ -265,6 +286,9 @@ def test_an_unacknowledged_plan_is_sent_again_until_acknowledged(chemlab):
             tap.drain(0.1)
         plans = tap.of(m.AllocationPlan)
         assert {(p.task_id, p.revision) for p in plans} == {("t1", 0)}
+        # The first send and at least two more, each numbered: nobody acknowledged it.
+        sends = [p.sends for p in plans]
+        assert len(plans) >= 3 and sends == list(range(1, len(plans) + 1)), f"plan sends heard: {sends}"
         tap.publish(tap.keys.plan_ack("t1"), m.PlanAck(task_id="t1", revision=0))
         assert _until(lambda: allocate.jobs["t1"].acked == 0)
         tap.drain(0.3)
@@ -279,17 +303,19 @@ def test_a_plan_the_executor_forgot_is_sent_again(chemlab, monkeypatch):
     monkeypatch.setattr(alloc, "RECONCILE_AFTER", 0.3)
     hub = MemoryHub()
     tap = Tap(hub, "chemlab")
-    allocate = build("allocate", chemlab, hub, silence_timeout=60.0)
+    allocate = build("allocate", chemlab, hub, ack_timeout=60.0, silence_timeout=60.0)
     with running(allocate):
         tap.publish(tap.keys.task("p1"), _task(chemlab, "p1", "F(p6 & F(p7 & F p1))"))
         plan = tap.wait(lambda x: isinstance(x, m.AllocationPlan))
         tap.publish(tap.keys.plan_ack("t1"), m.PlanAck(task_id="t1", revision=0))
         assert _until(lambda: allocate.jobs["t1"].acked == 0)
+        tap.drain(0.3)  # acknowledged: no resend for that reason
+        assert [p.sends for p in tap.of(m.AllocationPlan)] == [1]
         # The executor says the plan's robots are free, with no task: it lost the plan.
         for rid in plan.robots:
             tap.publish(tap.keys.robot_state(rid), m.RobotState(robot=rid, status="idle", position=(0.0, 0.0)))
-        assert _until(lambda: allocate.resent >= 1)
-        assert len([p for p in tap.of(m.AllocationPlan) if p.task_id == "t1"]) >= 1
+        again = tap.wait(lambda x: isinstance(x, m.AllocationPlan) and x.sends > 1, timeout=10)
+        assert (again.task_id, again.revision, again.robots) == ("t1", 0, plan.robots)
 
 
 def test_a_stalled_task_is_stuck_sent_to_the_failsafe_and_raised_as_an_alarm(chemlab, monkeypatch):
@@ -379,15 +405,22 @@ def test_a_hung_model_gives_each_region_its_failsafe_by_the_deadline(chemlab, wo
     hub = MemoryHub()
     tap = Tap(hub, "chemlab")
     backend = HangingBackend()
-    infer = build("infer", chemlab, hub, backend=backend, deadline=1.0, workers=workers)
+    deadline = 1.0
+    infer = build("infer", chemlab, hub, backend=backend, deadline=deadline, workers=workers)
     try:
         with running(infer):
             regions = ["p1", "p2", "p3", "p4", "p5"]
+            start = time.time()
             for i, region in enumerate(regions):
                 tap.publish(tap.keys.violation(region), _violation(chemlab, region, f"v{i}"))
+            # Each region's fail-safe by the deadline, however many wait for a worker: the
+            # regions go through the workers in ceil(regions / workers) rounds at the most.
+            bound = deadline * math.ceil(len(regions) / workers) + 2.0
             for region in regions:
                 fs = tap.wait(lambda x, r=region: isinstance(x, m.FailSafe) and x.region == r, timeout=30)
                 assert "deadline" in fs.message
+                took = fs.sent - start  # stamped by inference as it published the fail-safe
+                assert deadline <= took <= bound, f"{region}'s fail-safe after {took:.1f} s (deadline {deadline:g} s)"
             # Concurrent, one call per region, and nobody answered: the fail-safes came from the deadline.
             # (An abandoned call hangs on beside the next region's: only live runs are capped.)
             assert backend.most >= 2 and backend.calls <= len(regions) and backend.in_flight > 0
