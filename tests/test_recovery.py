@@ -482,7 +482,7 @@ def test_a_process_beating_without_its_token_is_restarted(chemlab):
     hub = MemoryHub()
     supervise = build("supervise", chemlab, hub)
     group = supervise.group = ProcessGroup(out=io.StringIO(), grace=0.5)
-    spec = ProcessSpec(id="allocate", command=["x"], restart="never", health_timeout=5.0)
+    spec = ProcessSpec(id="allocate", command=["x"], restart="on-failure", backoff=0.05, health_timeout=5.0)
     child = group.add(spec, ["sleep", "60"])
     try:
         group.start()
@@ -495,8 +495,12 @@ def test_a_process_beating_without_its_token_is_restarted(chemlab):
         # The token went away 10 s ago and never came back, though it still beats.
         supervise._liveliness("allocate", False)
         supervise.seen["allocate"].lost_since = now - 10
+        first = child.pid
         supervise._check_health(now)
         assert not child.running and "liveliness token gone" in group.out.getvalue()
+        # A new life: the kill counts as a failure, the restart policy starts it again.
+        assert _until(lambda: (group.poll(), child.running)[1], timeout=5), group.out.getvalue()
+        assert child.restarts == 1 and child.pid != first and child.exit_codes == [-9]
     finally:
         group.stop()
         supervise.bus.close()
