@@ -287,12 +287,49 @@ def test_makespan_never_slower_than_the_summed_time_team() -> None:
             assert by_span.objective >= by_sum.objective - 1e-9
 
 
-def test_objective_comparison_reports_shares() -> None:
+def test_objective_comparison_reports_shares(monkeypatch) -> None:
+    # The real allocators, watched: every plan's three solves (summed time with the route,
+    # makespan with the route, makespan at the first hop), to count the shares by hand.
+    solves: list[tuple[AllocationProblem, object]] = []
+    create = registry.create
+
+    class Watched:
+        def __init__(self, inner) -> None:
+            self.inner = inner
+
+        def solve(self, problem):
+            result = self.inner.solve(problem)
+            solves.append((problem, result))
+            return result
+
+    monkeypatch.setattr(hard_bench.registry, "create", lambda *a, **kw: Watched(create(*a, **kw)))
     result = hard_bench.compare_objectives(plans=30, seed=1)
-    assert result["plans"] > 0
+
+    def span(problem: AllocationProblem, chosen, tail: float) -> float:  # (10)-(11)
+        team = list(chosen)
+        return max(problem.times[i] for i in team) + tail / min(problem.fleet.speeds[i] for i in team)
+
+    feasible = 0
+    shorter, longer = {"route": 0, "first_hop": 0}, {"route": 0, "first_hop": 0}
+    assert len(solves) == 3 * 30
+    for k in range(30):
+        (route, by_sum), (_, by_span), (hop, by_hop) = solves[3 * k : 3 * k + 3]
+        assert route.region == hop.region == f"plan{k}" and hop.tail == 0.0
+        if not (by_sum.feasible and by_span.feasible and by_hop.feasible):
+            continue
+        feasible += 1
+        base = span(route, by_sum.chosen, route.tail)
+        for key, team in (("route", by_span), ("first_hop", by_hop)):
+            mine = span(route, team.chosen, route.tail)  # both teams then drive the whole route
+            shorter[key] += int(mine < base - 1e-9)
+            longer[key] += int(mine > base + 1e-9)
+    assert result["plans"] == feasible > 0
     for key in ("route", "first_hop"):
-        assert 0.0 <= result[key]["shorter_share"] <= 1.0
+        got = result[key]
+        assert (got["shorter"], got["longer"]) == (shorter[key], longer[key]), (key, got)
+        assert got["shorter_share"] == pytest.approx(shorter[key] / feasible), (key, got)
     assert result["route"]["longer"] == 0  # with the route known, the makespan team is never slower
+    assert result["first_hop"]["shorter"] < result["route"]["shorter"]  # the route is worth knowing
 
 
 # --- many regions -------------------------------------------------------------------------
@@ -321,9 +358,24 @@ def test_fifty_regions_all_broken_one_repair_each() -> None:
 
 
 def test_generated_site_round_trips_through_toml(tmp_path) -> None:
-    raw = instances.latency_raw(regions=4, robots=50)
-    world = load_world(instances.write_toml(raw, tmp_path))
-    assert len(fleet_of(world)) == 50 and len(world.environment.propositions) == 4
+    import msgspec
+    import tomllib
+
+    from mrta.core.loader import world_from_dict
+
+    raw = instances.latency_raw(regions=4, robots=50, seed=7)  # not the default seed: a lost one shows
+    path = instances.write_toml(raw, tmp_path)
+    assert tomllib.loads(path.read_text(encoding="utf-8")) == raw  # the file says what was generated
+    world, generated = load_world(path), world_from_dict(raw)
+    for field in msgspec.structs.fields(generated):
+        if field.name != "source":
+            assert getattr(world, field.name) == getattr(generated, field.name), field.name
+    ours, theirs = fleet_of(world), fleet_of(generated)
+    assert len(ours) == 50 and ours.ids == theirs.ids and ours.classes == theirs.classes
+    assert ours.capability_names == theirs.capability_names
+    for column in ("positions", "speeds", "capabilities"):
+        assert np.array_equal(getattr(ours, column), getattr(theirs, column)), column
+    assert len(world.environment.propositions) == 4
     assert not any(world.region(r).violations() for r in world.environment.propositions.values())
 
 
@@ -334,7 +386,9 @@ def test_cli_bench_hard_and_objectives(cli) -> None:
     assert row["family"] == "regions" and row["satisfied"] and row["ilps"] >= 10
     assert row["lp_floor_s"] is not None and "warm run" in out.err  # progress on stderr
     obj = cli("bench", "objectives", "--plans", "10", "--json")
-    assert obj.code == 0, obj.err and "route" in json.loads(obj.out)["objectives"]
+    assert obj.code == 0, obj.err
+    objectives = json.loads(obj.out)["objectives"]
+    assert objectives["plans"] > 0 and {"route", "first_hop"} <= set(objectives), objectives
 
 
 def test_makespan_plan_refits_the_team_for_its_whole_route(chemlab) -> None:
