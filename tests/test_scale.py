@@ -358,8 +358,9 @@ def test_fifty_regions_all_broken_one_repair_each() -> None:
 
 
 def test_generated_site_round_trips_through_toml(tmp_path) -> None:
-    import msgspec
     import tomllib
+
+    import msgspec
 
     from mrta.core.loader import world_from_dict
 
