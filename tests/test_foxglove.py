@@ -123,14 +123,24 @@ def test_a_recording_has_a_schema_on_every_channel_and_draws_the_site(chemlab, t
     assert count_messages(path) == count == len(list(read_recording(path)))
 
 
-def test_a_recording_is_reported_without_the_world_file(cli, chemlab, tmp_path):
+def test_a_recording_is_reported_without_the_world_file(cli, chemlab, tmp_path, monkeypatch):
+    from mrta.core.loader import load_world
+    from mrta.runtime.recording import metadata
+
+    # Recorded from a copy of the world file, which is then gone: only the attachment is left.
+    monkeypatch.chdir(tmp_path)
+    site = tmp_path / "site"
+    site.mkdir()
+    world_file = Path(shutil.copy(Path(chemlab.source), site / "world.toml"))
     path = tmp_path / "run.mcap"
-    _record(chemlab, path)
+    _record(load_world(world_file), path)
+    assert metadata(path)["world"] == "site/world.toml"  # the file the recording names ...
+    world_file.unlink()  # ... is not there any more
     log = run_log_from_recording(path)  # the world comes from the recording's attachment
     assert log.title == chemlab.site.title and log.regions[1].thresholds == {"water": 8.0}
     result = cli("report", str(path), "--out", str(tmp_path / "report"))
     assert result.code == 0, result.err
-    assert (tmp_path / "report" / "index.html").exists()
+    assert chemlab.site.title in (tmp_path / "report" / "index.html").read_text(encoding="utf-8")
 
 
 def test_a_recording_of_the_old_msgpack_format_still_reads(cli, chemlab, tmp_path):
