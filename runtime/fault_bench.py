@@ -291,26 +291,61 @@ def _sensor_during_outage(run: Run, outcome: Outcome) -> None:
     outcome_hooks[id(outcome)] = verdict
 
 
-def _big_payloads(run: Run, _o: Outcome) -> None:
-    """A misbehaving client floods plan keys with 10 MB payloads while the real plans go out."""
+def _big_payloads(run: Run, outcome: Outcome) -> None:
+    """A misbehaving client floods plan and resource keys with 10 MB payloads while the real plans go out.
+
+    Each key is flooded as an identity the ACL lets put it (a plan as the allocator's), so
+    the payloads reach the processes rather than being dropped at the router. The router
+    delivers every key to every identity: a listener hearing the huge plans shows that the
+    simulator and inference (which listen to plans) were sent them too.
+    """
     import zenoh
 
     from mrta.runtime.bus import config as zconfig
 
-    session = zenoh.open(zconfig.build(zconfig.client_settings([run.endpoint]), f"{run.credentials}/sensor.json5"))
+    def session(identity: str) -> Any:
+        return zenoh.open(zconfig.build(zconfig.client_settings([run.endpoint]), f"{run.credentials}/{identity}.json5"))
+
+    floods = {kind: session(_writer(kind)) for kind in ("plan", "resource")}
+    listener = session("sensor")
+    heard: list[int] = []
+
+    def on_plan(sample: Any) -> None:
+        if str(sample.key_expr).rsplit("/", 1)[-1].startswith("junk-"):
+            heard.append(len(sample.payload.to_bytes()))
+
+    subscriber = listener.declare_subscriber("mrta/chemlab/plan/*", on_plan)
 
     def flood() -> None:
         junk = os.urandom(BIG_PAYLOAD)
         try:
             for i in range(6):
-                session.put(f"mrta/chemlab/plan/junk-{i}", junk)
-                session.put(f"mrta/chemlab/resource/junk-{i}", junk)
+                for kind, flooding in floods.items():
+                    flooding.put(f"mrta/chemlab/{kind}/junk-{i}", junk)
                 time.sleep(0.2)
         finally:
             time.sleep(1.0)
-            session.close()
+            for flooding in floods.values():
+                flooding.close()
 
     threading.Thread(target=flood, daemon=True).start()
+
+    def verdict() -> None:
+        with contextlib.suppress(Exception):
+            subscriber.undeclare()
+            listener.close()
+        if BIG_PAYLOAD not in heard and not outcome.check:
+            outcome.check = "no 10 MB plan reached the site's listeners (dropped at the router?)"
+
+    outcome_hooks[id(outcome)] = verdict
+
+
+def _writer(kind: str) -> str:
+    """An identity the ACL lets put keys of ``kind``: a sensor where one may, else the owner."""
+    from mrta.runtime.security.policy import KEY_POLICY
+
+    put = KEY_POLICY[kind].put
+    return "sensor" if "sensor" in put else put[0]
 
 
 def _nan_disturbance(run: Run, _o: Outcome) -> None:

@@ -8,6 +8,7 @@ import tempfile
 import threading
 import time
 from collections import Counter
+from itertools import pairwise
 from pathlib import Path
 
 from mrta.runtime import messages as m
@@ -146,6 +147,7 @@ def repair_problems(seen: list) -> list[str]:
     given_up = {x.task_id for x in seen if isinstance(x, m.ExecutionProgress) and x.status == "aborted"}
     given_up |= {x.task_id for x in seen if isinstance(x, m.TaskFailed)}
     problems = [f"{t} completed {n} times" for t, n in done.items() if n > 1]
+    problems += _repaired_at_once(seen, tasks)
     for task_id, region in region_of.items():
         if task_id in done:
             continue
@@ -154,6 +156,34 @@ def repair_problems(seen: list) -> list[str]:
             problems.append(f"{task_id} ({region}) never ended")
         elif not later:
             problems.append(f"{task_id} ({region}) was given up and no later task repaired {region}")
+    return problems
+
+
+def _repaired_at_once(seen: list, tasks: list[m.VerifiedTask]) -> list[str]:
+    """Completed repairs per region: each must begin after the one before it ended.
+
+    A region broken again after its repair gets a new task (a disturbance); two tasks of one
+    region under way at once that both complete are one repair done twice. Times are the
+    publishers' ``sent`` stamps (one clock on one host): the order one listener hears two
+    publishers in need not be the order they spoke in.
+    """
+    began: dict[str, float] = {}
+    for t in tasks:  # a task sent again keeps its first time
+        began[t.id] = min(began.get(t.id, t.sent), t.sent)
+    ended: dict[str, float] = {}
+    for x in seen:
+        if isinstance(x, m.ExecutionProgress) and x.status == "completed" and x.task_id in began:
+            ended.setdefault(x.task_id, x.sent)
+    by_region: dict[str, list[str]] = {}
+    for t in tasks:
+        if t.id in ended and t.id not in by_region.setdefault(t.region, []):
+            by_region[t.region].append(t.id)
+    problems = []
+    for region, ids in sorted(by_region.items()):
+        ids.sort(key=lambda i: began[i])
+        for before, after in pairwise(ids):
+            if began[after] < ended[before]:
+                problems.append(f"{region} repaired twice at once: {before} and {after} both completed")
     return problems
 
 

@@ -190,3 +190,36 @@ def test_killing_the_allocator_mid_run_loses_no_task(site):
     site.wait(lambda x: isinstance(x, m.ExecutionProgress) and x.region == "p2" and x.status == "completed", mark)
     site.verified(mark)
     site.check_no_task_lost_or_done_twice()
+
+
+def test_two_tasks_of_one_region_both_completing_is_a_repair_done_twice():
+    """The check the site's tests rely on, on messages written by hand: per region, each
+    completed repair begins after the one before it ended (a region broken again is fine)."""
+    from tests.live_site import repair_problems
+
+    def task(tid: str, region: str, sent: float) -> m.VerifiedTask:
+        issue = m.IssueData(region=region)
+        return m.VerifiedTask(
+            id=tid, violation_id=f"v-{tid}", region=region, formula=f"F {region}", issue=issue, sent=sent
+        )
+
+    def end(tid: str, region: str, status: str, sent: float) -> m.ExecutionProgress:
+        return m.ExecutionProgress(task_id=tid, region=region, status=status, sent=sent)
+
+    seen = [
+        task("t1", "p1", 1.0),
+        task("t2", "p1", 2.0),  # while t1 runs: a second repair of p1
+        task("t3", "p2", 1.0),
+        end("t3", "p2", "completed", 3.0),
+        end("t1", "p1", "completed", 3.5),
+        task("t1", "p1", 4.0),  # sent again: still t1's repair
+        task("t4", "p2", 5.0),  # p2 broken again after its repair: a new one
+        task("t5", "p3", 1.0),
+        end("t5", "p3", "aborted", 2.0),
+        task("t6", "p3", 2.5),  # t5 given up out loud, t6 finishes p3
+        end("t2", "p1", "completed", 6.0),
+        end("t4", "p2", "completed", 7.0),
+        end("t6", "p3", "completed", 8.0),
+    ]
+    assert repair_problems(seen) == ["p1 repaired twice at once: t1 and t2 both completed"]
+    assert repair_problems([x for x in seen if getattr(x, "id", getattr(x, "task_id", "")) != "t2"]) == []
