@@ -145,14 +145,7 @@ class Run:
     def child(self, role: str) -> Any:
         """The live descendant running ``role`` (``sim``, ``monitor``, …, ``supervise`` or ``router``)."""
         for proc in self.descendants():
-            try:
-                cmd = proc.cmdline()
-            except Exception:
-                continue
-            if "mrta.runtime" not in cmd:
-                continue
-            rest = cmd[cmd.index("mrta.runtime") + 1 :]
-            if rest[:1] == [role] or rest[:2] == ["process", role]:
+            if _role(proc) == role:
                 return proc
         raise LookupError(f"no {role} process under mrta run (pid {self.popen.pid})")
 
@@ -200,13 +193,36 @@ def _freeze(role: str, seconds: float) -> Callable[[Run, Outcome], None]:
 def _kill_run(run: Run, outcome: Outcome) -> None:
     children = run.descendants()
     names = {p.pid: _name(p) for p in children}
+    # "None left" means something only if they were all there to be left: the router, the
+    # supervisor and the processes it started (its children, not ours).
+    missing = sorted(set(RUN_ROLES) - {_role(p) for p in children})
     run.popen.kill()
     alive = still_running(children, timeout=15.0)
     outcome.left_running = [f"{names[p.pid]} ({_state(p)})" for p in alive]
     for proc in alive:
         with contextlib.suppress(Exception):
             proc.kill()
-    outcome.check = f"left running: {', '.join(outcome.left_running)}" if outcome.left_running else ""
+    found = [f"found no {', '.join(missing)} under mrta run before the kill"] if missing else []
+    left = [f"left running: {', '.join(outcome.left_running)}"] if outcome.left_running else []
+    outcome.check = "; ".join(found + left)
+
+
+# What ``mrta run`` of the built-in launch file has running at its first plan.
+RUN_ROLES = ("router", "supervise", "sim", "monitor", "infer", "allocate")
+
+
+def _role(proc: Any) -> str:
+    """The mrta role a process runs (``router``, ``sim``, …), or "" for anything else."""
+    try:
+        cmd = proc.cmdline()
+    except Exception:
+        return ""
+    if "mrta.runtime" not in cmd:
+        return ""
+    rest = cmd[cmd.index("mrta.runtime") + 1 :]
+    if rest[:1] == ["process"]:
+        return rest[1] if len(rest) > 1 else ""
+    return rest[0] if rest else ""
 
 
 def _name(proc: Any) -> str:
