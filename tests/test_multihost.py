@@ -9,6 +9,7 @@ fixture's finalizer whatever happens. Needs root and the ``ip`` binary (iproute2
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import re
@@ -21,6 +22,7 @@ from pathlib import Path
 
 import pytest
 
+from mrta.runtime.bus.config import LEASE_MS
 from tests.conftest import ROOT
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
@@ -130,11 +132,17 @@ class Hosts:
 
 OBSERVER = textwrap.dedent("""
     # Follows the site from host A as the read-only `run` identity; prints one JSON line per message.
-    import json, sys, time
+    import json, sys, threading, time
     from mrta.runtime import messages as m
     from mrta.runtime.bus.zenoh_bus import ZenohBus
+    # Each row says when it arrived ("t", wall time); tokens coming and going are rows too.
     bus = ZenohBus.open(["tcp/127.0.0.1:7447"], timeout=30)
     decoder = m.Decoder()
+    lock = threading.Lock()  # callbacks come on several Zenoh threads: one whole line at a time
+    def emit(row):
+        with lock:
+            sys.stdout.write(json.dumps(row) + "\\n")
+            sys.stdout.flush()
     def on(sample):
         msg = decoder.decode(sample.payload, sample.key)
         if msg is not None:
@@ -142,9 +150,20 @@ OBSERVER = textwrap.dedent("""
             for field in ("id", "task_id", "status", "verified", "process"):
                 if hasattr(msg, field):
                     row[field] = getattr(msg, field)
-            print(json.dumps(row), flush=True)
-    bus.subscribe("mrta/chemlab/**", on)
-    print(json.dumps({"type": "ready"}), flush=True)
+            row["t"] = time.time()
+            emit(row)
+    def on_token(key, alive):
+        emit({"type": "token", "key": key, "alive": alive, "t": time.time()})
+    # One subscription per kind of key, as the processes subscribe (a single mrta/chemlab/**
+    # subscription was seen to miss what host B published while its link was cut).
+    from mrta.runtime.keys import Keys
+    from mrta.runtime.security.policy import KEY_POLICY
+    keys = Keys("chemlab")
+    for name, policy in KEY_POLICY.items():
+        if not policy.token:
+            bus.subscribe(getattr(keys, name)(), on)
+    bus.subscribe_liveliness("mrta/chemlab/alive/*", on_token)
+    emit({"type": "ready"})
     try:
         time.sleep(float(sys.argv[1]))
     finally:
@@ -155,6 +174,8 @@ OBSERVER = textwrap.dedent("""
 @pytest.fixture
 def hosts(tmp_path):
     why = _why_not()
+    if why and os.environ.get("CI", "").lower() in ("1", "true", "yes"):
+        pytest.fail(f"{why}: CI must run the multi-host test (.ci/run installs iproute2 as root)")
     if why:
         pytest.skip(why)
     venv_bin = str(Path(sys.executable).parent)
@@ -175,10 +196,14 @@ def hosts(tmp_path):
 def _read_rows(proc: subprocess.Popen[str], rows: list[dict], log: list[str]) -> None:
     assert proc.stdout is not None
     for line in proc.stdout:
+        row = None
         if line.startswith("{"):
-            rows.append(json.loads(line))
-        else:
+            with contextlib.suppress(ValueError):  # not a row after all: kept in the log, and reading goes on
+                row = json.loads(line)
+        if row is None:
             log.append(line)
+        else:
+            rows.append(row)
 
 
 def test_three_hosts_follow_the_readme_and_end_verified_with_the_router_link_cut(hosts, tmp_path):
@@ -216,7 +241,8 @@ def test_three_hosts_follow_the_readme_and_end_verified_with_the_router_link_cut
             assert done.returncode == 0, f"[{host}] {command}\n{done.stdout}\n{done.stderr}"
     assert run_proc is not None and observer is not None
 
-    # Cut host B (the simulator) off the other routers for 3 s once the first plan is out.
+    # Cut host B (the simulator) off the other routers once the first plan is out, for longer
+    # than the session lease: the routers' link is then closed, not merely quiet for a while.
     deadline = time.monotonic() + 60
     while not any(r["type"] == "AllocationPlan" for r in rows) and time.monotonic() < deadline:
         time.sleep(0.05)
@@ -225,13 +251,29 @@ def test_three_hosts_follow_the_readme_and_end_verified_with_the_router_link_cut
         raise AssertionError(
             f"no plan seen on host A: {rows[-5:]}\n{''.join(log)[-2000:]}\n{run_proc.stdout.read()[-3000:]}"
         )
+    cut = LEASE_MS / 1000 + 3.0
+    cut_at = time.time()
     hosts.link("b", "down")
-    time.sleep(3.0)
+    time.sleep(cut)
+    back_at = time.time()
     hosts.link("b", "up")
 
     out, _ = run_proc.communicate(timeout=120)
     assert run_proc.returncode == 0, out[-4000:]
     assert "environment LTL verified" in out
+
+    # The link dropped: host A's router withdrew the simulator's liveliness token during the
+    # cut (its session to B timed out), and it came back once B was linked again ...
+    sim_token = [r for r in rows if r["type"] == "token" and r["key"] == "mrta/chemlab/alive/sim"]
+    gone = [r["t"] for r in sim_token if not r["alive"] and cut_at <= r["t"] <= back_at + 1.0]
+    assert gone, f"host A never lost the simulator's token in a {cut:g} s cut: {sim_token}"
+    assert any(r["alive"] and r["t"] > gone[0] for r in sim_token), (
+        f"the simulator's token never came back: {sim_token}"
+    )
+    # ... and nothing the simulator sent while cut off reached host A before the link was back.
+    heard = [r for r in rows if r.get("source") == "sim" and "t" in r]
+    assert not [r for r in heard if cut_at + 0.5 < r["t"] < back_at], "host A heard host B through a cut link"
+    assert [r for r in heard if r["t"] > back_at], "host A never heard the simulator after the cut"
 
     # Seen on host A: the sensor's disturbance from C, progress from B; nothing lost or done twice.
     assert any(r["type"] == "Disturbance" for r in rows)
