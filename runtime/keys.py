@@ -22,6 +22,8 @@ cost 2-3 ms of `mrta bench latency`, more the longer the site ran.
     mrta/<site>/plan/<region>/ack        PlanAck           sim          -> allocate
     mrta/<site>/robot/<id>/state         RobotState        sim          -> allocate
     mrta/<site>/robot/<id>/failure       RobotFailure      sim, tests   -> allocate, sim
+    mrta/<site>/robot/<id>/leg           RobotLeg          sim (external engine) -> robot <id>
+    mrta/<site>/robot/<id>/report        RobotReport       robot <id> (its own identity only) -> sim
     mrta/<site>/progress/<region>        ExecutionProgress sim          -> monitor, infer, allocate
     mrta/<site>/command/<target>         SupervisorCommand supervise    -> sim (``fleet``), processes
     mrta/<site>/human                    HumanInterventionRequest  supervise -> operators
@@ -87,6 +89,12 @@ class Keys:
     def robot_failure(self, robot: str = "*") -> str:
         return f"{self.prefix}/robot/{robot}/failure"
 
+    def robot_leg(self, robot: str = "*") -> str:
+        return f"{self.prefix}/robot/{robot}/leg"
+
+    def robot_report(self, robot: str = "*") -> str:
+        return f"{self.prefix}/robot/{robot}/report"
+
     def progress(self, region: str = "*") -> str:
         return f"{self.prefix}/progress/{region}"
 
@@ -119,6 +127,7 @@ class Keys:
             self.plan_ack("p1"),
             self.robot_state("r1"),
             self.robot_failure("r1"),
+            self.robot_leg("r1"),
             self.progress("p1"),
             self.command("fleet"),
             self.human(),

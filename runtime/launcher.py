@@ -291,7 +291,7 @@ def process_argv(spec: ProcessSpec, world: str, connect: str) -> list[str]:
         from mrta.core.loader import load_world
 
         site = load_world(world).site.name
-    values = {"world": world, "connect": connect, "site": site}
+    values = {"world": world, "connect": connect, "site": site, "id": spec.id}
     args = [a.format(**values) for a in spec.args]
     if spec.command:
         return [c.format(**values) for c in spec.command] + args

@@ -8,11 +8,13 @@
     allow_remote = false            # true: the router may listen beyond loopback (a warning names it)
     grace = 3.0                     # seconds between SIGINT, SIGTERM and SIGKILL on shutdown
     connect_timeout = 10.0          # seconds to wait for the router before giving up (exit 1)
+    executor = "sim"                # "external": robots are processes (one per robot of the world, see below)
+    robot_command = []              # external: each robot's program (default: `mrta robot`, a simulated one)
 
     [[process]]
     id = "infer"                    # unique; names the liveliness token and log prefix
-    kind = "infer"                  # monitor | infer | allocate | sim | supervise ...
-    # command = ["python", "my_sensor.py"]   # or any command instead of a kind
+    kind = "infer"                  # monitor | infer | allocate | sim | supervise | robot
+    # command = ["python", "my_sensor.py"]   # or any command instead of a kind (a robot: both)
     args = ["--backend", "symbolic"]
     env = { MRTA_EXAMPLE = "1" }
     restart = "on-failure"          # never | on-failure | always
@@ -23,7 +25,15 @@
     backend_config = { model = "llama3.1" }   # infer only: --backend-config KEY=VALUE (docs/llm.md)
 
 Paths in ``world`` are relative to the launch file. In ``args`` and ``command``,
-``{world}``, ``{connect}`` and ``{site}`` are replaced. A launch file names at least one
+``{world}``, ``{connect}``, ``{site}`` and ``{id}`` are replaced.
+
+``executor = "external"`` (``mrta run --engine external``): the ``sim`` process runs
+``--engine external`` (it hands legs to robot processes and accounts their effects) and
+every robot of the world gets a process of its own, ``kind = "robot"`` with the robot's
+id (its identity on the router), unless the file lists it already: ``mrta robot`` (a
+simulated robot), or ``robot_command`` given ``{id}``, ``{site}``, ``{connect}``,
+``{world}`` (``examples/robots/robot.py`` is one to copy). A ``kind = "robot"`` entry may
+give a ``command``: the robot's own program, with the robot role's keys. A launch file names at least one
 process; ``router`` and ``connect`` are endpoints ``tcp/HOST:PORT``; durations are finite
 seconds (``backoff`` may be 0, the others must be positive).
 """
@@ -41,7 +51,7 @@ from mrta.core.loader import explain_validation
 from mrta.core.world import value_problem
 from mrta.runtime.bus.config import endpoint_problem
 
-PROCESS_KINDS = ("monitor", "infer", "allocate", "sim", "supervise")
+PROCESS_KINDS = ("monitor", "infer", "allocate", "sim", "supervise", "robot")
 
 
 class ProcessSpec(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
@@ -70,6 +80,9 @@ class LaunchSettings(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_f
     grace: float = 3.0
     # Seconds to wait for the router (started, or given by ``connect``) before giving up.
     connect_timeout: float = 10.0
+    # "external": one process per robot, the sim process as their executor (see above).
+    executor: Literal["sim", "external"] = "sim"
+    robot_command: list[str] = []
 
 
 class LaunchFile(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
@@ -103,6 +116,10 @@ def load_launch_file(path: str | Path, world: str | None = None) -> LaunchFile:
         settings = msgspec.structs.replace(settings, world=str((file.parent / settings.world).resolve()))
     launch = msgspec.structs.replace(launch, launch=settings, source=str(file))
     check(launch)
+    if launch.launch.executor == "external":
+        from mrta.runtime.robots_launch import with_robots
+
+        launch = with_robots(launch)
     # ``backend_config = { model = "llama3.1" }`` is the launch-file form of --backend-config.
     procs = [
         msgspec.structs.replace(
@@ -165,7 +182,7 @@ def check(launch: LaunchFile) -> None:
         if spec.id in seen:
             raise InputError(f"{where}: id {spec.id!r} is used twice; ids must be unique")
         seen.add(spec.id)
-        if bool(spec.kind) == bool(spec.command):
+        if bool(spec.kind) == bool(spec.command) and not (spec.kind == "robot" and spec.command):
             raise InputError(f'{where}: give exactly one of kind = "monitor"|… or command = [...]')
         if spec.kind and spec.kind not in PROCESS_KINDS:
             raise InputError(f"{where}: unknown kind {spec.kind!r}; one of {', '.join(PROCESS_KINDS)}")

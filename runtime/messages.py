@@ -33,7 +33,7 @@ import msgspec
 from mrta.core.issue import Issue
 from mrta.runtime.bounds import message_problem
 
-SCHEMA = 3
+SCHEMA = 4
 # Larger payloads are dropped before decoding: no message of ours comes near this.
 MAX_SIZE = 1 << 20
 
@@ -228,6 +228,10 @@ class RobotState(_Msg, frozen=True, kw_only=True):
     # A corner of the robot's path, passed at ``sim_time``: the simulator publishes every one,
     # whatever its rate limit, so a track drawn from the states follows the path.
     waypoint: bool = False
+    # --- pose (issue 22): ``position`` is in ``frame`` (the site's, "site"), ``heading`` the
+    # yaw in radians counter-clockwise from the frame's x axis (None: not known).
+    heading: float | None = None
+    frame: str = "site"
 
 
 class ExecutionProgress(_Msg, frozen=True, kw_only=True):
@@ -265,6 +269,49 @@ class RobotFailure(_Msg, frozen=True, kw_only=True):
     robot: str
     reason: str = ""
     task_id: str = ""
+
+
+# --- robots as processes (issue 22; mrta.runtime.robot, the ``external`` engine) ---------
+class RobotLeg(_Msg, frozen=True, kw_only=True):
+    """The executor's order to one robot (``robot/<id>/leg``): drive to ``region`` for a task, or stop.
+
+    ``leg`` names the order; the executor sends it again until the robot's reports echo it,
+    so a robot keeps the latest one and treats a repeat as the same order (idempotent).
+    ``path`` is a way around the walls from the site's floor plan (a robot may plan its own).
+    """
+
+    robot: str
+    leg: str
+    action: Literal["go", "stop"] = "go"
+    task_id: str = ""
+    revision: int = 0
+    region: str = ""
+    position: tuple[float, float] = (0.0, 0.0)
+    path: list[tuple[float, float]] = []
+    # The task's visits still ahead after this one, for a robot that plans ahead.
+    then: list[str] = []
+    frame: str = "site"
+
+
+class RobotReport(_Msg, frozen=True, kw_only=True):
+    """A robot process's own report (``robot/<id>/report``: only identity ``<id>`` may put there).
+
+    Sent on every change and at least every ``mrta.runtime.robot.REPORT_PERIOD``: a robot
+    silent for longer than the executor's timeout is lost and its task reallocated.
+    ``leg`` echoes the order it follows; ``arrived`` the region it stands at for it.
+    """
+
+    status: Literal["idle", "moving", "working", "arrived", "failed"] = "idle"
+    position: tuple[float, float] = (0.0, 0.0)
+    heading: float | None = None
+    frame: str = "site"
+    leg: str = ""
+    arrived: str = ""
+    # How far along the leg, 0 to 1 (None: not known).
+    progress: float | None = None
+    cargo: dict[str, float] = {}
+    reason: str = ""
+    seq: int = 0
 
 
 # --- supervision ------------------------------------------------------------------------
@@ -327,6 +374,8 @@ Message = (
     | RobotState
     | ExecutionProgress
     | RobotFailure
+    | RobotLeg
+    | RobotReport
     | SupervisorCommand
     | HumanInterventionRequest
     | Heartbeat

@@ -29,6 +29,12 @@ from mrta.runtime.keys import Keys, check_chunk
 
 
 class Sensor:
+    """A sensor's session on a site's bus: readings and disturbances out (see the module's docstring).
+
+    ``connect``: the router's endpoint(s) (default ``$MRTA_CONNECT`` or ``tcp/127.0.0.1:7447``);
+    the credentials are ``$MRTA_CREDENTIALS``'s. ``name`` is the source the messages carry.
+    """
+
     def __init__(
         self,
         site: str,
@@ -49,11 +55,13 @@ class Sensor:
         self.bus = bus
 
     def publish(self, region: str, resource: str, amount: float, unit: str = "") -> None:
+        """A reading: ``region`` holds ``amount`` of ``resource`` now."""
         value = check_value(amount, f"reading of {resource} at {region}", non_negative=True)
         reading = m.ResourceReading(region=check_chunk(region, "region"), resource=resource, amount=value, unit=unit)
         self.bus.publish(self.keys.resource(region), m.encode(m.stamp(reading, self.name)))
 
     def disturb(self, region: str, resource: str, amount: float, mode: Literal["set", "add"] = "set") -> None:
+        """Change a region from outside: ``set`` its amount, or ``add`` to it (either sign)."""
         if mode not in ("set", "add"):
             raise ValueError("mode is 'set' or 'add'")
         # "set" gives the new amount (never negative); "add" a change of either sign.

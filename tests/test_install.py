@@ -39,10 +39,17 @@ def test_fresh_venv_install(tmp_path: Path, editable: bool):
     assert "Instrument Room" in check.stdout
     # The three folders land as one namespace, and the editable install points at the source.
     where = subprocess.run(
-        [str(venv / "bin" / "python"), "-c", "import mrta.core, mrta.plugins, mrta.runtime; print(mrta.core.__file__)"],
+        [
+            str(venv / "bin" / "python"),
+            "-c",
+            # `import mrta` is the public API (runtime/api), its version from the package metadata.
+            "import mrta, mrta.core, mrta.plugins, mrta.runtime; print(mrta.core.__file__); print(mrta.__version__);"
+            "print(mrta.load_world, mrta.Robot, mrta.Sensor)",
+        ],
         capture_output=True,
         text=True,
         cwd=tmp_path,
     )
     assert where.returncode == 0, where.stderr
     assert (str(source) in where.stdout) == editable
+    assert where.stdout.splitlines()[1] == "0.1.0"

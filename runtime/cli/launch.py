@@ -8,6 +8,8 @@ import sys
 import threading
 from pathlib import Path
 
+from msgspec.structs import replace
+
 from mrta.core.errors import InputError
 from mrta.core.loader import load_world, resolve_world_path
 from mrta.runtime.cli.infer import preflight_launch
@@ -55,8 +57,9 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     run.add_argument(
         "--engine",
         choices=ENGINES,
-        help="simulator engine: pybullet (the built-in launch file's: walls, A* paths, physics) or kinematic "
-        "(the same paths, no physics: faster)",
+        help="simulator engine: pybullet (the built-in launch file's: walls, A* paths, physics), kinematic "
+        "(the same paths, no physics: faster), or external (no simulator: one robot process per robot, "
+        "`mrta robot`, handed its legs over the bus)",
     )
     run.add_argument(
         "--record",
@@ -107,6 +110,11 @@ def run_run(args: argparse.Namespace) -> int:
             launch = override_args(launch, kind, flag, str(value))
     for item in args.backend_config:
         launch = add_args(launch, "infer", ["--backend-config", item])
+    if args.engine == "external":
+        from mrta.runtime.robots_launch import with_robots
+
+        # One process per robot (``mrta robot``), the sim process as their executor.
+        launch = with_robots(replace(launch, launch=replace(launch.launch, executor="external")))
     preflight_launch(launch)  # a misconfigured backend: one clear error (exit 2) before any process starts
     record = Path(args.record) if args.record else None
     if record is not None and not record.parent.is_dir():

@@ -29,13 +29,17 @@ PROCESSES = {
         "simulator (PyBullet engine, or the fast kinematic one): executes plans, publishes readings",
     ),
     "supervise": ("mrta.runtime.processes.supervise", "supervisor: health, restarts, fail-safe"),
+    "robot": (
+        "mrta.runtime.robot_driver",
+        "one simulated robot as its own process (--id ROBOT), for the external engine (sim --engine external)",
+    ),
 }
 
 
 def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     group = sub.add_parser(
         "process",
-        help="run one bus process of a site (monitor, infer, allocate, sim, supervise)",
+        help="run one bus process of a site (monitor, infer, allocate, sim, supervise, robot)",
         description="Run one process of a site on the bus, connected to the site router.",
     )
     kinds = group.add_subparsers(dest="process_kind", metavar="KIND")

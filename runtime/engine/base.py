@@ -9,11 +9,12 @@ from mrta.core.world import EPSILON, World
 from mrta.runtime import messages as m
 from mrta.runtime.keys import Keys
 
-ENGINES = ("kinematic", "pybullet")
+ENGINES = ("kinematic", "pybullet", "external")
 # The site's simulator is PyBullet (headless, DIRECT): physics, walls, each robot's share
 # applied as it arrives, cargo on a broken robot recovered by the next team. The kinematic
 # engine (the same paths, no physics, effects at completion) is the fast option for tests
-# and large fleets.
+# and large fleets. The external engine simulates nothing: the robots are processes of
+# their own (``mrta.runtime.robot``), handed their legs over the bus.
 DEFAULT_ENGINE = "pybullet"
 
 # Wall seconds an engine waits for the allocator's next revision of a task whose robots
@@ -96,6 +97,10 @@ def make_engine(name: str, world: World, speedup: float) -> Engine:
         from mrta.runtime.engine.kinematic import KinematicEngine
 
         return KinematicEngine(world)
+    if name == "external":
+        from mrta.runtime.engine.external import ExternalEngine
+
+        return ExternalEngine(world)
     if name == "pybullet":
         from mrta.runtime.pybullet_sim.bridge import BusBridge
         from mrta.runtime.pybullet_sim.engine import PyBulletSimulator

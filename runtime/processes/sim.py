@@ -111,6 +111,9 @@ class SimProcess(Process):
         self.listen(k.resource(), {m.ResourceReading: self.on_reading})
         self.listen(k.robot_failure(), {m.RobotFailure: self.on_failure})
         self.listen(k.command(), {m.SupervisorCommand: self.on_command})
+        # An engine with inputs of its own (the external engine: the robots' reports).
+        for key, handlers in getattr(self.engine, "subscriptions", dict)().items():
+            self.listen(key, handlers)
         self._resume()
         self.declare(self.bus.queryable(k.resource(), lambda _s: self._snap("resource")))
         self.declare(self.bus.queryable(k.plan(), lambda _s: self._snap("plan")))
@@ -587,7 +590,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         choices=ENGINES,
         default=DEFAULT_ENGINE,
         help=f"pybullet: physics, walls, A* paths, effects per robot; kinematic: the same paths without "
-        f"physics, effects at completion (default {DEFAULT_ENGINE})",
+        f"physics, effects at completion; external: robots are processes of their own (mrta robot, "
+        f"mrta.Robot), effects at completion (default {DEFAULT_ENGINE})",
     )
     add_state_argument(parser)
 

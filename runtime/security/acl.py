@@ -93,7 +93,12 @@ def build_acl(site: str | None, identities: Mapping[str, str], routers: Sequence
         if mine:
             policies.append({"rules": mine, "subjects": members})
     for user in sorted(identities):
-        own_puts = [getattr(keys, n)(user) for n, p in KEY_POLICY.items() if p.own and not p.token]
+        role = identities[user]
+        own_puts = [
+            getattr(keys, n)(user)
+            for n, p in KEY_POLICY.items()
+            if p.own and not p.token and (not p.put or role in p.put)
+        ]
         own_tokens = [getattr(keys, n)(user) for n, p in KEY_POLICY.items() if p.own and p.token]
         rules.append(_rule(f"own-put:{user}", ["put"], "ingress", _with_adv(own_puts)))
         rules.append(_rule(f"own-token:{user}", ["liveliness_token"], "ingress", own_tokens))

@@ -4,7 +4,7 @@ The table is keyed by the name of the ``Keys`` method that builds the key, so th
 layout (``runtime/keys.py``) and the policy cannot drift apart: ``tests/test_security.py``
 fails when a ``Keys`` method has no entry here. Roles are process kinds, plus ``sensor``
 (readings and disturbances from outside: ``mrta publish``, your own sensors and robot
-bridges' failure reports) and ``observer`` (reads only: ``mrta run``'s watcher, recorders).
+bridges' failure reports), ``robot`` (a robot process: its own reports) and ``observer`` (reads only: ``mrta run``'s watcher, recorders).
 Everybody authenticated may subscribe to and query every key of the site; only writing is
 restricted.
 """
@@ -14,7 +14,7 @@ from __future__ import annotations
 from collections.abc import Mapping
 from dataclasses import dataclass
 
-ROLES = ("monitor", "infer", "allocate", "sim", "supervise", "sensor", "observer")
+ROLES = ("monitor", "infer", "allocate", "sim", "supervise", "sensor", "observer", "robot")
 
 
 @dataclass(frozen=True)
@@ -22,7 +22,7 @@ class KeyPolicy:
     """``put``: roles that may publish on the key; ``reply``: roles that may answer queries on it.
 
     ``own`` keys end in a process id: every identity may put (or, with ``token``, hold a
-    liveliness token) only under its own id.
+    liveliness token) only under its own id; with ``put`` too, only identities of those roles.
     """
 
     put: tuple[str, ...] = ()
@@ -45,6 +45,9 @@ KEY_POLICY: Mapping[str, KeyPolicy] = {
     "plan_ack": KeyPolicy(put=("sim",)),
     "robot_state": KeyPolicy(put=("sim",), reply=("sim", "allocate")),
     "robot_failure": KeyPolicy(put=("sim", "sensor")),
+    # A robot process (mrta.runtime.robot) hears its legs and reports under its own id only.
+    "robot_leg": KeyPolicy(put=("sim",)),
+    "robot_report": KeyPolicy(put=("robot",), own=True),
     "progress": KeyPolicy(put=("sim",)),
     "command": KeyPolicy(put=("supervise",)),
     "human": KeyPolicy(put=("supervise",)),
