@@ -9,12 +9,16 @@ repair's effects on the readings, journals)::
 
     with mrta.Robot("chemlab", "r1", "tcp/127.0.0.1:7447") as robot:
         robot.report(position=(1.0, 2.0), heading=0.0)     # where it stands, in the site's frame
-        for leg in robot.legs():                           # until stopped (SIGINT, SIGTERM, close)
+        for leg in robot.legs():                           # until closed
             if leg.stop:
                 continue                                   # taken off its task: stand still
-            for x, y in drive_to(leg.position):            # your hardware
-                robot.report(position=(x, y), heading=..., progress=...)
+            for x, y, yaw in drive_to(leg.position):       # your hardware
+                robot.report(position=(x, y), heading=yaw, status="moving")
             robot.arrived(leg, cargo={"water": 2.5})
+
+While driving, ``robot.next_leg(timeout=0)`` says whether a new leg replaces the one
+under way (a reallocation, or a stop); ``examples/robots/robot.py`` is a whole robot
+program built that way.
 
 What the protocol guarantees (keys in ``mrta.runtime.keys``):
 
@@ -196,10 +200,6 @@ class Robot:
             if leg is None:
                 return
             yield leg
-
-    def pending(self) -> bool:
-        """Has a leg arrived that ``next_leg`` has not returned yet? (Check it while driving.)"""
-        return not self._inbox.empty()
 
     # --- reports -------------------------------------------------------------------------
     def report(

@@ -35,12 +35,13 @@ def with_robots(launch: LaunchFile) -> LaunchFile:
                     f"(kind {spec.kind or 'command'}); a robot's process id is its robot id: rename the process"
                 )
             continue
+        # Not required: the site goes on without a robot (its tasks are reallocated).
         if settings.robot_command:
-            added.append(ProcessSpec(id=rid, kind="robot", command=list(settings.robot_command)))
+            added.append(ProcessSpec(id=rid, kind="robot", command=list(settings.robot_command), required=False))
         else:
             sim_speedup = _sim_speedup(launch)
             args = ["--speedup", sim_speedup] if sim_speedup else []
-            added.append(ProcessSpec(id=rid, kind="robot", args=args))
+            added.append(ProcessSpec(id=rid, kind="robot", args=args, required=False))
     return msgspec.structs.replace(launch, process=[*launch.process, *added])
 
 

@@ -22,11 +22,11 @@ class Site:
     ``overrides`` are (process, flag, value) changes to the launch file's arguments.
     """
 
-    def __init__(self, *overrides: tuple[str, str, str]) -> None:
+    def __init__(self, *overrides: tuple[str, str, str], launch=None) -> None:
         from mrta.runtime.bus.zenoh_bus import ZenohBus
         from mrta.runtime.launcher import Launcher
 
-        launch = load_launch_file(default_launch_path(), world=str(CHEMLAB))
+        launch = launch or load_launch_file(default_launch_path(), world=str(CHEMLAB))
         for process, flag, value in overrides:
             launch = override_args(launch, process, flag, value)
         self.out = io.StringIO()

@@ -1,0 +1,87 @@
+"""Robots as processes of their own: the external engine, mrta.Robot, the example robot program."""
+
+from __future__ import annotations
+
+import os
+import signal
+import sys
+
+import msgspec
+import pytest
+
+from mrta.runtime import messages as m
+from mrta.runtime.launchfile import ProcessSpec, default_launch_path, load_launch_file, override_args
+from mrta.runtime.robots_launch import with_robots
+from mrta.runtime.security.acl import build_acl
+from tests.conftest import CHEMLAB, ROOT
+from tests.live_site import Site
+from tests.test_integration_pybullet import _ends_as_a_fault_free_run
+
+EXAMPLE = ROOT / "examples" / "robots" / "robot.py"
+
+
+def _external_launch():
+    launch = load_launch_file(default_launch_path(), world=str(CHEMLAB))
+    launch = override_args(launch, "sim", "--speedup", "10")
+    launch = msgspec.structs.replace(launch, launch=msgspec.structs.replace(launch.launch, executor="external"))
+    # One robot runs the example program a team would copy for its own hardware.
+    example = ProcessSpec(
+        id="r7",
+        kind="robot",
+        command=[sys.executable, str(EXAMPLE), "--site", "{site}", "--robot", "{id}", "--connect", "{connect}"],
+        args=["--world", "{world}", "--speed", "10"],
+        required=False,
+    )
+    launch = with_robots(msgspec.structs.replace(launch, process=[*launch.process, example]))
+    # A killed robot stays dead: it must be found lost and its task given to others.
+    procs = [msgspec.structs.replace(p, restart="never") if p.kind == "robot" else p for p in launch.process]
+    return msgspec.structs.replace(launch, process=procs)
+
+
+def test_the_external_launch_has_one_robot_process_per_robot_and_is_stable():
+    launch = _external_launch()
+    robots = [p for p in launch.process if p.kind == "robot"]
+    assert sorted(p.id for p in robots) == [f"r{i}" for i in range(1, 8)]
+    assert next(p for p in launch.process if p.id == "r7").command[1] == str(EXAMPLE)
+    sim = next(p for p in launch.process if p.kind == "sim")
+    assert sim.args[sim.args.index("--engine") + 1] == "external"
+    assert with_robots(launch) == launch  # the supervisor reading it again adds nothing
+
+
+def test_each_robot_may_put_only_its_own_report():
+    acl = build_acl("chemlab", {"r1": "robot", "r2": "robot", "sim": "sim"})
+    rules = {r["id"]: r for r in acl["rules"]}
+    own = rules["own-put:r1"]["key_exprs"]
+    assert "mrta/chemlab/robot/r1/report" in own and "mrta/chemlab/robot/r2/report" not in own
+    assert not any("report" in k for k in rules["own-put:sim"]["key_exprs"])  # only robots report
+    assert "put:robot" not in rules  # no shared key: a robot puts nothing but its own
+    assert "mrta/chemlab/robot/*/leg" in rules["put:sim"]["key_exprs"]
+
+
+@pytest.mark.slow
+@pytest.mark.integration
+def test_chemlab_with_one_process_per_robot_survives_a_robot_killed_mid_task():
+    site = None
+    try:
+        site = Site(launch=_external_launch())
+        moving = site.wait(
+            lambda x: isinstance(x, m.RobotState) and x.status == "moving" and x.task_id and x.robot != "r7",
+            timeout=60,
+        )
+        victim = site.heartbeat(moving.robot, 0)
+        os.kill(victim.pid, signal.SIGKILL)
+        mark = site.mark()
+        site.wait(lambda x: isinstance(x, m.RobotState) and x.robot == moving.robot and x.status == "failed", mark)
+        _ends_as_a_fault_free_run(site, site.verified(timeout=90))
+        realloc = [x for x in site.seen if isinstance(x, m.AllocationPlan) and x.task_id == moving.task_id]
+        assert max(p.revision for p in realloc) >= 1 and moving.robot not in realloc[-1].robots
+        out = site.out.getvalue()
+        assert f"robot {moving.robot} lost" in out, out[-3000:]
+        # The example robot program did its share: it reported, with a heading, in the site's frame.
+        r7 = [x for x in site.seen if isinstance(x, m.RobotState) and x.robot == "r7" and x.heading is not None]
+        assert r7 and all(s.frame == "site" for s in r7)
+        done = [x for x in site.seen if isinstance(x, m.ExecutionProgress) and x.status == "completed"]
+        assert done and any(moving.task_id == p.task_id for p in done)
+    finally:
+        if site is not None:
+            site.close()
