@@ -444,9 +444,11 @@ class Launcher:
 
     def stop(self) -> None:
         order = [i for i in self.group.children if i != "router"][::-1]
-        if self.router is not None:
-            order.append("router")
         self.group.stop(order)
+        if self.router is not None:
+            # Only once the others are gone: a router stopping with them made every clean
+            # shutdown look like a fault ("lost its liveliness token", "lost the router link").
+            self.group.stop(["router"])
         if self.credentials is not None:
             shutil.rmtree(self.credentials.folder, ignore_errors=True)
         if self._own_state_dir:

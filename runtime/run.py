@@ -126,10 +126,19 @@ class RunWatcher:
     def broken(self) -> list[str]:
         if self.state is None:
             return ["no verification state received"]
-        return [
-            f"{r}: {self.world.region(r).violations(self.state.readings.get(r, {}))}"
-            for r in sorted(set(self.state.violated) | set(self.state.pending))
-        ]
+        # Only regions that break their thresholds now (a pending one may already be fine),
+        # in the site's units: "p1: water 3 L short".
+        lines = []
+        for r in sorted(set(self.state.violated) | set(self.state.pending)):
+            gaps = self.world.region(r).violations(self.state.readings.get(r, {}))
+            if gaps:
+                lines.append(f"{r}: " + ", ".join(self._gap(res, gap) for res, gap in sorted(gaps.items())))
+        return lines
+
+    def _gap(self, resource: str, gap: float) -> str:
+        known = self.world.resource_by_name.get(resource)
+        unit = f" {known.unit}" if known and known.unit else ""
+        return f"{resource} {abs(gap):g}{unit} {'short' if gap > 0 else 'over'}"
 
     def progress(self) -> str:
         """One line on how far the run is: repairs done and running, what is still broken."""
@@ -196,6 +205,7 @@ def run(
     out: IO[str] | None = None,
     record: str | Path | None = None,
     foxglove: tuple[str, int] | None = None,
+    on_summary: Any = None,
 ) -> int:
     """Start the launch file's site and (optionally) stop once verified; the exit code."""
     from mrta.runtime.bus.zenoh_bus import ZenohBus
@@ -268,6 +278,8 @@ def run(
                     code = 1
                     break
             launcher.group.say("[run] summary\n" + watcher.summary())
+            if on_summary is not None:
+                on_summary(watcher, code)  # `mrta run --json` (mrta.runtime.run_json)
         finally:
             if recorder is not None:
                 if watcher is not None and watcher.state_sample is not None:

@@ -44,6 +44,7 @@ COMMANDS = [
     "mrta.runtime.cli.plugins",
     "mrta.runtime.cli.report",
     "mrta.runtime.cli.replay",
+    "mrta.runtime.cli.completion",
 ]
 
 EXAMPLES = """\
@@ -60,7 +61,8 @@ one step at a time:
 on a bus, across machines:
   mrta router                                    the site's Zenoh router on tcp/127.0.0.1:7447
   mrta monitor --world examples/chemlab          one process (also: infer --connect, allocate, sim, supervise)
-  mrta launch deploy/site.toml --world examples/chemlab   processes of a launch file
+  mrta launch examples/chemlab/robots.toml       processes of a launch file (here: one per robot)
+  mrta run examples/chemlab --engine external    robots as processes of their own (mrta.Robot, docs/api.md)
   mrta publish resource --world examples/chemlab --region p1 --resource water --amount 2.5
   mrta deploy init site --hosts a=10.0.0.1,b=10.0.0.2 --world examples/chemlab   CA, certificates, ACL
 

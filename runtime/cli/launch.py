@@ -13,6 +13,7 @@ from msgspec.structs import replace
 from mrta.core.errors import InputError
 from mrta.core.loader import load_world, resolve_world_path
 from mrta.runtime.cli.infer import preflight_launch
+from mrta.runtime.cli.preflight import check_plugin_names
 from mrta.runtime.engine import ENGINES
 from mrta.runtime.launchfile import add_args, default_launch_path, load_launch_file, override_args
 
@@ -23,7 +24,7 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
         help="start the processes of a launch file",
         description="Start a site router and the processes of a launch file, restart them by their policy, "
         "and stop everything in order (SIGINT → SIGTERM → SIGKILL) on Ctrl-C.",
-        epilog="example: mrta launch deploy/site.toml --world examples/chemlab   (processes for an existing router)",
+        epilog="example: mrta launch examples/chemlab/robots.toml   (a router, the processes, one process per robot)",
     )
     launch.add_argument("file", metavar="FILE.toml")
     launch.add_argument("--world", help="override the launch file's [launch] world")
@@ -78,6 +79,11 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
         action="store_true",
         help="let --foxglove listen on a non-loopback address (no authentication: anyone reaching it sees the site)",
     )
+    run.add_argument(
+        "--json",
+        action="store_true",
+        help="print the summary as one JSON document on stdout (the processes' lines go to stderr)",
+    )
     run.set_defaults(handler=run_run)
 
 
@@ -85,6 +91,7 @@ def run_launch(args: argparse.Namespace) -> int:
     from mrta.runtime.launcher import Launcher
 
     launch = load_launch_file(args.file, world=str(resolve_world_path(args.world)) if args.world else None)
+    check_plugin_names(launch)  # every plugin name, before any process starts (exit 2)
     preflight_launch(launch)
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
@@ -115,6 +122,7 @@ def run_run(args: argparse.Namespace) -> int:
 
         # One process per robot (``mrta robot``), the sim process as their executor.
         launch = with_robots(replace(launch, launch=replace(launch.launch, executor="external")))
+    check_plugin_names(launch)  # every plugin name, before any process starts (exit 2)
     preflight_launch(launch)  # a misconfigured backend: one clear error (exit 2) before any process starts
     record = Path(args.record) if args.record else None
     if record is not None and not record.parent.is_dir():
@@ -129,7 +137,22 @@ def run_run(args: argparse.Namespace) -> int:
         warning = check_endpoint(*live, allow_remote=args.foxglove_allow_remote)
         if warning:
             print(warning, file=sys.stderr)
+    on_summary = None
+    if args.json:
+        from mrta.runtime.cli.common import print_json
+        from mrta.runtime.run_json import summary_doc
+
+        def on_summary(watcher: object, code: int) -> None:
+            print_json(summary_doc(watcher, code))  # type: ignore[arg-type]
+
     code: int = run(
-        world, launch, until_verified=args.until_verified, timeout=args.timeout, record=record, foxglove=live
+        world,
+        launch,
+        until_verified=args.until_verified,
+        timeout=args.timeout,
+        record=record,
+        foxglove=live,
+        out=sys.stderr if args.json else None,
+        on_summary=on_summary,
     )
     return code

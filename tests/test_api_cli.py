@@ -1,0 +1,88 @@
+"""The command line of issue 22: plugin names before any process, the timeout line, help examples,
+shell completion, `mrta run --json`."""
+
+from __future__ import annotations
+
+import json
+import re
+import shutil
+import subprocess
+
+import pytest
+
+from mrta.runtime import messages as m
+from mrta.runtime.bus.memory import MemoryBus, MemoryHub
+from mrta.runtime.keys import Keys
+from mrta.runtime.run import RunWatcher
+from mrta.runtime.run_json import summary_doc
+from tests.conftest import CHEMLAB, ROOT
+
+
+@pytest.mark.parametrize(
+    ("flag", "kind"), [("--allocator", "allocator"), ("--prompt-set", "prompt set"), ("--backend", "backend")]
+)
+def test_an_unknown_plugin_name_is_refused_before_any_process_starts(cli, flag, kind):
+    result = cli("run", str(CHEMLAB), flag, "nope")
+    assert result.code == 2
+    assert f"{flag} 'nope'" in result.err and f"no such {kind}" in result.err and "installed:" in result.err
+    assert "[launch]" not in result.out  # nothing was started
+
+
+def test_an_unknown_plugin_name_in_a_launch_file_is_refused_too(cli, tmp_path):
+    launch = (ROOT / "examples" / "chemlab" / "robots.toml").read_text().replace('world = "."', f'world = "{CHEMLAB}"')
+    launch = launch.replace('kind = "allocate"', 'kind = "allocate"\nargs = ["--allocator", "ortool"]')
+    (tmp_path / "site.toml").write_text(launch)
+    result = cli("launch", str(tmp_path / "site.toml"))
+    assert result.code == 2 and "--allocator 'ortool'" in result.err and "ortools" in result.err
+
+
+def _watcher(chemlab, state: m.VerificationState) -> RunWatcher:
+    hub = MemoryHub()
+    watcher, sender = RunWatcher(chemlab, MemoryBus(hub)), MemoryBus(hub)
+    sender.publish(Keys("chemlab").verification(), m.encode(m.stamp(state, "test")))
+    hub.flush()
+    watcher.pump(0.5)
+    return watcher
+
+
+def test_the_timeout_line_lists_only_broken_regions_in_the_sites_units(chemlab):
+    readings = {r.id: dict(r.resources) for r in chemlab.regions}
+    readings["p2"] = {"water": 10.0, "reagent": 52.0}  # pending, but already meets its thresholds
+    state = m.VerificationState(verified=False, suffix_cycles=2, violated=["p1"], pending=["p2"], readings=readings)
+    broken = _watcher(chemlab, state).broken()
+    assert len(broken) == 1 and broken[0].startswith("p1: water ")
+    assert broken[0].endswith(" L short") and "{" not in broken[0]
+
+
+def test_run_json_is_a_machine_readable_summary(chemlab):
+    readings = {"p1": {"water": 8.0}}
+    doc = summary_doc(_watcher(chemlab, m.VerificationState(verified=True, suffix_cycles=2, readings=readings)), 0)
+    assert json.loads(json.dumps(doc)) == doc
+    assert doc["verified"] and doc["exit_code"] == 0 and doc["final_readings"] == readings
+    assert doc["site"] == "chemlab" and doc["still_broken"] == [] and doc["repairs"] == []
+
+
+def test_every_path_in_the_help_examples_exists():
+    from mrta.runtime.cli import EXAMPLES, build_parser
+    from mrta.runtime.cli import _parsers as parsers
+
+    texts = [EXAMPLES, *(p.epilog or "" for p in parsers(build_parser()))]
+    paths = {p for t in texts for p in re.findall(r"\b((?:examples|deploy|docs)/[\w./-]+)", t)}
+    assert paths, "no example paths found"
+    missing = sorted(p for p in paths if not (ROOT / p.rstrip(".")).exists())
+    assert not missing, missing
+
+
+@pytest.mark.skipif(shutil.which("bash") is None, reason="needs bash")
+def test_bash_completion_script_loads_and_completes_commands(cli):
+    result = cli("completion", "bash")
+    assert result.code == 0 and "--engine" in result.out
+    done = subprocess.run(
+        ["bash", "-c", 'source /dev/stdin; COMP_WORDS=(mrta ru); COMP_CWORD=1; _shtab_mrta; echo "${COMPREPLY[@]}"'],
+        input=result.out,
+        capture_output=True,
+        text=True,
+        timeout=30,
+    )
+    assert done.returncode == 0, done.stderr
+    assert "run" in done.stdout.split()
