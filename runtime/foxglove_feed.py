@@ -14,7 +14,9 @@ Channels (topics):
   robots, their paths (``mrta.runtime.foxglove_scene``) — with a world only;
 * ``/levels/<region>`` JSON, one number per resource plus ``thresholds`` and ``state``:
   a Plot panel draws ``/levels/p1.water`` directly — with a world only;
-* ``/log``             ``foxglove.Log``: the processes' log lines (``[monitor] INFO ...``).
+* ``/log``             ``foxglove.Log``: the processes' log lines (``[monitor] INFO ...``);
+* ``/tf``, ``/robots``  ``foxglove.FrameTransforms`` site → each robot, and every robot's
+  pose with its heading (``mrta.runtime.foxglove_tf``): robot names are frame ids.
 
 A payload that does not decode is counted in ``dropped`` and left out: every channel
 has a schema, and the bus rule (a malformed message never stops anyone) holds here too.
@@ -31,13 +33,14 @@ from typing import IO, Any
 
 import foxglove
 import msgspec
-from foxglove.channels import LogChannel, SceneUpdateChannel
+from foxglove.channels import FrameTransformsChannel, LogChannel, PosesInFrameChannel, SceneUpdateChannel
 from foxglove.messages import Log, LogLevel
 
 from mrta.core.world import World
 from mrta.runtime import messages as m
 from mrta.runtime.foxglove_scene import SiteScene, timestamp
 from mrta.runtime.foxglove_schema import json_schema, to_json
+from mrta.runtime.foxglove_tf import POSES_TOPIC, TF_TOPIC, RobotFrames
 
 KEY_METADATA = "mrta.key"  # on a bus channel: the bus key it carries
 SCENE_TOPIC = "/scene"
@@ -81,6 +84,9 @@ class SiteFeed:
         self._levels: dict[str, foxglove.Channel] = {}
         self._scene_channel = SceneUpdateChannel(SCENE_TOPIC, context=self.context) if self.scene else None
         self._log_channel = LogChannel(LOG_TOPIC, context=self.context)
+        self.frames = RobotFrames()
+        self._tf_channel = FrameTransformsChannel(TF_TOPIC, context=self.context)
+        self._poses_channel = PosesInFrameChannel(POSES_TOPIC, context=self.context)
         self.count = 0  # bus messages logged
         self.dropped = 0  # payloads that did not decode, or a second kind on one key
         self._drawn = False
@@ -110,6 +116,9 @@ class SiteFeed:
                 return None
             entry[1].log(to_json(msg), log_time=stamp)
             self.count += 1
+            if isinstance(msg, m.RobotState) and self.frames.apply(msg):
+                self._tf_channel.log(self.frames.transforms(stamp, [msg.robot]), log_time=stamp)
+                self._poses_channel.log(self.frames.all_poses(stamp), log_time=stamp)
             if self.scene is not None:
                 self._follow(msg, stamp)
         return msg
@@ -148,6 +157,9 @@ class SiteFeed:
             if self._closed or self.scene is None or self._scene_channel is None:
                 return
             self._scene_channel.log(self.scene.update(None, stamp), log_time=stamp, sink_id=sink_id)
+            if self.frames.poses:  # every robot's frame, for a viewer that starts late
+                self._tf_channel.log(self.frames.transforms(stamp), log_time=stamp, sink_id=sink_id)
+                self._poses_channel.log(self.frames.all_poses(stamp), log_time=stamp, sink_id=sink_id)
             for region in self.scene.world.regions:
                 if region.id not in self._levels:
                     self._log_levels(region.id, stamp)
@@ -167,7 +179,8 @@ class SiteFeed:
     @property
     def topics(self) -> list[str]:
         with self._lock:
-            out = ["/" + key for key in self._bus] + [LOG_TOPIC] + [LEVELS_PREFIX + r for r in self._levels]
+            out = ["/" + key for key in self._bus] + [LOG_TOPIC, TF_TOPIC, POSES_TOPIC]
+            out += [LEVELS_PREFIX + r for r in self._levels]
         return out + ([SCENE_TOPIC] if self._scene_channel is not None else [])
 
     def close(self) -> None:
@@ -176,7 +189,8 @@ class SiteFeed:
                 return
             self._closed = True
             channels: list[Any] = [c for _, c in self._bus.values()] + list(self._levels.values())
-            channels += [self._log_channel] + ([self._scene_channel] if self._scene_channel else [])
+            channels += [self._log_channel, self._tf_channel, self._poses_channel]
+            channels += [self._scene_channel] if self._scene_channel else []
         for channel in channels:
             channel.close()
 

@@ -19,6 +19,7 @@ import foxglove.layouts as fl
 from mrta.core.world import World
 from mrta.runtime.foxglove_feed import LEVELS_PREFIX, LOG_TOPIC, SCENE_TOPIC
 from mrta.runtime.foxglove_scene import FRAME, SiteScene
+from mrta.runtime.foxglove_tf import POSES_TOPIC
 
 # tab10, as the report colours regions.
 _COLOURS = ("#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b", "#e377c2", "#7f7f7f")
@@ -66,7 +67,11 @@ def layout(world: World) -> fl.Layout:
                 distance=round(max(x1 - x0, y1 - y0) * 1.3, 1),
                 target_offset=((x0 + x1) / 2, (y0 + y1) / 2, 0.0),
             ),
-            topics={SCENE_TOPIC: fl.BaseRendererSceneUpdateTopicSettings(visible=True)},
+            # The robots' frames come from /tf (robot ids are frame ids: follow one by its name).
+            topics={
+                SCENE_TOPIC: fl.BaseRendererSceneUpdateTopicSettings(visible=True),
+                POSES_TOPIC: fl.BaseRendererPosesTopicSettings(visible=True),
+            },
         ),
     )
     right = fl.SplitContainer(

@@ -272,6 +272,13 @@ class RobotFailure(_Msg, frozen=True, kw_only=True):
 
 
 # --- robots as processes (issue 22; mrta.runtime.robot, the ``external`` engine) ---------
+class Waypoint(msgspec.Struct, frozen=True, kw_only=True):
+    """A point of a path (a Struct, not a pair: Foxglove reads no arrays of arrays)."""
+
+    x: float
+    y: float
+
+
 class RobotLeg(_Msg, frozen=True, kw_only=True):
     """The executor's order to one robot (``robot/<id>/leg``): drive to ``region`` for a task, or stop.
 
@@ -287,7 +294,7 @@ class RobotLeg(_Msg, frozen=True, kw_only=True):
     revision: int = 0
     region: str = ""
     position: tuple[float, float] = (0.0, 0.0)
-    path: list[tuple[float, float]] = []
+    path: list[Waypoint] = []
     # The task's visits still ahead after this one, for a robot that plans ahead.
     then: list[str] = []
     frame: str = "site"

@@ -96,7 +96,7 @@ class Leg:
             revision=msg.revision,
             region=msg.region,
             position=(float(msg.position[0]), float(msg.position[1])),
-            path=tuple((float(x), float(y)) for x, y in msg.path),
+            path=tuple((float(p.x), float(p.y)) for p in msg.path),
             then=tuple(msg.then),
             frame=msg.frame,
         )

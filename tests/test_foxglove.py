@@ -51,6 +51,10 @@ def _one_of_each() -> list[m.Message]:
             task_id="t1", region="p1", status="completed", delivered={"water": 5.0}, readings=[reading]
         ),
         m.RobotFailure(robot="r1", reason="battery"),
+        m.RobotLeg(
+            robot="r1", leg="t1:0:0:p7", task_id="t1", region="p7", position=(1.0, 2.0), path=[m.Waypoint(x=0.5, y=1.0)]
+        ),
+        m.RobotReport(status="arrived", position=(1.0, 2.0), heading=1.5, leg="t1:0:0:p7", arrived="p7", progress=1.0),
         m.SupervisorCommand(action="standby", region="p0"),
         m.HumanInterventionRequest(region="p1", message="help"),
         m.Heartbeat(process="monitor", pid=3),

@@ -25,6 +25,8 @@ def _all_messages() -> list[m._Msg]:
             task_id="t1", status="completed", readings=[m.ResourceReading(region="p1", resource="water", amount=8.0)]
         ),
         m.RobotFailure(robot="r1", reason="battery"),
+        m.RobotLeg(robot="r1", leg="t1:0:0:p7", region="p7", path=[m.Waypoint(x=1.0, y=2.0)], then=["p1"]),
+        m.RobotReport(status="moving", position=(1.0, 2.0), heading=-3.0, cargo={"water": 2.0}),
         m.SupervisorCommand(action="standby", region="p0"),
         m.HumanInterventionRequest(region="p1", message="help"),
         m.Heartbeat(process="monitor", dropped=2),

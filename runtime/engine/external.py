@@ -113,7 +113,7 @@ class ExternalEngine(KinematicEngine):
                     revision=execution.plan.revision if execution is not None else 0,
                     region=region,
                     position=(float(goal[0]), float(goal[1])),
-                    path=[(float(x), float(y)) for x, y in path[1:]],
+                    path=[m.Waypoint(x=float(x), y=float(y)) for x, y in path[1:]],
                     then=ahead,
                 )
             )
