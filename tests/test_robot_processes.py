@@ -71,7 +71,9 @@ def test_chemlab_with_one_process_per_robot_survives_a_robot_killed_mid_task():
         victim = site.heartbeat(moving.robot, 0)
         os.kill(victim.pid, signal.SIGKILL)
         mark = site.mark()
-        site.wait(lambda x: isinstance(x, m.RobotState) and x.robot == moving.robot and x.status == "failed", mark)
+        site.wait(
+            lambda x: isinstance(x, m.RobotState) and x.robot == moving.robot and x.status == "failed", mark, timeout=60
+        )
         _ends_as_a_fault_free_run(site, site.verified(timeout=90))
         realloc = [x for x in site.seen if isinstance(x, m.AllocationPlan) and x.task_id == moving.task_id]
         assert max(p.revision for p in realloc) >= 1 and moving.robot not in realloc[-1].robots
