@@ -14,19 +14,36 @@ recording never holds these repeats).
 The server listens on loopback unless told otherwise: ``check_endpoint`` refuses any
 other address unless the caller opted in (``--foxglove-allow-remote``), because the
 protocol has no authentication and shows everything on the site's bus.
+
+Both subprotocols are accepted, ``foxglove.sdk.v1`` and the older ``foxglove.websocket.v1``
+(``mrta.runtime.foxglove_bridge``: the SDK's server listens on a private loopback port).
+
+**Client publish**: a Foxglove client may advertise a channel ``/disturbance`` (or
+``/mrta/<site>/disturbance/<region>``), encoding ``json``, and send
+``{"region": "p1", "resource": "water", "amount": 2.5, "mode": "set"}`` (Foxglove's
+Publish panel): the live view publishes it on the bus as a ``Disturbance`` from the
+``sensor`` identity (the run's own credentials for it), never as itself (it only reads).
+A message that does not decode, names an unknown region or resource, or carries a bad
+amount is counted (``refused``) and logged, never published. Without sensor credentials
+client publish is not offered.
 """
 
 from __future__ import annotations
 
 import ipaddress
+import logging
+import queue
 import threading
+from collections.abc import Sequence
 from typing import Any
 
 import foxglove
-from foxglove.websocket import ServerListener
+import msgspec
+from foxglove.websocket import Capability, ServerListener
 
 from mrta.core.errors import InputError
 from mrta.core.world import World
+from mrta.runtime import messages as m
 from mrta.runtime.bus.base import Bus, Handle, Sample
 from mrta.runtime.foxglove_feed import SiteFeed
 
@@ -34,6 +51,9 @@ DEFAULT_HOST = "127.0.0.1"
 DEFAULT_PORT = 8765
 DEFAULT = f"{DEFAULT_HOST}:{DEFAULT_PORT}"
 REFRESH = 2.0  # seconds between full-scene repeats for late viewers
+DISTURBANCE_TOPIC = "/disturbance"
+
+log = logging.getLogger("mrta.foxglove")
 
 
 def parse_endpoint(text: str, option: str = "--foxglove") -> tuple[str, int]:
@@ -79,29 +99,56 @@ def check_endpoint(host: str, port: int, allow_remote: bool, option: str = "--fo
 
 
 class _Listener(ServerListener):
-    def __init__(self, wake: threading.Event) -> None:
+    def __init__(self, wake: threading.Event, inbox: queue.Queue[tuple[str, bytes]]) -> None:
         self._wake = wake
+        self._inbox = inbox
+        self._topics: dict[tuple[int, int], str] = {}  # (client, client channel) -> topic
 
     def on_subscribe(self, client: Any, channel: Any) -> None:
         # Runs on the server's thread: only wake ours, which republishes the state.
         self._wake.set()
 
+    def on_client_advertise(self, client: Any, channel: Any) -> None:
+        self._topics[(client.id, channel.id)] = channel.topic
+
+    def on_client_unadvertise(self, client: Any, client_channel_id: int) -> None:
+        self._topics.pop((client.id, client_channel_id), None)
+
+    def on_message_data(self, client: Any, client_channel_id: int, data: bytes) -> None:
+        # The server's thread again: hand it over, the bus is published from ours.
+        self._inbox.put((self._topics.get((client.id, client_channel_id), ""), bytes(data)))
+
 
 class LiveView:
-    """A Foxglove WebSocket server showing one site's bus."""
+    """A Foxglove WebSocket server showing one site's bus (and taking disturbances from clients)."""
 
     def __init__(self, site: str, world: World | None, host: str = DEFAULT_HOST, port: int = DEFAULT_PORT) -> None:
+        from mrta.runtime.foxglove_bridge import SubprotocolBridge
+
         self.feed = SiteFeed(site, world)
+        self.world = world
         self._wake = threading.Event()
         self._stop = threading.Event()
+        self._inbox: queue.Queue[tuple[str, bytes]] = queue.Queue()
+        self.published = 0  # disturbances from clients put on the bus
+        self.refused = 0  # client messages not published (see the module's docstring)
+        self._sensor: Any = None
         try:
+            # The SDK's own server, privately on loopback; the bridge is the public address.
             self.server = foxglove.start_server(
                 name=f"mrta {site}",
-                host=host,
-                port=port,
+                host="127.0.0.1",
+                port=0,
                 context=self.feed.context,
-                server_listener=_Listener(self._wake),
+                server_listener=_Listener(self._wake, self._inbox),
+                capabilities=[Capability.ClientPublish],
+                supported_encodings=["json"],
             )
+            try:
+                self.bridge = SubprotocolBridge(host, port, f"ws://127.0.0.1:{int(self.server.port)}")
+            except BaseException:
+                self.server.stop()
+                raise
         except Exception as exc:  # the SDK's bind errors are its own type; say what to do instead
             self.feed.close()
             raise InputError(
@@ -109,21 +156,28 @@ class LiveView:
                 f"(--foxglove {host}:0 takes any free one)"
             ) from None
         self.host = host
-        self.port = int(self.server.port)
+        self.port = self.bridge.port
         self._handle: Handle | None = None
         self._bus: Bus | None = None
         self._thread = threading.Thread(target=self._refresh, name="foxglove-refresh", daemon=True)
         self._thread.start()
+        self._publisher = threading.Thread(target=self._publish_loop, name="foxglove-publish", daemon=True)
+        self._publisher.start()
 
     @property
     def url(self) -> str:
         host = f"[{self.host}]" if ":" in self.host else self.host
         return f"ws://{host}:{self.port}"
 
-    def attach(self, bus: Bus) -> None:
-        """Follow ``bus`` from now on, and begin with what the site's queryables hold."""
+    def attach(self, bus: Bus, sensor: Any = None) -> None:
+        """Follow ``bus`` from now on, and begin with what the site's queryables hold.
+
+        ``sensor``: a ``mrta.Sensor`` (its own session, as the ``sensor`` identity) for the
+        disturbances clients publish; without one they are refused.
+        """
         from mrta.runtime.recording import seed
 
+        self._sensor = sensor
         self._bus = bus
         self._handle = bus.subscribe(f"mrta/{self.feed.site}/**", self._on_sample)
         seed(bus, self.feed.site, self.feed.on_message)
@@ -142,6 +196,55 @@ class LiveView:
             if not self._stop.is_set():
                 self.feed.publish_state()
 
+    def attach_sensor(self, connect: Sequence[str], credentials: str | None) -> None:
+        """Take client disturbances, published as the identity of ``credentials`` (a sensor's)."""
+        from mrta.runtime.bus.zenoh_bus import ZenohBus
+        from mrta.runtime.sensor import Sensor
+
+        bus = ZenohBus.open(list(connect), timeout=15.0, config_file=credentials)
+        self._sensor = Sensor(self.feed.site, bus=bus, name="foxglove")
+        self._sensor_bus = bus
+
+    def _publish_loop(self) -> None:
+        while not self._stop.is_set():
+            try:
+                topic, data = self._inbox.get(timeout=0.2)
+            except queue.Empty:
+                continue
+            problem = self._publish_disturbance(topic, data)
+            if problem is not None:
+                self.refused += 1
+                log.warning("a client's message on %s was not published: %s", topic or "?", problem)
+
+    def _publish_disturbance(self, topic: str, data: bytes) -> str | None:
+        """Publish a client's disturbance as the sensor; why not, or None."""
+        prefix = f"/mrta/{self.feed.site}/disturbance/"
+        if topic != DISTURBANCE_TOPIC and not topic.startswith(prefix):
+            return f"clients may publish only on {DISTURBANCE_TOPIC} (or {prefix}<region>)"
+        if self._sensor is None:
+            return "no sensor credentials: this live view takes no disturbances"
+        try:
+            raw = msgspec.json.decode(data)
+            if not isinstance(raw, dict):
+                raise msgspec.ValidationError("expected a JSON object")
+            raw.pop("kind", None)
+            if topic.startswith(prefix):
+                raw.setdefault("region", topic[len(prefix) :])
+            d = msgspec.convert(raw, m.Disturbance)
+        except (msgspec.DecodeError, msgspec.ValidationError) as exc:
+            return f'not a disturbance ({exc}); send {{"region", "resource", "amount", "mode": "set"|"add"}}'
+        if self.world is not None and (
+            d.region not in self.world.region_by_id or d.resource not in self.world.resource_by_name
+        ):
+            return f"no region {d.region!r} with resource {d.resource!r} in this site"
+        try:
+            self._sensor.disturb(d.region, d.resource, d.amount, mode=d.mode)
+        except (ValueError, Exception) as exc:  # BadValueError, a bad key chunk, a bus failure
+            return str(exc)
+        self.published += 1
+        log.info("a client's disturbance: %s %s %s %g", d.region, d.resource, d.mode, d.amount)
+        return None
+
     def close(self) -> None:
         self._stop.set()
         self._wake.set()
@@ -149,8 +252,13 @@ class LiveView:
             self._handle.undeclare()
             self._handle = None
         self._thread.join(timeout=5.0)
+        self._publisher.join(timeout=5.0)
+        self.bridge.close()
         self.feed.close()
         self.server.stop()
+        sensor_bus = getattr(self, "_sensor_bus", None)
+        if sensor_bus is not None:
+            sensor_bus.close()
 
     def __enter__(self) -> LiveView:
         return self

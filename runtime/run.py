@@ -240,6 +240,7 @@ def run(
                 tee.attach(recorder.writer.log_line)
             if live is not None:
                 live.attach(bus)
+                live.attach_sensor([launcher.connect], launcher.credentials_file("sensor"))  # client publish
                 launcher.group.say(f"[run] Foxglove live view on {live.url} (layout: docs/foxglove-layout.json)")
             watcher = RunWatcher(world, bus)
             next_progress = time.monotonic() + PROGRESS_PERIOD

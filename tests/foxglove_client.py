@@ -68,18 +68,25 @@ def entities(scene_updates: list[Any]) -> dict[str, Any]:
 
 
 async def subscribe(
-    url: str, topics: list[str], done: Callable[[dict[str, list[Any]]], bool], timeout: float = 30.0
+    url: str,
+    topics: list[str],
+    done: Callable[[dict[str, list[Any]]], bool],
+    timeout: float = 30.0,
+    subprotocols: list[str] | None = None,
 ) -> tuple[dict[str, dict[str, Any]], dict[str, list[Any]]]:
     """Connect as Foxglove does, subscribe to ``topics`` once advertised, decode until ``done``.
 
-    Returns the advertised channels by topic and the decoded messages by topic.
+    Returns the advertised channels by topic and the decoded messages by topic; the
+    subprotocol the server chose is in ``channels[""]["subprotocol"]``.
     """
     import websockets
 
     channels: dict[str, dict[str, Any]] = {}
     got: dict[str, list[Any]] = {t: [] for t in topics}
     by_subscription: dict[int, str] = {}
-    async with websockets.connect(url, subprotocols=SUBPROTOCOLS, compression=None, max_size=None) as ws:
+    offered = subprotocols or SUBPROTOCOLS
+    async with websockets.connect(url, subprotocols=offered, compression=None, max_size=None) as ws:
+        channels[""] = {"subprotocol": ws.subprotocol}
 
         async def run() -> None:
             while True:
@@ -113,3 +120,24 @@ async def subscribe(
 
         await asyncio.wait_for(run(), timeout)
     return channels, got
+
+
+async def publish(url: str, topic: str, payloads: list[bytes], subprotocol: str = "foxglove.sdk.v1") -> dict[str, Any]:
+    """Advertise a client channel on ``topic`` (JSON) and send ``payloads`` on it, as Foxglove's Publish panel does.
+
+    Returns the server's ``serverInfo``.
+    """
+    import websockets
+
+    async with websockets.connect(url, subprotocols=[subprotocol], compression=None, max_size=None) as ws:
+        info: dict[str, Any] = {}
+        while info.get("op") != "serverInfo":
+            frame = await asyncio.wait_for(ws.recv(), 10)
+            if isinstance(frame, str):
+                info = json.loads(frame)
+        channel = {"id": 1, "topic": topic, "encoding": "json", "schemaName": "mrta.Disturbance"}
+        await ws.send(json.dumps({"op": "advertise", "channels": [channel]}))
+        for payload in payloads:
+            await ws.send(struct.pack("<BI", 1, 1) + payload)  # opcode 1: client message data
+        await asyncio.sleep(0.3)  # let the server take them before the socket closes
+    return info

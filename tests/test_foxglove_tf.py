@@ -50,3 +50,63 @@ def test_the_layout_shows_the_robots_poses(chemlab):
     from mrta.runtime.foxglove_layout import layout
 
     assert POSES_TOPIC in layout(chemlab).to_json()
+
+
+@pytest.mark.parametrize("subprotocol", ["foxglove.sdk.v1", "foxglove.websocket.v1"])
+def test_the_live_view_speaks_both_subprotocols_and_sends_robot_frames(chemlab, subprotocol):
+    import asyncio
+
+    from mrta.runtime.bus.memory import MemoryBus, MemoryHub
+    from mrta.runtime.foxglove_server import LiveView
+    from tests.foxglove_client import subscribe
+
+    hub = MemoryHub()
+    bus, publisher = MemoryBus(hub), MemoryBus(hub)
+    with LiveView("chemlab", chemlab, port=0) as live:
+        live.attach(bus)
+        state = m.RobotState(robot="r3", position=(2.0, 1.0), heading=math.pi)
+        publisher.publish("mrta/chemlab/robot/r3/state", m.encode(m.stamp(state, "sim")))
+        hub.flush()
+        channels, got = asyncio.run(
+            subscribe(live.url, [TF_TOPIC, POSES_TOPIC], lambda g: bool(g[TF_TOPIC]), subprotocols=[subprotocol])
+        )
+    assert channels[""]["subprotocol"] == subprotocol
+    assert channels[TF_TOPIC]["schemaName"] == "foxglove.FrameTransforms"
+    transform = got[TF_TOPIC][-1].transforms[0]
+    assert (transform.parent_frame_id, transform.child_frame_id) == ("site", "r3")
+    assert transform.rotation.z == pytest.approx(1.0)  # half a turn about z
+    bus.close()
+    publisher.close()
+
+
+def test_a_client_publishes_a_disturbance_as_the_sensor(chemlab):
+    import asyncio
+    import json
+
+    from mrta.runtime.bus.memory import MemoryBus, MemoryHub
+    from mrta.runtime.foxglove_server import DISTURBANCE_TOPIC, LiveView
+    from mrta.runtime.sensor import Sensor
+    from tests.foxglove_client import publish
+
+    hub = MemoryHub()
+    bus, sensor_bus, tap = MemoryBus(hub), MemoryBus(hub), MemoryBus(hub)
+    heard: list[m.Message] = []
+    tap.subscribe("mrta/chemlab/disturbance/*", lambda s: heard.append(m.Decoder().decode(s.payload)))
+    good = json.dumps({"region": "p1", "resource": "water", "amount": 2.5, "mode": "set"}).encode()
+    unknown = json.dumps({"region": "p99", "resource": "water", "amount": 1}).encode()
+    nan = b'{"region": "p1", "resource": "water", "amount": NaN}'
+    with LiveView("chemlab", chemlab, port=0) as live:
+        live.attach(bus, sensor=Sensor("chemlab", bus=sensor_bus, name="foxglove"))
+        info = asyncio.run(publish(live.url, DISTURBANCE_TOPIC, [good, unknown, nan], "foxglove.websocket.v1"))
+        for _ in range(100):
+            hub.flush()
+            if live.published + live.refused >= 3:
+                break
+            import time
+
+            time.sleep(0.05)
+        published, refused = live.published, live.refused
+    hub.flush()
+    assert "clientPublish" in info["capabilities"]
+    assert (published, refused) == (1, 2)
+    assert [(d.region, d.resource, d.amount, d.source) for d in heard] == [("p1", "water", 2.5, "foxglove")]
