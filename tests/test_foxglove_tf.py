@@ -12,22 +12,28 @@ from mrta.runtime.recording import Recorder
 from tests.foxglove_client import decode, read_mcap
 
 
-def test_a_recording_has_a_frame_per_robot_with_its_heading(chemlab, tmp_path):
+def _record(chemlab, path, states: list[m.RobotState]) -> None:
     from mrta.runtime.bus.memory import MemoryBus, MemoryHub
 
     hub = MemoryHub()
     bus, sender = MemoryBus(hub), MemoryBus(hub)
-    path = tmp_path / "run.mcap"
     recorder = Recorder(bus, "chemlab", path, world=chemlab)
-    key = "mrta/chemlab/robot/{}/state"
-    for robot, (x, y), heading in (("r1", (1.0, 2.0), math.pi / 2), ("r2", (3.0, 4.0), None)):
-        state = m.RobotState(robot=robot, position=(x, y), heading=heading)
-        sender.publish(key.format(robot), m.encode(m.stamp(state, "sim")))
-    sender.publish(
-        key.format("r1"), m.encode(m.stamp(m.RobotState(robot="r1", position=(1.5, 2.0), heading=0.0), "sim"))
-    )
+    for state in states:
+        sender.publish(f"mrta/chemlab/robot/{state.robot}/state", m.encode(m.stamp(state, "sim")))
     hub.flush()
     recorder.close()
+
+
+STATES = [
+    m.RobotState(robot="r1", position=(1.0, 2.0), heading=math.pi / 2),
+    m.RobotState(robot="r2", position=(3.0, 4.0)),
+    m.RobotState(robot="r1", position=(1.5, 2.0), heading=0.0),
+]
+
+
+def test_a_recording_has_a_frame_per_robot_with_its_heading(chemlab, tmp_path):
+    path = tmp_path / "run.mcap"
+    _record(chemlab, path, STATES)
     channels = read_mcap(path)
     # Foxglove's own schemas (protobuf, from the SDK): they decode, field for field.
     assert channels[TF_TOPIC]["schema"] == "foxglove.FrameTransforms"
@@ -110,3 +116,70 @@ def test_a_client_publishes_a_disturbance_as_the_sensor(chemlab):
     assert "clientPublish" in info["capabilities"]
     assert (published, refused) == (1, 2)
     assert [(d.region, d.resource, d.amount, d.source) for d in heard] == [("p1", "water", 2.5, "foxglove")]
+
+
+def _serve(argv: list[str]):
+    """Start ``mrta foxglove ARGV`` and return (process, its ws:// url)."""
+    import subprocess
+    import sys
+
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "mrta.runtime", "foxglove", "--listen", "127.0.0.1:0", *argv],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
+    assert proc.stdout is not None
+    line = proc.stdout.readline()
+    assert "Foxglove live view on ws://" in line, line + proc.stdout.read()
+    return proc, line.split(" on ", 1)[1].split()[0]
+
+
+def test_mrta_foxglove_replays_a_recording_live(chemlab, tmp_path):
+    import asyncio
+
+    from tests.foxglove_client import subscribe
+
+    path = tmp_path / "run.mcap"
+    _record(chemlab, path, STATES)
+    proc, url = _serve(["--replay", str(path), "--speed", "0"])
+    try:
+        _, got = asyncio.run(subscribe(url, [TF_TOPIC, "/scene"], lambda g: bool(g[TF_TOPIC] and g["/scene"])))
+        assert {t.child_frame_id for t in got[TF_TOPIC][-1].transforms} == {"r1", "r2"}
+    finally:
+        proc.terminate()
+        assert proc.wait(timeout=20) == 0
+
+
+@pytest.mark.integration
+def test_mrta_foxglove_connects_to_a_running_site(chemlab):
+    import asyncio
+
+    from mrta.runtime.bus.config import free_port
+    from mrta.runtime.bus.zenoh_bus import Router, ZenohBus
+    from tests.conftest import CHEMLAB
+    from tests.foxglove_client import subscribe
+
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    with Router([endpoint]), ZenohBus.open([endpoint], timeout=10) as sim:
+        proc, url = _serve(["--connect", endpoint, "--world", str(CHEMLAB)])
+        try:
+            state = m.RobotState(robot="r4", position=(5.0, 5.0), heading=1.0)
+
+            async def watch():
+                async def keep_publishing():
+                    while True:  # as a simulator does: the viewer may subscribe late
+                        sim.publish("mrta/chemlab/robot/r4/state", m.encode(m.stamp(state, "sim")))
+                        await asyncio.sleep(0.2)
+
+                task = asyncio.create_task(keep_publishing())
+                try:
+                    return await subscribe(url, [TF_TOPIC], lambda g: bool(g[TF_TOPIC]))
+                finally:
+                    task.cancel()
+
+            _, got = asyncio.run(watch())
+            assert got[TF_TOPIC][-1].transforms[0].child_frame_id == "r4"
+        finally:
+            proc.terminate()
+            assert proc.wait(timeout=20) == 0

@@ -44,6 +44,7 @@ COMMANDS = [
     "mrta.runtime.cli.plugins",
     "mrta.runtime.cli.report",
     "mrta.runtime.cli.replay",
+    "mrta.runtime.cli.foxglove",
     "mrta.runtime.cli.completion",
 ]
 
