@@ -468,6 +468,9 @@ def build_run_log(records: Iterator[Recorded] | list[Recorded], world: Any = Non
                 label=old.label if old else issue_text(msg.issue, world),
             )
         elif isinstance(msg, m.ExecutionProgress):
+            # A task ends at the simulator's own clock where it gives one: the time `mrta run`
+            # and the simulator print, not wall time mapped onto simulated time (up to 2 s off).
+            at = msg.sim_time if msg.sim_time > 0 else t
             task = tasks.get(msg.task_id) or TaskRecord(
                 id=msg.task_id, region=msg.region, robots=list(msg.robots), visits=list(msg.remaining), started=t
             )
@@ -480,7 +483,7 @@ def build_run_log(records: Iterator[Recorded] | list[Recorded], world: Any = Non
                     formula=task.formula,
                     status="finished" if msg.status == "completed" else "incomplete",
                     started=task.started,
-                    ended=t,
+                    ended=at,
                     delivered=dict(msg.delivered),
                     removed=dict(msg.removed),
                     label=task.label,

@@ -86,3 +86,24 @@ def test_bash_completion_script_loads_and_completes_commands(cli):
     )
     assert done.returncode == 0, done.stderr
     assert "run" in done.stdout.split()
+
+
+def test_report_task_end_times_are_the_simulators(chemlab, tmp_path):
+    from mrta.runtime.recording import RecordingWriter, run_log_from_recording
+
+    wall0, sec = 1_700_000_000 * 10**9, 10**9
+    issue = m.IssueData(region="p5", deficits={"instruments": 3.0})
+    plan = m.AllocationPlan(task_id="t1", region="p5", visits=["p1", "p5"], robots=["r5"], issue=issue)
+    recorded = [
+        (0, "robot/r5/state", m.RobotState(robot="r5", status="moving", task_id="t1", sim_time=1.0)),
+        (0, "plan/p5", plan),
+        (2 * sec, "progress/p5", m.ExecutionProgress(task_id="t1", region="p5", status="completed", sim_time=47.75)),
+        # In the same instant of wall time, a robot state a little later on the simulator's clock.
+        (2 * sec, "robot/r5/state", m.RobotState(robot="r5", status="idle", sim_time=48.5)),
+    ]
+    path = tmp_path / "run.mcap"
+    with RecordingWriter(path, site="chemlab") as w:
+        for offset, key, msg in recorded:
+            w.write(f"mrta/chemlab/{key}", m.encode(msg), log_time=wall0 + offset)
+    task = next(t for t in run_log_from_recording(path, world=chemlab).tasks if t.id == "t1")
+    assert task.ended == 47.75  # what the simulator (and `mrta run`'s summary) say
