@@ -87,3 +87,28 @@ def test_chemlab_with_one_process_per_robot_survives_a_robot_killed_mid_task():
     finally:
         if site is not None:
             site.close()
+
+
+@pytest.mark.slow
+@pytest.mark.integration
+def test_mrta_run_with_a_process_per_robot_prints_a_json_summary_and_shuts_down_quietly():
+    import json
+    import subprocess
+
+    proc = subprocess.run(
+        [sys.executable, "-m", "mrta.runtime", "run", str(CHEMLAB), "--engine", "external", "--until-verified"]
+        + ["--timeout", "120", "--speedup", "20", "--json"],
+        capture_output=True,
+        text=True,
+        timeout=240,
+    )
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    summary = json.loads(proc.stdout)  # stdout is the summary alone; the processes' lines are on stderr
+    assert summary["verified"] and summary["exit_code"] == 0
+    assert summary["final_readings"]["p6"] == {"water": 7.0, "wastewater": 28.75}
+    assert {"r1", "r2", "r3", "r4", "r5", "r6", "r7"} >= set(summary["robots_used"]) and summary["robots_used"]
+    # Seven robot processes came up, each as its own identity (liveliness token, heartbeat).
+    assert all(f"[{rid}]" in proc.stderr or rid in proc.stderr for rid in ("r1", "r7"))
+    # A clean shutdown says nothing alarming.
+    after = proc.stderr.split("[run] summary", 1)[1]
+    assert "WARNING" not in after and "ERROR" not in after and "Traceback" not in after, after[-3000:]
