@@ -68,6 +68,10 @@ def test_chemlab_with_one_process_per_robot_survives_a_robot_killed_mid_task():
             lambda x: isinstance(x, m.RobotState) and x.status == "moving" and x.task_id and x.robot != "r7",
             timeout=60,
         )
+        # The ACL: robot r7's identity cannot speak for another robot (the router drops it).
+        other = next(r for r in ("r1", "r2", "r3", "r4", "r5", "r6") if r != moving.robot)
+        forged = m.RobotReport(status="failed", reason="forged by r7")
+        site.client("r7").publish(site.keys.robot_report(other), m.encode(m.stamp(forged, "r7")))
         victim = site.heartbeat(moving.robot, 0)
         os.kill(victim.pid, signal.SIGKILL)
         mark = site.mark()
@@ -79,6 +83,9 @@ def test_chemlab_with_one_process_per_robot_survives_a_robot_killed_mid_task():
         assert max(p.revision for p in realloc) >= 1 and moving.robot not in realloc[-1].robots
         out = site.out.getvalue()
         assert f"robot {moving.robot} lost" in out, out[-3000:]
+        assert not [x for x in site.seen if isinstance(x, m.RobotReport) and x.reason == "forged by r7"]
+        assert not [x for x in site.seen if isinstance(x, m.RobotState) and x.robot == other and x.status == "failed"]
+        assert "forged by r7" not in out
         # The example robot program did its share: it reported, with a heading, in the site's frame.
         r7 = [x for x in site.seen if isinstance(x, m.RobotState) and x.robot == "r7" and x.heading is not None]
         assert r7 and all(s.frame == "site" for s in r7)
