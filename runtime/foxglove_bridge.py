@@ -27,6 +27,8 @@ log = logging.getLogger("mrta.foxglove")
 class SubprotocolBridge:
     """A WebSocket server on ``host:port`` (0: any free port) relaying to ``upstream`` (``ws://…``)."""
 
+    port: int  # the one it listens on
+
     def __init__(self, host: str, port: int, upstream: str) -> None:
         self.upstream = upstream
         self._loop = asyncio.new_event_loop()
@@ -52,6 +54,7 @@ class SubprotocolBridge:
 
     async def _serve(self, host: str, port: int) -> None:
         from websockets.asyncio.server import serve
+        from websockets.typing import Subprotocol
 
         self._stop = asyncio.Event()
         try:
@@ -59,9 +62,9 @@ class SubprotocolBridge:
                 self._relay,
                 host,
                 port,
-                subprotocols=list(SUBPROTOCOLS),
+                subprotocols=[Subprotocol(p) for p in SUBPROTOCOLS],
                 max_size=None,
-                compression=None,  # type: ignore[arg-type]
+                compression=None,
             )
         except BaseException as exc:  # a port in use: the caller says what to do
             self._error = exc
@@ -74,9 +77,11 @@ class SubprotocolBridge:
 
     async def _relay(self, client: Any) -> None:
         from websockets.asyncio.client import connect
+        from websockets.typing import Subprotocol
 
         try:
-            async with connect(self.upstream, subprotocols=[UPSTREAM], max_size=None, compression=None) as up:  # type: ignore[list-item]
+            offer = [Subprotocol(UPSTREAM)]
+            async with connect(self.upstream, subprotocols=offer, max_size=None, compression=None) as up:
                 _done, pending = await asyncio.wait(
                     [asyncio.create_task(_pump(client, up)), asyncio.create_task(_pump(up, client))],
                     return_when=asyncio.FIRST_COMPLETED,

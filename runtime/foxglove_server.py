@@ -156,7 +156,7 @@ class LiveView:
                 f"(--foxglove {host}:0 takes any free one)"
             ) from None
         self.host = host
-        self.port = self.bridge.port
+        self.port: int = self.bridge.port
         self._handle: Handle | None = None
         self._bus: Bus | None = None
         self._thread = threading.Thread(target=self._refresh, name="foxglove-refresh", daemon=True)

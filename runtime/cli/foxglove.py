@@ -72,7 +72,10 @@ def run_foxglove(args: argparse.Namespace) -> int:
         if args.replay:
             from mrta.runtime.recording import replay
 
-            count = replay(args.replay, live.feed.on_message, speed=args.speed, progress=False)
+            def show(key: str, payload: bytes) -> None:
+                live.feed.on_message(key, payload)
+
+            count = replay(args.replay, show, speed=args.speed, progress=False)
             print(f"replayed {count} messages; still serving the end of it (Ctrl-C stops)", flush=True)
             stop.wait()
             return 0
