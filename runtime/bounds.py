@@ -44,6 +44,9 @@ AMOUNTS = frozenset(
         "recovered",
         "lost",
         "carried",
+        # what a robot's team loads and unloads at a stop (RobotLeg)
+        "team_load",
+        "team_unload",
     }
 )
 # Field names whose floats are signed but bounded.

@@ -298,6 +298,10 @@ class RobotLeg(_Msg, frozen=True, kw_only=True):
     # The task's visits still ahead after this one, for a robot that plans ahead.
     then: list[str] = []
     frame: str = "site"
+    # What the whole team takes on board / drops at this region (resource -> amount), from the
+    # task's logistics (``mrta.core.logistics.apply``): a robot's share is its capability's part.
+    team_load: dict[str, float] = {}
+    team_unload: dict[str, float] = {}
 
 
 class RobotReport(_Msg, frozen=True, kw_only=True):

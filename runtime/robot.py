@@ -81,6 +81,9 @@ class Leg:
     # The task's visits still ahead after this leg.
     then: tuple[str, ...] = ()
     frame: str = "site"
+    # What the whole team takes on board / drops at ``region`` (resource -> amount).
+    team_load: Mapping[str, float] = field(default_factory=dict)
+    team_unload: Mapping[str, float] = field(default_factory=dict)
 
     @property
     def stop(self) -> bool:
@@ -99,6 +102,8 @@ class Leg:
             path=tuple((float(p.x), float(p.y)) for p in msg.path),
             then=tuple(msg.then),
             frame=msg.frame,
+            team_load=dict(msg.team_load),
+            team_unload=dict(msg.team_unload),
         )
 
 

@@ -86,6 +86,9 @@ def test_chemlab_with_one_process_per_robot_survives_a_robot_killed_mid_task():
         assert not [x for x in site.seen if isinstance(x, m.RobotReport) and x.reason == "forged by r7"]
         assert not [x for x in site.seen if isinstance(x, m.RobotState) and x.robot == other and x.status == "failed"]
         assert "forged by r7" not in out
+        # Legs say what the team loads and unloads at each stop: water from the reservoir p7.
+        legs = [x for x in site.seen if isinstance(x, m.RobotLeg) and x.region == "p7" and x.team_load]
+        assert legs and all(leg.team_load.get("water", 0) > 0 for leg in legs)
         # The example robot program did its share: it reported, with a heading, in the site's frame.
         r7 = [x for x in site.seen if isinstance(x, m.RobotState) and x.robot == "r7" and x.heading is not None]
         assert r7 and all(s.frame == "site" for s in r7)

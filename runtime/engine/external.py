@@ -7,7 +7,7 @@ engine with the motion taken out: everything the sim process guarantees stays as
 effects applied at completion over the task's visits, readings, journals, resuming a
 restarted executor), and where the kinematic engine moves a robot along its path, this
 one hands the robot a *leg* (``RobotLeg`` on ``robot/<id>/leg``: region, position, a
-path on the floor plan, the visits after it) and waits for the robot's report that it
+path on the floor plan, the visits after it, what the team loads and unloads there) and waits for the robot's report that it
 has arrived there. A visit counts when the whole team has arrived, as in the kinematic
 engine.
 
@@ -34,10 +34,11 @@ from typing import Any
 
 import msgspec
 
+from mrta.core import logistics
 from mrta.core.world import World
 from mrta.runtime import messages as m
 from mrta.runtime.engine.base import Outgoing
-from mrta.runtime.engine.kinematic import KinematicEngine, KinematicRobot
+from mrta.runtime.engine.kinematic import Execution, KinematicEngine, KinematicRobot
 
 log = logging.getLogger("mrta.sim")
 
@@ -58,6 +59,7 @@ class ExternalEngine(KinematicEngine):
         self._revivable: set[str] = set()  # failed by silence or by its own report: back when heard
         self._started = time.monotonic()
         self._stops = 0
+        self._moves: dict[tuple[str, int], list[tuple[str, str, str, float]]] = {}  # (task, revision) -> its moves
 
     def subscriptions(self) -> dict[str, dict[type, Callable[[Any, str], None]]]:
         """What the sim process subscribes to for this engine: every robot's reports."""
@@ -115,12 +117,32 @@ class ExternalEngine(KinematicEngine):
                     position=(float(goal[0]), float(goal[1])),
                     path=[m.Waypoint(x=float(x), y=float(y)) for x, y in path[1:]],
                     then=ahead,
+                    **self._work_at(execution, region),
                 )
             )
             robot.heading_to = region
             return False
         report = self._reports.get(robot.id)
         return report is not None and report.leg == leg and report.status == "arrived" and report.arrived == region
+
+    def _work_at(self, execution: Execution | None, region: str) -> dict[str, dict[str, float]]:
+        """What the team loads and unloads at ``region`` for its task (the kinematic engine's logistics)."""
+        if execution is None:
+            return {}
+        plan = execution.plan
+        key = (plan.task_id, plan.revision)
+        moves = self._moves.get(key)
+        if moves is None:
+            visits = list(plan.task_visits or plan.visits)
+            moves = self._moves[key] = logistics.apply(self.world, self.state, plan.issue.to_issue(), visits).moves
+        load: dict[str, float] = {}
+        unload: dict[str, float] = {}
+        for src, dst, resource, amount in moves:
+            if src == region and dst == "fleet":
+                load[resource] = load.get(resource, 0.0) + amount
+            elif src == "fleet" and dst == region:
+                unload[resource] = unload.get(resource, 0.0) + amount
+        return {"team_load": load, "team_unload": unload}
 
     def _leg_id(self, robot: KinematicRobot, region: str) -> str:
         execution = self.executions.get(robot.task_id)
