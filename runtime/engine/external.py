@@ -107,6 +107,7 @@ class ExternalEngine(KinematicEngine):
             path = self.floor.grid.plan(robot.position, goal) or []
             execution = self.executions.get(robot.task_id)
             ahead = list(execution.plan.visits[execution.index + 1 :]) if execution is not None else []
+            load, unload = self._work_at(execution, region)
             self._order(
                 m.RobotLeg(
                     robot=robot.id,
@@ -117,7 +118,8 @@ class ExternalEngine(KinematicEngine):
                     position=(float(goal[0]), float(goal[1])),
                     path=[m.Waypoint(x=float(x), y=float(y)) for x, y in path[1:]],
                     then=ahead,
-                    **self._work_at(execution, region),
+                    team_load=load,
+                    team_unload=unload,
                 )
             )
             robot.heading_to = region
@@ -125,10 +127,10 @@ class ExternalEngine(KinematicEngine):
         report = self._reports.get(robot.id)
         return report is not None and report.leg == leg and report.status == "arrived" and report.arrived == region
 
-    def _work_at(self, execution: Execution | None, region: str) -> dict[str, dict[str, float]]:
+    def _work_at(self, execution: Execution | None, region: str) -> tuple[dict[str, float], dict[str, float]]:
         """What the team loads and unloads at ``region`` for its task (the kinematic engine's logistics)."""
         if execution is None:
-            return {}
+            return {}, {}
         plan = execution.plan
         key = (plan.task_id, plan.revision)
         moves = self._moves.get(key)
@@ -142,7 +144,7 @@ class ExternalEngine(KinematicEngine):
                 load[resource] = load.get(resource, 0.0) + amount
             elif src == "fleet" and dst == region:
                 unload[resource] = unload.get(resource, 0.0) + amount
-        return {"team_load": load, "team_unload": unload}
+        return load, unload
 
     def _leg_id(self, robot: KinematicRobot, region: str) -> str:
         execution = self.executions.get(robot.task_id)
