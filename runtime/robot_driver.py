@@ -2,7 +2,7 @@
 
 The stand-in for a real robot behind the ``external`` engine (``mrta run --engine
 external``, launch files with ``executor = "external"``): it starts where the world file
-puts it, follows each leg's path at its own speed × ``--speedup``, reports its pose
+puts it (restarted, where the site last saw it), follows each leg's path at its own speed × ``--speedup``, reports its pose
 (position and heading in the site's frame) every ``MOVE_REPORT`` wall seconds while it
 moves, and says when it has arrived. A team's own robot program does the same with its
 hardware (``examples/robots/robot.py``); nothing here is special to mrta's processes but
@@ -49,8 +49,21 @@ class SimulatedRobot:
         self._stopping = threading.Event()
 
     def setup(self) -> None:
+        self._resume()
         self.robot = Robot(self.world.site.name, self.id, bus=self.bus)
         self.robot.report(position=self.position, heading=self.heading, status="idle")
+
+    def _resume(self) -> None:
+        """A restarted robot stands where the site last saw it (the executor's robot states), not at home."""
+        from mrta.runtime import messages as m
+        from mrta.runtime.keys import Keys
+
+        decoder = m.Decoder()
+        for sample in self.bus.query(Keys(self.world.site.name).robot_state(self.id), timeout=1.0):
+            state = decoder.decode(sample.payload, sample.key)
+            if isinstance(state, m.RobotState) and state.robot == self.id and state.sim_time > 0:
+                self.position = (float(state.position[0]), float(state.position[1]))
+                self.heading = state.heading if state.heading is not None else self.heading
 
     def stop(self, wake: bool = True) -> None:
         self._stopping.set()  # safe in a signal handler: a flag, nothing else

@@ -122,3 +122,22 @@ def test_mrta_run_with_a_process_per_robot_prints_a_json_summary_and_shuts_down_
     # A clean shutdown says nothing alarming.
     after = proc.stderr.split("[run] summary", 1)[1]
     assert "WARNING" not in after and "ERROR" not in after and "Traceback" not in after, after[-3000:]
+
+
+def test_a_restarted_simulated_robot_stands_where_the_site_last_saw_it(chemlab):
+    from mrta.runtime.bus.memory import MemoryBus, MemoryHub
+    from mrta.runtime.robot_driver import SimulatedRobot
+
+    hub = MemoryHub()
+    site_bus, robot_bus = MemoryBus(hub), MemoryBus(hub)
+    seen = m.RobotState(robot="r1", position=(9.0, 4.0), heading=1.0, sim_time=12.0)
+    key = "mrta/chemlab/robot/r1/state"
+    site_bus.queryable(key, lambda _s: [(key, m.encode(m.stamp(seen, "sim")))])
+    fresh = SimulatedRobot(chemlab, MemoryBus(MemoryHub()), "r1")
+    home = fresh.position
+    robot = SimulatedRobot(chemlab, robot_bus, "r1")
+    robot.setup()
+    try:
+        assert (robot.position, robot.heading) == ((9.0, 4.0), 1.0) and home != (9.0, 4.0)
+    finally:
+        robot.shutdown()
