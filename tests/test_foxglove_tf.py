@@ -183,3 +183,52 @@ def test_mrta_foxglove_connects_to_a_running_site(chemlab):
         finally:
             proc.terminate()
             assert proc.wait(timeout=20) == 0
+
+
+@pytest.mark.slow
+@pytest.mark.integration
+def test_a_disturbance_published_from_foxglove_reaches_a_running_site_as_the_sensor():
+    import asyncio
+    import json
+    import queue
+    import signal
+    import subprocess
+    import sys
+    import threading
+    import time
+
+    from mrta.runtime.foxglove_server import DISTURBANCE_TOPIC
+    from tests.conftest import CHEMLAB
+    from tests.foxglove_client import publish
+
+    argv = [sys.executable, "-m", "mrta.runtime", "run", str(CHEMLAB), "--engine", "kinematic"]
+    argv += ["--foxglove", "127.0.0.1:0", "--timeout", "120"]
+    proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    lines: queue.Queue[str] = queue.Queue()
+    assert proc.stdout is not None
+    threading.Thread(target=lambda: [lines.put(x) for x in proc.stdout], daemon=True).start()  # type: ignore[union-attr]
+    seen: list[str] = []
+
+    def wait_for(needle: str, timeout: float = 60.0) -> str:
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            try:
+                line = lines.get(timeout=0.5)
+            except queue.Empty:
+                continue
+            seen.append(line)
+            if needle in line:
+                return line
+        raise AssertionError(f"no {needle!r} in:\n{''.join(seen[-60:])}")
+
+    try:
+        url = wait_for("Foxglove live view on ws://").split(" on ", 1)[1].split()[0]
+        wait_for("task p5-")  # the site is at work
+        wait_for("|  verified", timeout=90)
+        payload = json.dumps({"region": "p5", "resource": "instruments", "amount": 0.5, "mode": "set"}).encode()
+        asyncio.run(publish(url, DISTURBANCE_TOPIC, [payload], "foxglove.websocket.v1"))
+        wait_for("disturbance at p5: instruments set 0.5")  # the simulator took it: the router let it in
+        wait_for("task p5-")  # and the site repairs it
+    finally:
+        proc.send_signal(signal.SIGINT)
+        proc.wait(timeout=60)
