@@ -251,7 +251,6 @@ class Robot:
         with self._lock:
             self._report.status, self._report.arrived, self._report.leg = "arrived", leg.region, leg.id
             self._report.progress = 1.0
-            self._report.position = leg.position if self._report.position == (0.0, 0.0) else self._report.position
         self._publish()
 
     def fail(self, reason: str) -> None:
@@ -325,7 +324,8 @@ class Robot:
     def close(self) -> None:
         """Stop reporting, drop the token (the executor sees the robot gone) and close an own session.
 
-        Safe from a signal handler: it only sets a flag when called there twice.
+        Call it from the robot's own loop; a signal handler should only set a flag it checks
+        (``examples/robots/robot.py``), since closing waits for the reporting thread.
         """
         if self._closed.is_set():
             return
