@@ -270,7 +270,7 @@ def _sensor_during_outage(run: Run, outcome: Outcome) -> None:
             states.append(msg)
 
     bus.subscribe(keys.verification(), on_state)
-    sensor = Sensor("chemlab", bus=bus, name="fault-sensor")
+    sensor = Sensor("chemlab", bus=bus, wait=0)  # the router is down: flush below says what happened
     router = run.child("router")
     router.kill()
     psutil.wait_procs([router], timeout=5.0)
@@ -321,7 +321,7 @@ def _nan_disturbance(run: Run, _o: Outcome) -> None:
     bus = _open_bus(run)
     try:
         d = m.Disturbance(region="p2", resource="water", amount=math.nan, mode="set")
-        bus.publish(Keys("chemlab").disturbance("p2"), m.encode(m.stamp(d, "fault-nan")))
+        bus.publish(Keys("chemlab").disturbance("p2", "sensor"), m.encode(m.stamp(d, "sensor")))
         time.sleep(0.5)
     finally:
         bus.close()

@@ -11,8 +11,10 @@ made every repair declare two advanced publishers (cache, heartbeat) on the path
 reading to plan, and Zenoh's tables grew with every task for the life of the run: that
 cost 2-3 ms of `mrta bench latency`, more the longer the site ran.
 
-    mrta/<site>/resource/<region>        ResourceReading   sensors, sim -> monitor, infer, sim (queryables on sim and monitor)
-    mrta/<site>/disturbance/<region>     Disturbance       tests, CLI   -> sim
+    mrta/<site>/resource/<region>/<by>   ResourceReading   sensors, sim -> monitor, infer, sim (queryables on sim and monitor)
+    mrta/<site>/resource/<region>/<by>/ack   Receipt       queryable on monitor: which readings of <by> it heard
+    mrta/<site>/disturbance/<region>/<by>    Disturbance   tests, CLI   -> sim
+    mrta/<site>/disturbance/<region>/<by>/ack Receipt      queryable on the executor (sim): which disturbances it applied
     mrta/<site>/violation/<region>       Violation         monitor      -> infer (queryable on infer: violations handled)
     mrta/<site>/verification             VerificationState monitor      -> run, supervise
     mrta/<site>/task/<region>            VerifiedTask      infer        -> allocate (queryables on infer and allocate: open tasks)
@@ -28,6 +30,10 @@ cost 2-3 ms of `mrta bench latency`, more the longer the site ran.
     mrta/<site>/health                   Health            supervise    -> operators, run
     mrta/<site>/heartbeat/<process>      Heartbeat         every process -> supervise
     mrta/<site>/alive/<process>          liveliness token  every process -> supervise
+
+``<by>`` (readings, disturbances) and ``<process>`` (heartbeats, tokens) are the identity
+that publishes: the ACL lets each identity put there only under its own name, so a
+receiver knows the sender from the key, never from a payload field (``source``).
 """
 
 from __future__ import annotations
@@ -54,11 +60,17 @@ class Keys:
         self.site = check_chunk(site, "site")
         self.prefix = f"{ROOT}/{site}"
 
-    def resource(self, region: str = "*") -> str:
-        return f"{self.prefix}/resource/{region}"
+    def resource(self, region: str = "*", by: str = "*") -> str:
+        return f"{self.prefix}/resource/{region}/{by}"
 
-    def disturbance(self, region: str = "*") -> str:
-        return f"{self.prefix}/disturbance/{region}"
+    def resource_ack(self, region: str = "*", by: str = "*") -> str:
+        return f"{self.prefix}/resource/{region}/{by}/ack"
+
+    def disturbance(self, region: str = "*", by: str = "*") -> str:
+        return f"{self.prefix}/disturbance/{region}/{by}"
+
+    def disturbance_ack(self, region: str = "*", by: str = "*") -> str:
+        return f"{self.prefix}/disturbance/{region}/{by}/ack"
 
     def violation(self, region: str = "*") -> str:
         return f"{self.prefix}/violation/{region}"
@@ -108,8 +120,10 @@ class Keys:
     def every_key(self) -> list[str]:
         """One concrete key of every kind (tests publish garbage on each)."""
         return [
-            self.resource("p1"),
-            self.disturbance("p1"),
+            self.resource("p1", "sensor"),
+            self.resource_ack("p1", "sensor"),
+            self.disturbance("p1", "sensor"),
+            self.disturbance_ack("p1", "sensor"),
             self.violation("p1"),
             self.verification(),
             self.task("p1"),

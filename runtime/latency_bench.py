@@ -102,12 +102,18 @@ def run(n: int = 200, world_path: str | Path = CHEMLAB, region: str = "p1", reso
                 )
         for r in world.regions:
             for res, th in r.thresholds.items():
-                publish(keys.resource(r.id), m.ResourceReading(region=r.id, resource=res, amount=th if th > 0 else 0.0))
+                publish(
+                    keys.resource(r.id, "bench"),
+                    m.ResourceReading(region=r.id, resource=res, amount=th if th > 0 else 0.0),
+                )
         _drain_plans(inbox, publish, keys, 2.0)
         latencies, model = [], []
         for i in range(n):
             sent = time.perf_counter()
-            publish(keys.resource(region), m.ResourceReading(region=region, resource=resource, amount=broken, seq=0))
+            publish(
+                keys.resource(region, "bench"),
+                m.ResourceReading(region=region, resource=resource, amount=broken, seq=0),
+            )
             task_model = 0.0
             plan = None
             deadline = time.monotonic() + 10
@@ -126,7 +132,7 @@ def run(n: int = 200, world_path: str | Path = CHEMLAB, region: str = "p1", reso
             model.append(task_model * 1000)
             # Play the executor: the region is restored and the task completed.
             restore = m.ResourceReading(region=region, resource=resource, amount=restored)
-            publish(keys.resource(region), restore)
+            publish(keys.resource(region, "bench"), restore)
             publish(
                 keys.progress(plan.region),
                 m.ExecutionProgress(task_id=plan.task_id, region=region, status="completed", readings=[restore]),

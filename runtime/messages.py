@@ -33,7 +33,7 @@ import msgspec
 from mrta.core.issue import Issue
 from mrta.runtime.bounds import message_problem
 
-SCHEMA = 3
+SCHEMA = 4
 # Larger payloads are dropped before decoding: no message of ours comes near this.
 MAX_SIZE = 1 << 20
 
@@ -102,6 +102,20 @@ class Disturbance(_Msg, frozen=True, kw_only=True):
     resource: str
     amount: float
     mode: Literal["set", "add"] = "set"
+
+
+class Receipt(_Msg, frozen=True, kw_only=True):
+    """A consumer's answer to ``…/<region>/<by>/ack``: what it took from sender ``by`` there.
+
+    ``heard``: resource -> ``sent`` of the latest sample of ``by`` it took; ``refused``:
+    resource -> (``sent``, why) of the latest it refused. ``mrta publish`` and the ``Sensor``
+    API wait for their sample to show up in one (``mrta.runtime.sensor``).
+    """
+
+    region: str
+    by: str
+    heard: dict[str, float] = {}
+    refused: dict[str, tuple[float, str]] = {}
 
 
 class Violation(_Msg, frozen=True, kw_only=True):
@@ -317,6 +331,7 @@ class Health(_Msg, frozen=True, kw_only=True):
 Message = (
     ResourceReading
     | Disturbance
+    | Receipt
     | Violation
     | VerificationState
     | VerifiedTask

@@ -31,6 +31,7 @@ from mrta.core.world import World
 from mrta.runtime import lifeline, messages
 from mrta.runtime.bus.base import Bus, Handle, Sample
 from mrta.runtime.keys import Keys
+from mrta.runtime.security.senders import Gate
 
 HEARTBEAT_PERIOD = 1.0
 # A loop turn this late means the process was stopped, not busy (a tick is 50 ms).
@@ -51,6 +52,8 @@ class Process:
         self.keys = Keys(world.site.name)
         self.log = logging.getLogger(f"mrta.{self.kind}")
         self.decoder = messages.Decoder()
+        # Sender from the key, time from our clock (``mrta.runtime.security.senders``).
+        self.gate = Gate(self.decoder, self.kind)
         self.published = 0
         self.started = time.monotonic()
         self._inbox: queue.Queue[Any] = queue.Queue()

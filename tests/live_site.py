@@ -107,7 +107,8 @@ class Site:
         return self.wait(lambda x: isinstance(x, m.Heartbeat) and x.process == process and pred(x), since)
 
     def publish(self, key: str, msg: m.Message) -> None:
-        self.publish_raw(key, m.encode(m.stamp(msg, "test")))
+        # As the identity that puts it: readings and disturbances name their sender in the key.
+        self.publish_raw(key, m.encode(m.stamp(msg, writer_of(self.keys, key))))
 
     def publish_raw(self, key: str, payload: bytes) -> None:
         """Publish as an identity the ACL lets put ``key`` (the run's own bus only reads)."""

@@ -115,7 +115,7 @@ def test_sensor_api_raises_a_clear_error_and_publishes_nothing():
     hub = MemoryHub()
     heard: list[bytes] = []
     MemoryBus(hub).subscribe("mrta/chemlab/**", lambda s: heard.append(s.payload))
-    sensor = Sensor("chemlab", bus=MemoryBus(hub))
+    sensor = Sensor("chemlab", bus=MemoryBus(hub), wait=0)  # no consumer here to confirm
     for bad in (NAN, INF, -INF, -0.5, 1e12):
         with pytest.raises(BadValueError, match="reading of water at p1"):
             sensor.publish("p1", "water", bad)
@@ -197,11 +197,17 @@ def test_a_nan_disturbance_never_enters_the_simulated_site(chemlab):
     sim = build("sim", chemlab, hub, speedup=400.0)
     with running(sim):
         bad = m.Disturbance(region="p1", resource="water", amount=NAN, mode="set")
-        tap.bus.publish(tap.keys.disturbance("p1"), m.encode(m.stamp(bad, "test")))
+        tap.bus.publish(tap.keys.disturbance("p1", "test"), m.encode(m.stamp(bad, "test")))
         # Straight into the handler too, as if a decoder had let it through: still refused.
-        sim.post(lambda: sim.on_disturbance(m.Disturbance(region="p1", resource="water", amount=INF), ""))
+        sim.post(
+            lambda: sim.on_disturbance(
+                m.Disturbance(region="p1", resource="water", amount=INF), tap.keys.disturbance("p1", "test")
+            )
+        )
         # Taking away more than is there leaves nothing, not a negative amount.
-        tap.publish(tap.keys.disturbance("p1"), m.Disturbance(region="p1", resource="water", amount=-50.0, mode="add"))
+        tap.publish(
+            tap.keys.disturbance("p1", "test"), m.Disturbance(region="p1", resource="water", amount=-50.0, mode="add")
+        )
         tap.wait(lambda x: isinstance(x, m.ResourceReading) and x.region == "p1" and x.amount == 0.0)
         assert sim.decoder.dropped["bad-value"] == 1
         held = [a for region in sim.engine.amounts().values() for a in region.values()]

@@ -75,7 +75,7 @@ def test_garbage_on_every_key_is_counted_and_survived(site):
         assert hb.pid == before[kind].pid, f"{kind} was restarted"
     # And still working: a disturbance is repaired.
     mark = site.mark()
-    site.publish(site.keys.disturbance("p5"), m.Disturbance(region="p5", resource="instruments", amount=2.0))
+    site.publish(site.keys.disturbance("p5", "sensor"), m.Disturbance(region="p5", resource="instruments", amount=2.0))
     site.wait(lambda x: isinstance(x, m.ExecutionProgress) and x.status == "completed" and x.region == "p5", mark)
     site.verified(mark)
 
@@ -142,7 +142,7 @@ def test_a_disturbance_triggers_a_new_repair(site):
     from mrta.runtime.sensor import Sensor
 
     mark = site.mark()
-    with Sensor("chemlab", name="test-sensor", bus=site.client("sensor")) as sensor:
+    with Sensor("chemlab", bus=site.client("sensor")) as sensor:
         sensor.publish("p1", "water", 2.5, "L")
     v = site.wait(lambda x: isinstance(x, m.Violation) and x.region == "p1", mark)
     assert v.issue.deficits == {"water": 5.5}
@@ -155,7 +155,7 @@ def test_a_disturbance_triggers_a_new_repair(site):
 
 def test_a_robot_failure_reallocates_the_rest_of_the_task(site):
     mark = site.mark()
-    site.publish(site.keys.disturbance("p3"), m.Disturbance(region="p3", resource="water", amount=6.0))
+    site.publish(site.keys.disturbance("p3", "sensor"), m.Disturbance(region="p3", resource="water", amount=6.0))
     plan = site.wait(lambda x: isinstance(x, m.AllocationPlan) and x.region == "p3" and x.revision == 0, mark)
     lost = plan.robots[0]
     site.publish(site.keys.robot_failure(lost), m.RobotFailure(robot=lost, reason="test: battery"))
@@ -173,11 +173,11 @@ def test_a_robot_failure_reallocates_the_rest_of_the_task(site):
 def test_killing_the_allocator_mid_run_loses_no_task(site):
     mark = site.mark()
     old = site.heartbeat("allocate", 0).pid
-    site.publish(site.keys.disturbance("p1"), m.Disturbance(region="p1", resource="water", amount=1.0))
+    site.publish(site.keys.disturbance("p1", "sensor"), m.Disturbance(region="p1", resource="water", amount=1.0))
     site.wait(lambda x: isinstance(x, m.AllocationPlan) and x.region == "p1", mark)
     os.kill(old, signal.SIGKILL)
     # While it is down, another region breaks: that task must wait for the restarted allocator.
-    site.publish(site.keys.disturbance("p2"), m.Disturbance(region="p2", resource="water", amount=15.0))
+    site.publish(site.keys.disturbance("p2", "sensor"), m.Disturbance(region="p2", resource="water", amount=15.0))
     site.wait(lambda x: isinstance(x, m.VerifiedTask) and x.region == "p2", mark)
     hb = site.heartbeat("allocate", mark, lambda h: h.pid != old)
     assert hb.pid != old

@@ -117,7 +117,7 @@ def test_monitor_reports_each_broken_region_once_and_the_verification_state(chem
         p1 = next(v for v in violations if v.region == "p1")
         assert p1.issue.deficits == {"water": 5.0} and p1.state["p7"]["water"] == 4.0
         # A sensor restores p1: the monitor forgets it (no task was under way).
-        tap.publish(tap.keys.resource("p1"), m.ResourceReading(region="p1", resource="water", amount=9.0))
+        tap.publish(tap.keys.resource("p1", "test"), m.ResourceReading(region="p1", resource="water", amount=9.0))
         tap.wait(lambda x: isinstance(x, m.VerificationState) and "p1" not in x.violated and "p1" not in x.pending)
 
 
@@ -126,8 +126,12 @@ def test_monitor_ignores_an_older_reading_from_the_same_source(chemlab):
     tap = Tap(hub, "chemlab")
     monitor = build("monitor", chemlab, hub)
     with running(monitor):
-        tap.publish(tap.keys.resource("p1"), m.ResourceReading(region="p1", resource="water", amount=9.0, seq=5))
-        tap.publish(tap.keys.resource("p1"), m.ResourceReading(region="p1", resource="water", amount=3.0, seq=4))
+        tap.publish(
+            tap.keys.resource("p1", "test"), m.ResourceReading(region="p1", resource="water", amount=9.0, seq=5)
+        )
+        tap.publish(
+            tap.keys.resource("p1", "test"), m.ResourceReading(region="p1", resource="water", amount=3.0, seq=4)
+        )
         tap.wait(lambda x: isinstance(x, m.VerificationState) and x.readings["p1"]["water"] == 9.0)
         tap.drain(0.3)
         assert tap.of(m.VerificationState)[-1].readings["p1"]["water"] == 9.0

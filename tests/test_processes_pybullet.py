@@ -87,7 +87,9 @@ def test_both_engines_execute_a_plan_with_one_message_contract(chemlab, engine):
         assert robots == {r.id for r in chemlab.robots}
         assert tap.bus.query(tap.keys.plan()) == []  # nothing running any more
         # Disturbance: the site changes and the new reading is published.
-        tap.publish(tap.keys.disturbance("p1"), m.Disturbance(region="p1", resource="water", amount=-2.0, mode="add"))
+        tap.publish(
+            tap.keys.disturbance("p1", "test"), m.Disturbance(region="p1", resource="water", amount=-2.0, mode="add")
+        )
         tap.wait(lambda x: isinstance(x, m.ResourceReading) and x.region == "p1" and x.amount == pytest.approx(6.0))
 
 
@@ -158,7 +160,7 @@ def test_a_plan_for_a_region_already_restored_completes_without_moving_anything(
     sim = _sim(chemlab, hub)
     with running(sim):
         # A sensor says p1 has enough water: the engine follows it.
-        tap.publish(tap.keys.resource("p1"), m.ResourceReading(region="p1", resource="water", amount=9.0))
+        tap.publish(tap.keys.resource("p1", "test"), m.ResourceReading(region="p1", resource="water", amount=9.0))
         tap.wait(lambda x: isinstance(x, m.ResourceReading) and x.source == sim.id and x.amount == 9.0)
         _send_plan(tap, chemlab, _plan(chemlab, "p1", ["p6", "p7", "p1"], ["r7"]))
         done = tap.wait(_ended)
@@ -179,7 +181,9 @@ def test_disturbances_standby_and_unknown_plans(chemlab):
     with running(sim):
         first = tap.wait(lambda x: isinstance(x, m.RobotState) and x.robot == "r3")
         assert first.position == pytest.approx(far, abs=0.5)
-        tap.publish(tap.keys.disturbance("p1"), m.Disturbance(region="p1", resource="water", amount=-2.0, mode="add"))
+        tap.publish(
+            tap.keys.disturbance("p1", "test"), m.Disturbance(region="p1", resource="water", amount=-2.0, mode="add")
+        )
         tap.wait(lambda x: isinstance(x, m.ResourceReading) and x.region == "p1" and x.amount == pytest.approx(1.0))
         _send_plan(tap, world, _plan(world, "p1", ["p6", "p1"], ["r99"], task_id="t9"))
         tap.publish(tap.keys.command("fleet"), m.SupervisorCommand(action="standby", region="p0"))

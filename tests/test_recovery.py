@@ -62,7 +62,7 @@ def test_a_restarted_sim_resumes_the_site_and_the_plan_from_its_journal(chemlab,
     task = _task(chemlab, "p1", "F(p6 & F(p7 & F p1))")
     first = build("sim", chemlab, hub, speedup=2.0, state_dir=tmp_path)
     with running(first):
-        tap.publish(tap.keys.disturbance("p4"), m.Disturbance(region="p4", resource="reagent", amount=7.0))
+        tap.publish(tap.keys.disturbance("p4", "test"), m.Disturbance(region="p4", resource="reagent", amount=7.0))
         plan = m.AllocationPlan(
             task_id="t1", region="p1", visits=["p6", "p7", "p1"], robots=["r7"], issue=task.issue, formula=task.formula
         )
@@ -133,7 +133,9 @@ def test_a_plan_whose_region_was_restored_before_a_restart_is_announced_over_at_
         tap.publish(tap.keys.task("t1"), task)
         tap.publish(tap.keys.plan("t1"), plan)
         tap.wait(lambda x: isinstance(x, m.ExecutionProgress) and x.task_id == "t1" and x.status == "started")
-        tap.publish(tap.keys.disturbance("p1"), m.Disturbance(region="p1", resource="water", amount=8.0, mode="set"))
+        tap.publish(
+            tap.keys.disturbance("p1", "test"), m.Disturbance(region="p1", resource="water", amount=8.0, mode="set")
+        )
         tap.wait(lambda x: isinstance(x, m.ResourceReading) and x.region == "p1" and x.amount == 8.0)
     assert [p.status for p in tap.of(m.ExecutionProgress)] == ["started"]
     with hub.lock:  # the allocator restarted too: nobody's history holds the plan any more
@@ -151,7 +153,7 @@ def test_a_restarted_sim_without_a_journal_recovers_from_the_bus(chemlab):
     monitor, allocate = build("monitor", chemlab, hub), build("allocate", chemlab, hub)
     with running(monitor, allocate):
         with running(build("sim", chemlab, hub, speedup=2.0)):
-            tap.publish(tap.keys.disturbance("p4"), m.Disturbance(region="p4", resource="reagent", amount=7.0))
+            tap.publish(tap.keys.disturbance("p4", "test"), m.Disturbance(region="p4", resource="reagent", amount=7.0))
             assert _until(lambda: monitor.readings["p4"]["reagent"] == 7.0)
             tap.publish(tap.keys.task("p1"), _task(chemlab, "p1", "F(p6 & F(p7 & F p1))"))
             tap.wait(lambda x: isinstance(x, m.ExecutionProgress) and x.status == "visited", timeout=30)
@@ -229,7 +231,7 @@ def test_a_violation_that_overtakes_its_reading_waits_for_it(chemlab):
         tap.publish(tap.keys.violation("p1"), _violation(chemlab, "p1", "v1", broken))
         tap.drain(0.3)
         assert not tap.of(m.VerifiedTask) and "p1" in infer.deferred
-        tap.publish(tap.keys.resource("p1"), m.ResourceReading(region="p1", resource="water", amount=1.0))
+        tap.publish(tap.keys.resource("p1", "test"), m.ResourceReading(region="p1", resource="water", amount=1.0))
         task = tap.wait(lambda x: isinstance(x, m.VerifiedTask))
         assert task.violation_id == "v1"
 
@@ -532,7 +534,7 @@ def test_a_robot_is_lost_for_silence_only_while_the_executor_talks_about_others(
 
 def test_the_sim_applies_each_event_once_across_restarts(chemlab, tmp_path):
     hub = MemoryHub()
-    key = "mrta/chemlab/disturbance/p4"
+    key = "mrta/chemlab/disturbance/p4/test"
     add = m.Disturbance(region="p4", resource="reagent", amount=2.0, mode="add", sent=time.time(), source="test")
     sim = build("sim", chemlab, hub, state_dir=tmp_path)
     sim.on_disturbance(add, key)

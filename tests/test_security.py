@@ -331,7 +331,7 @@ def test_forged_and_spoofed_messages_are_refused_and_the_run_still_ends_verified
         seconds=1.0,
     )
     # 3. And the same run still works: a real disturbance is repaired and the site verifies.
-    site.publish(keys.disturbance("p5"), m.Disturbance(region="p5", resource="instruments", amount=2.0))
+    site.publish(keys.disturbance("p5", "sensor"), m.Disturbance(region="p5", resource="instruments", amount=2.0))
     site.wait(lambda x: isinstance(x, m.ExecutionProgress) and x.status == "completed" and x.region == "p5", late)
     site.verified(late)
 

@@ -142,6 +142,12 @@ def client_auth(credentials: str | None = None) -> dict[str, Any]:
     return {"transport/auth/usrpwd/user": user, "transport/auth/usrpwd/password": password}
 
 
+def user_of(config: Any) -> str | None:
+    """The ``transport.auth.usrpwd.user`` of a ``zenoh.Config`` (None: it authenticates as nobody)."""
+    user = json.loads(str(config)).get("transport", {}).get("auth", {}).get("usrpwd", {}).get("user")
+    return str(user) if user else None
+
+
 def listen_endpoints(config: Any) -> list[str]:
     """The listen endpoints a ``zenoh.Config`` holds (a list, or per-mode lists: the router's)."""
     endpoints = json.loads(str(config)).get("listen", {}).get("endpoints") or []

@@ -88,6 +88,9 @@ class ZenohBus(Bus):
         self._pub_lock = threading.Lock()
         # Keys published while no router was linked: ``flush`` makes sure they got out.
         self._unsent: set[str] = set()
+        # The user name this session authenticated with (None: no credentials): the ACL lets
+        # it put readings and heartbeats only under this name (``mrta.runtime.keys``).
+        self.identity: str | None = None
         self.missed = 0  # samples reported lost for good by sample-miss detection
         self.link_losses = 0
         self._linked = threading.Event()
@@ -122,13 +125,15 @@ class ZenohBus(Bus):
         deadline = time.monotonic() + timeout
         last: Exception | None = None
         while time.monotonic() < deadline:
+            config = zconfig.build(settings, config_file)
             try:
-                session = zenoh.open(zconfig.build(settings, config_file))
+                session = zenoh.open(config)
             except zenoh.ZError as exc:
                 last = exc
                 time.sleep(0.1)
                 continue
             bus = cls(session, endpoints)
+            bus.identity = zconfig.user_of(config)
             if bus.wait_for_router(max(0.0, deadline - time.monotonic())):
                 return bus
             bus.close()

@@ -9,6 +9,7 @@ from mrta.core.loader import load_world
 from mrta.core.world import check_value
 from mrta.runtime.bus.config import DEFAULT_ENDPOINT
 from mrta.runtime.cli.common import endpoint, positive_float, show_help, signed_float
+from mrta.runtime.sensor import WAIT
 
 # An interactive command should not keep a user waiting as long as a launched process may.
 CONNECT_TIMEOUT = 5.0
@@ -40,7 +41,21 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
             metavar="S",
             help=f"seconds to wait for the router (default {CONNECT_TIMEOUT:g})",
         )
-        p.add_argument("--name", default="cli", help="sensor name recorded as the message source")
+        p.add_argument(
+            "--name",
+            default=None,
+            help="sensor name, the sender in the key (default: the user of $MRTA_CREDENTIALS, else 'sensor')",
+        )
+        p.add_argument(
+            "--wait",
+            type=positive_float,
+            default=WAIT,
+            metavar="S",
+            help=f"seconds to wait for the consumer to confirm a reading or disturbance (default {WAIT:g})",
+        )
+        p.add_argument(
+            "--no-wait", dest="wait", action="store_const", const=0.0, help="do not wait for the confirmation"
+        )
 
     res = kinds.add_parser(
         "resource",
@@ -87,7 +102,9 @@ def _publish(args: argparse.Namespace, kind: str) -> int:
         robots = fleet_of(world).ids  # generated fleets included
         if args.robot not in robots:
             raise InputError(f"unknown robot {args.robot!r}; robots: {', '.join(robots[:20])}")
-    with Sensor(world.site.name, args.connect or None, name=args.name, timeout=args.connect_timeout) as sensor:
+    with Sensor(
+        world.site.name, args.connect or None, name=args.name, timeout=args.connect_timeout, wait=args.wait
+    ) as sensor:
         if kind == "resource":
             unit = world.resource_by_name[args.resource].unit
             sensor.publish(args.region, args.resource, args.amount, unit)
@@ -95,5 +112,6 @@ def _publish(args: argparse.Namespace, kind: str) -> int:
             sensor.disturb(args.region, args.resource, args.amount, args.mode)
         else:
             sensor.fail_robot(args.robot, args.reason)
-    print(f"published {kind} on site {world.site.name}")
+    confirmed = {"resource": " (the monitor has it)", "disturbance": " (the executor has it)"}
+    print(f"published {kind} on site {world.site.name}{confirmed.get(kind, '') if args.wait else ''}")
     return 0

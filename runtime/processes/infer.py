@@ -264,7 +264,12 @@ class InferProcess(Process):
         )
 
     # --- the region's state --------------------------------------------------------------------
-    def on_reading(self, r: m.ResourceReading, _key: str) -> None:
+    def on_reading(self, r: m.ResourceReading, key: str) -> None:
+        if key:  # sender from the key, time from our clock (mrta.runtime.security.senders)
+            admitted = self.gate.by_key(r, key)
+            if admitted is None:
+                return
+            r = admitted
         held = self.readings.get(r.region)
         if held is None or r.resource not in self.world.resource_by_name:
             return

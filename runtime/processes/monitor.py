@@ -120,6 +120,8 @@ class MonitorProcess(Process):
                 self.on_reading(msg, sample.key)
         self._recover_repairs()
         self.declare(self.bus.queryable(k.resource(), self._answer_readings))
+        # Receipts: a sensor (``mrta publish``) asks whether its reading got here.
+        self.declare(self.bus.queryable(k.resource_ack(), self.gate.receipt))
 
     def on_shutdown(self) -> None:
         self.journal.save(self._journal_state(), force=True)
@@ -171,7 +173,9 @@ class MonitorProcess(Process):
                 ),
             )
 
-    def on_heartbeat(self, hb: m.Heartbeat, _key: str) -> None:
+    def on_heartbeat(self, hb: m.Heartbeat, key: str) -> None:
+        if self.gate.heartbeat(hb, key) is None:
+            return
         if hb.process_kind in HOLDERS:
             self._holders[hb.process] = (hb.process_kind, time.monotonic())
 
@@ -202,7 +206,7 @@ class MonitorProcess(Process):
     def _answer_readings(self, _selector: str) -> list[tuple[str, bytes]]:
         with self._latest_lock:
             held = list(self.latest.values())
-        return [(self.keys.resource(r.region), m.encode(r)) for r in held]
+        return [(self.keys.resource(r.region, r.source or "monitor"), m.encode(r)) for r in held]
 
     def _journal_state(self) -> MonitorJournal:
         return MonitorJournal(
@@ -215,10 +219,15 @@ class MonitorProcess(Process):
         )
 
     # --- inputs ---------------------------------------------------------------------
-    def on_reading(self, r: m.ResourceReading, _key: str) -> None:
+    def on_reading(self, r: m.ResourceReading, key: str) -> None:
+        if key:  # "" for the readings a completion carries (progress: the simulator's key)
+            admitted = self.gate.by_key(r, key)
+            if admitted is None:
+                return
+            r = admitted
         held = self.readings.get(r.region)
         if held is None or r.resource not in self.world.resource_by_name:
-            self.log.warning("reading for unknown %s/%s ignored", r.region, r.resource)
+            self.gate.refuse_sample(r, key, "unknown", f"no {r.resource} at {r.region} in this site")
             return
         cell = (r.region, r.resource)
         last = self.latest.get(cell)

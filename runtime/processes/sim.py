@@ -38,6 +38,7 @@ from mrta.runtime.bus.base import Bus
 from mrta.runtime.engine import DEFAULT_ENGINE, ENGINES, Engine, make_engine
 from mrta.runtime.process import Process
 from mrta.runtime.processes.journal import Journal, add_state_argument, new_epoch, state_dir_from
+from mrta.runtime.security.senders import FUTURE
 from mrta.runtime.security.trust import refuse, task_refusal
 
 STATE_PERIOD = 0.1  # wall seconds between robot-state publications of a moving robot
@@ -115,6 +116,8 @@ class SimProcess(Process):
         self.declare(self.bus.queryable(k.resource(), lambda _s: self._snap("resource")))
         self.declare(self.bus.queryable(k.plan(), lambda _s: self._snap("plan")))
         self.declare(self.bus.queryable(k.robot_state(), lambda _s: self._snap("robot")))
+        # Receipts: a sensor (``mrta publish``) asks whether its disturbance got here.
+        self.declare(self.bus.queryable(k.disturbance_ack(), self.gate.receipt))
         self._publish_all_readings()
         self._publish_robot_states(everyone=True)
         self.log.info("engine %s, speedup %g", self.engine.name, self.speedup)
@@ -230,6 +233,10 @@ class SimProcess(Process):
         sent = getattr(msg, "sent", 0.0)
         if not sent:
             return True
+        if sent > time.time() + FUTURE:
+            # A clock far ahead would otherwise hide every later event from that sender.
+            self.gate.refuse(type(msg).__name__, bus_key, bus_key, "future", "sent ahead of this host's clock")
+            return False
         if sent < self._floor:
             return False
         key = f"{bus_key} {getattr(msg, 'source', '')}"
@@ -320,10 +327,12 @@ class SimProcess(Process):
         return sent
 
     def _publish_reading(self, sent: m.ResourceReading) -> None:
-        self.bus.publish(self.keys.resource(sent.region), m.encode(sent))
+        self.bus.publish(self.keys.resource(sent.region, self.id), m.encode(sent))
         self.published += 1
         with self._lock:
-            self._snapshot["resource"] = [(self.keys.resource(r.region), m.encode(r)) for r in self._readings.values()]
+            self._snapshot["resource"] = [
+                (self.keys.resource(r.region, self.id), m.encode(r)) for r in self._readings.values()
+            ]
 
     def _with_readings(self, p: m.ExecutionProgress) -> m.ExecutionProgress:
         # Zenoh orders messages per key only: the completion carries what it changed, so the
@@ -491,10 +500,14 @@ class SimProcess(Process):
         )
 
     def on_disturbance(self, d: m.Disturbance, key: str) -> None:
+        admitted = self.gate.by_key(d, key)  # sender from the key, time from our clock
+        if admitted is None:
+            return
+        d = admitted
         if not self._fresh(d, key):
             return
         if d.region not in self.world.region_by_id or d.resource not in self.world.resource_by_name:
-            self.log.warning("disturbance names unknown %s/%s; ignored", d.region, d.resource)
+            self.gate.refuse_sample(d, key, "unknown", f"no {d.resource} at {d.region} in this site")
             return
         held = self.engine.amounts().get(d.region, {}).get(d.resource, 0.0)
         amount = d.amount if d.mode == "set" else held + d.amount
@@ -502,6 +515,7 @@ class SimProcess(Process):
         problem = value_problem(max(0.0, amount), non_negative=True)
         if problem is not None:
             self.log.warning("disturbance at %s: %s %s %r refused: %s", d.region, d.resource, d.mode, d.amount, problem)
+            self.gate.refuse_sample(d, key, "value", problem)
             return
         amount = max(0.0, amount)
         self.engine.set_amount(d.region, d.resource, amount, reason=f"disturbance ({d.mode})")
@@ -511,8 +525,10 @@ class SimProcess(Process):
 
     def on_reading(self, r: m.ResourceReading, key: str) -> None:
         # Readings from sensors are the truth about the site; our own come back to us too.
-        if r.source == self.id or r.region not in self.world.region_by_id:
+        admitted = self.gate.by_key(r, key)  # sender from the key, time from our clock
+        if admitted is None or admitted.source == self.id or r.region not in self.world.region_by_id:
             return
+        r = admitted
         if r.resource not in self.world.resource_by_name or not self._fresh(r, key):
             return
         if abs(self.engine.amounts().get(r.region, {}).get(r.resource, float("nan")) - r.amount) > EPSILON:

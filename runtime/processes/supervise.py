@@ -144,7 +144,17 @@ class SuperviseProcess(Process):
         if not alive and name != self.id:
             self.log.warning("%s lost its liveliness token", name)
 
-    def on_heartbeat(self, hb: m.Heartbeat, _key: str) -> None:
+    def on_heartbeat(self, hb: m.Heartbeat, key: str) -> None:
+        # Who beats is the key's (``heartbeat/<id>``, only that identity may put it): a
+        # heartbeat naming another process can never get that one killed or called stuck.
+        if self.gate.heartbeat(hb, key) is None:
+            return
+        child = self.group.children.get(hb.process) if self.group is not None else None
+        if child is not None and hb.process_kind and child.spec.kind and hb.process_kind != child.spec.kind:
+            self.gate.refuse(
+                "heartbeat", key, hb.process, "kind", f"process_kind={hb.process_kind!r}, not {child.spec.kind!r}"
+            )
+            return
         seen = self.seen.setdefault(hb.process, Seen())
         seen.last_heartbeat, seen.pid, seen.dropped, seen.status = time.monotonic(), hb.pid, hb.dropped, hb.status
         self._check_stuck(hb.process, hb.status)

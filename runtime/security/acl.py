@@ -5,7 +5,8 @@ Everything is denied unless a rule allows it (``default_permission: "deny"``):
 * every identity may subscribe to, query and watch the liveliness of every key of the
   site, and the router delivers (egress) everything of the site to it;
 * each role may put (and answer queries) only on the keys ``policy.KEY_POLICY`` gives it;
-* heartbeats and liveliness tokens only under the identity's own id;
+* heartbeats and liveliness tokens only under the identity's own id, readings and
+  disturbances only under ``…/<region>/<identity>`` (``by`` keys): the key names the sender;
 * a linked router (multi-host) may forward everything of the site: it enforced the same
   ACL on its own clients.
 
@@ -75,7 +76,7 @@ def build_acl(site: str | None, identities: Mapping[str, str], routers: Sequence
     ]
     for role in sorted(set(identities.values())):
         members = [f"user:{u}" for u, r in sorted(identities.items()) if r == role]
-        puts = [getattr(keys, n)() for n, p in KEY_POLICY.items() if not p.own and role in p.put]
+        puts = [getattr(keys, n)() for n, p in KEY_POLICY.items() if not p.own and not p.by and role in p.put]
         replies = [getattr(keys, n)() for n, p in KEY_POLICY.items() if not p.own and role in p.reply]
         mine: list[str] = []
         if puts:
@@ -97,7 +98,22 @@ def build_acl(site: str | None, identities: Mapping[str, str], routers: Sequence
         own_tokens = [getattr(keys, n)(user) for n, p in KEY_POLICY.items() if p.own and p.token]
         rules.append(_rule(f"own-put:{user}", ["put"], "ingress", _with_adv(own_puts)))
         rules.append(_rule(f"own-token:{user}", ["liveliness_token"], "ingress", own_tokens))
-        policies.append({"rules": [f"own-put:{user}", f"own-token:{user}"], "subjects": [f"user:{user}"]})
+        mine = [f"own-put:{user}", f"own-token:{user}"]
+        # ``by`` keys of the user's role: any region, but only under its own name (recovered
+        # keys: an advanced publisher, so its cache's replies and @adv keys as for ``put``).
+        by = [getattr(keys, n)("*", user) for n, p in KEY_POLICY.items() if p.by and identities[user] in p.put]
+        if by:
+            rules.append(_rule(f"by:{user}", ["put", "reply"], "ingress", by))
+            rules.append(
+                _rule(
+                    f"by-adv:{user}",
+                    ["put", "declare_queryable", "reply", "liveliness_token"],
+                    "ingress",
+                    [f"{k}/{ADV}" for k in by],
+                )
+            )
+            mine += [f"by:{user}", f"by-adv:{user}"]
+        policies.append({"rules": mine, "subjects": [f"user:{user}"]})
     if routers:
         rules.append(_rule("router-link", EVERY_MESSAGE, "ingress", everything))
         policies.append({"rules": ["router-link"], "subjects": linked})

@@ -22,18 +22,24 @@ class KeyPolicy:
     """``put``: roles that may publish on the key; ``reply``: roles that may answer queries on it.
 
     ``own`` keys end in a process id: every identity may put (or, with ``token``, hold a
-    liveliness token) only under its own id.
+    liveliness token) only under its own id. ``by`` keys end in the publisher's identity
+    (``resource/<region>/<by>``): each of the ``put`` roles' identities may put only under
+    its own name, so the receiver reads the sender off the key.
     """
 
     put: tuple[str, ...] = ()
     reply: tuple[str, ...] = ()
     own: bool = False
     token: bool = False
+    by: bool = False
 
 
 KEY_POLICY: Mapping[str, KeyPolicy] = {
-    "resource": KeyPolicy(put=("sim", "sensor"), reply=("sim", "monitor")),
-    "disturbance": KeyPolicy(put=("sensor",)),
+    "resource": KeyPolicy(put=("sim", "sensor"), reply=("sim", "monitor"), by=True),
+    # Delivery receipts (``mrta publish`` waits for one): only the consumer may answer.
+    "resource_ack": KeyPolicy(reply=("monitor",)),
+    "disturbance": KeyPolicy(put=("sensor",), by=True),
+    "disturbance_ack": KeyPolicy(reply=("sim",)),
     "violation": KeyPolicy(put=("monitor",), reply=("infer",)),
     "verification": KeyPolicy(put=("monitor",)),
     "task": KeyPolicy(put=("infer",), reply=("infer", "allocate")),
