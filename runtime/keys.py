@@ -16,7 +16,7 @@ cost 2-3 ms of `mrta bench latency`, more the longer the site ran.
     mrta/<site>/disturbance/<region>/<by>    Disturbance   tests, CLI   -> sim
     mrta/<site>/disturbance/<region>/<by>/ack Receipt      queryable on the executor (sim): which disturbances it applied
     mrta/<site>/violation/<region>       Violation         monitor      -> infer (queryable on infer: violations handled)
-    mrta/<site>/verification             VerificationState monitor      -> run, supervise
+    mrta/<site>/verification/<by>        VerificationState monitor      -> run, infer
     mrta/<site>/task/<region>            VerifiedTask      infer        -> allocate (queryables on infer and allocate: open tasks)
     mrta/<site>/task/<region>/failed     TaskFailed        allocate     -> infer, monitor
     mrta/<site>/failsafe/<region>        FailSafe          infer        -> supervise, monitor (queryable on infer: engaged)
@@ -31,7 +31,7 @@ cost 2-3 ms of `mrta bench latency`, more the longer the site ran.
     mrta/<site>/heartbeat/<process>      Heartbeat         every process -> supervise
     mrta/<site>/alive/<process>          liveliness token  every process -> supervise
 
-``<by>`` (readings, disturbances) and ``<process>`` (heartbeats, tokens) are the identity
+``<by>`` (readings, disturbances, verification) and ``<process>`` (heartbeats, tokens) are the identity
 that publishes: the ACL lets each identity put there only under its own name, so a
 receiver knows the sender from the key, never from a payload field (``source``).
 """
@@ -75,8 +75,8 @@ class Keys:
     def violation(self, region: str = "*") -> str:
         return f"{self.prefix}/violation/{region}"
 
-    def verification(self) -> str:
-        return f"{self.prefix}/verification"
+    def verification(self, by: str = "*") -> str:
+        return f"{self.prefix}/verification/{by}"
 
     def task(self, region: str = "*") -> str:
         return f"{self.prefix}/task/{region}"
@@ -125,7 +125,7 @@ class Keys:
             self.disturbance("p1", "sensor"),
             self.disturbance_ack("p1", "sensor"),
             self.violation("p1"),
-            self.verification(),
+            self.verification("monitor"),
             self.task("p1"),
             self.task_failed("p1"),
             self.failsafe("p1"),

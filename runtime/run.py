@@ -17,6 +17,7 @@ import sys
 import tempfile
 import threading
 import time
+from collections.abc import Collection
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, Any
@@ -27,9 +28,11 @@ from mrta.runtime.bus.base import Sample
 from mrta.runtime.keys import Keys
 from mrta.runtime.launcher import Launcher
 from mrta.runtime.launchfile import LaunchFile, write_json
+from mrta.runtime.security.senders import Gate
 
 PROGRESS_PERIOD = 5.0  # wall seconds between progress lines
 STUCK_GRACE = 3.0  # wall seconds the fail-safe state must hold before --until-verified gives up
+DISPUTE_GRACE = 3.0  # wall seconds a "verified" may disagree with the readings heard before it is refused
 
 
 @dataclass
@@ -47,13 +50,24 @@ class Repair:
 
 
 class RunWatcher:
-    """Follows one site's bus and keeps what a run summary needs."""
+    """Follows one site's bus and keeps what a run summary needs.
 
-    def __init__(self, world: World, bus: Any) -> None:
+    The verdict is earned, not taken on trust: a ``VerificationState`` counts only from
+    the key of one of ``monitors`` (the launch file's monitor ids; the ACL lets nobody
+    else put there), and "verified" only while no region breaks its thresholds in the
+    readings this watcher heard itself (the world's initial amounts, then every reading,
+    ordered as the monitor orders them).
+    """
+
+    def __init__(self, world: World, bus: Any, monitors: Collection[str] = ("monitor",)) -> None:
         self.world = world
         self.keys = Keys(world.site.name)
         self.bus = bus
         self.decoder = m.Decoder()
+        self.gate = Gate(self.decoder, "run")
+        self.monitors = frozenset(monitors)
+        self.heard: dict[str, dict[str, float]] = world.initial_state()
+        self._latest: dict[tuple[str, str], m.ResourceReading] = {}
         self.inbox: queue.Queue[Sample] = queue.Queue()
         self.started = time.monotonic()
         self.repairs: dict[str, Repair] = {}
@@ -64,7 +78,7 @@ class RunWatcher:
         self.failsafes: list[m.FailSafe] = []
         self.stuck_reports: list[str] = []  # what the supervisor's health says is stuck
         k = self.keys
-        for key in (k.verification(), k.task(), k.plan(), k.progress(), k.failsafe(), k.health()):
+        for key in (k.verification(), k.task(), k.plan(), k.progress(), k.failsafe(), k.health(), k.resource()):
             bus.subscribe(key, self.inbox.put)
 
     def pump(self, timeout: float = 0.1) -> None:
@@ -82,7 +96,13 @@ class RunWatcher:
     def _handle(self, sample: Sample) -> None:
         msg = self.decoder.decode(sample.payload, sample.key)
         now = time.monotonic() - self.started
-        if isinstance(msg, m.VerificationState):
+        if isinstance(msg, m.ResourceReading):
+            self._reading(msg, sample.key)
+        elif isinstance(msg, m.VerificationState):
+            by = self.keys.last_chunk(sample.key)
+            if by not in self.monitors:
+                self.gate.refuse("verification", sample.key, by, "not-monitor", f"{by!r} is not this run's monitor")
+                return
             self.state, self.state_sample = msg, sample
             if msg.verified and self.verified_at is None:
                 self.verified_at = now
@@ -96,6 +116,8 @@ class RunWatcher:
             r.revisions = max(r.revisions, msg.revision)
             r.status = "allocated"
         elif isinstance(msg, m.ExecutionProgress) and msg.status in {"completed", "aborted"}:
+            for reading in msg.readings:  # what the repair changed, as the monitor takes it
+                self._reading(reading, "")
             self.completions[msg.task_id] = self.completions.get(msg.task_id, 0) + 1
             r = self.repairs.setdefault(msg.task_id, Repair(msg.task_id, msg.region, "", wall=now))
             r.status, r.delivered, r.removed, r.sim_time, r.wall = (
@@ -110,9 +132,42 @@ class RunWatcher:
         elif isinstance(msg, m.Health):
             self.stuck_reports = list(msg.stuck)
 
+    def _reading(self, r: m.ResourceReading, key: str) -> None:
+        if key:
+            admitted = self.gate.by_key(r, key)  # the sender from the key, time from our clock
+            if admitted is None:
+                return
+            r = admitted
+        held = self.heard.get(r.region)
+        cell = (r.region, r.resource)
+        if held is not None and m.newer(r, self._latest.get(cell)):
+            self._latest[cell] = r
+            held[r.resource] = r.amount
+
+    def disagreement(self) -> list[str]:
+        """Regions that break their thresholds in the readings heard here: "p1: water 0 (at least 8)"."""
+        found = []
+        for region in self.world.regions:
+            held = self.heard.get(region.id, {})
+            broken = region.violations(held)
+            if broken:
+                cells = [
+                    f"{res} {held.get(res, 0.0):g} ({'at least' if region.thresholds[res] > 0 else 'at most'} "
+                    f"{abs(region.thresholds[res]):g})"
+                    for res in sorted(broken)
+                ]
+                found.append(f"{region.id}: {', '.join(cells)}")
+        return found
+
+    @property
+    def claimed(self) -> bool:
+        """Does the monitor say verified (whatever the readings heard here say)?"""
+        return self.state is not None and self.state.verified
+
     @property
     def verified(self) -> bool:
-        return self.state is not None and self.state.verified
+        """The monitor says verified, and the readings heard here agree."""
+        return self.claimed and not self.disagreement()
 
     def stuck(self) -> list[str]:
         """The broken regions, when every one is in the fail-safe and no task runs: nothing can change any more."""
@@ -139,6 +194,8 @@ class RunWatcher:
         running = counts.get("inferred", 0) + counts.get("allocated", 0)
         if self.verified:
             state = "verified"
+        elif self.claimed:
+            state = f"the monitor says verified, the readings heard do not: {'; '.join(self.disagreement())}"
         elif self.state is None:
             state = "waiting for the monitor"
         else:
@@ -158,7 +215,12 @@ class RunWatcher:
         n_s = self.state.suffix_cycles if self.state else self.world.environment.suffix_cycles
         lines = [
             f"site {self.world.site.name}: "
-            + (f"environment LTL verified for {n_s} suffix cycles" if self.verified else "NOT verified"),
+            + (f"environment LTL verified for {n_s} suffix cycles" if self.verified else "NOT verified")
+            + (
+                f" (the monitor said so, the readings heard do not: {'; '.join(self.disagreement())})"
+                if self.claimed and not self.verified
+                else ""
+            ),
             f"  {len(done)} repair(s), {len(robots)} robot(s) used: {', '.join(robots) or '-'}",
             f"  wall time {elapsed:.1f} s" + (f", simulated time {max((r.sim_time for r in done), default=0):.1f} s"),
         ]
@@ -231,7 +293,9 @@ def run(
             if live is not None:
                 live.attach(bus)
                 launcher.group.say(f"[run] Foxglove live view on {live.url} (layout: docs/foxglove-layout.json)")
-            watcher = RunWatcher(world, bus)
+            monitors = [p.id for p in launch.process if p.kind == "monitor"] or ["monitor"]
+            watcher = RunWatcher(world, bus, monitors)
+            claimed_since: float | None = None
             next_progress = time.monotonic() + PROGRESS_PERIOD
             stuck_since: float | None = None
             while not stop.is_set():
@@ -247,6 +311,17 @@ def run(
                     break
                 if until_verified and watcher.verified:
                     code = 0
+                    break
+                # "Verified" while the readings heard here break a threshold: give the readings
+                # in flight a moment (other keys, other order), then say which region and why.
+                disputed = until_verified and watcher.claimed and not watcher.verified
+                claimed_since = (claimed_since or time.monotonic()) if disputed else None
+                if claimed_since is not None and time.monotonic() - claimed_since >= DISPUTE_GRACE:
+                    launcher.group.say(
+                        "[run] the monitor says verified, but the readings heard break thresholds: "
+                        f"{'; '.join(watcher.disagreement())}"
+                    )
+                    code = 1
                     break
                 if launcher.group.out_closed:
                     code = 141  # nobody reads our output any more (`| head`): stop, as if by SIGPIPE

@@ -409,7 +409,9 @@ def test_the_run_progress_line_says_what_is_stuck(chemlab):
     hub = MemoryHub()
     watcher, sender = RunWatcher(chemlab, MemoryBus(hub)), MemoryBus(hub)
     keys = Tap(hub, "chemlab").keys
-    sender.publish(keys.verification(), m.encode(m.VerificationState(verified=False, suffix_cycles=2, pending=["p1"])))
+    sender.publish(
+        keys.verification("monitor"), m.encode(m.VerificationState(verified=False, suffix_cycles=2, pending=["p1"]))
+    )
     sender.publish(keys.health(), m.encode(m.Health(stuck=["allocate: task t1 made no progress for 200 sim s"])))
     hub.flush()
     watcher.pump(0.5)

@@ -19,7 +19,10 @@ def test_progress_line_counts_repairs_and_names_broken_regions(chemlab):
     def send(key: str, msg: m.Message) -> None:
         sender.publish(key, m.encode(m.stamp(msg, "test")))
 
-    send(keys.verification(), m.VerificationState(verified=False, suffix_cycles=2, violated=["p3"], pending=["p1"]))
+    send(
+        keys.verification("monitor"),
+        m.VerificationState(verified=False, suffix_cycles=2, violated=["p3"], pending=["p1"]),
+    )
     send(
         keys.plan("t1"),
         m.AllocationPlan(
@@ -39,7 +42,16 @@ def test_progress_line_counts_repairs_and_names_broken_regions(chemlab):
     assert "repairs done 1, running 1, failed 0" in line
     assert "broken: p1, p3" in line
 
-    send(keys.verification(), m.VerificationState(verified=True, suffix_cycles=2))
+    # "Verified" counts only once the readings heard here agree (the world starts broken).
+    send(keys.verification("monitor"), m.VerificationState(verified=True, suffix_cycles=2))
+    hub.flush()
+    watcher.pump(0.5)
+    assert "the monitor says verified, the readings heard do not: p1: water" in watcher.progress()
+    for region in chemlab.regions:
+        for resource, threshold in region.thresholds.items():
+            amount = threshold if threshold > 0 else 0.0
+            reading = m.ResourceReading(region=region.id, resource=resource, amount=amount)
+            sender.publish(keys.resource(region.id, "sim"), m.encode(m.stamp(reading, "sim")))
     hub.flush()
     watcher.pump(0.5)
     assert watcher.progress().endswith("|  verified")

@@ -310,7 +310,7 @@ class MonitorProcess(Process):
         self._changed_at = 0.0
         verified = plan.satisfied and not violated and not self.outstanding
         self.publish(
-            self.keys.verification(),
+            self.keys.verification(self.id),
             m.VerificationState(
                 verified=verified,
                 suffix_cycles=self.tree.suffix_cycles,

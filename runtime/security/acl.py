@@ -101,7 +101,7 @@ def build_acl(site: str | None, identities: Mapping[str, str], routers: Sequence
         mine = [f"own-put:{user}", f"own-token:{user}"]
         # ``by`` keys of the user's role: any region, but only under its own name (recovered
         # keys: an advanced publisher, so its cache's replies and @adv keys as for ``put``).
-        by = [getattr(keys, n)("*", user) for n, p in KEY_POLICY.items() if p.by and identities[user] in p.put]
+        by = [getattr(keys, n)(by=user) for n, p in KEY_POLICY.items() if p.by and identities[user] in p.put]
         if by:
             rules.append(_rule(f"by:{user}", ["put", "reply"], "ingress", by))
             rules.append(

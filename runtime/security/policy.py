@@ -24,7 +24,8 @@ class KeyPolicy:
     ``own`` keys end in a process id: every identity may put (or, with ``token``, hold a
     liveliness token) only under its own id. ``by`` keys end in the publisher's identity
     (``resource/<region>/<by>``): each of the ``put`` roles' identities may put only under
-    its own name, so the receiver reads the sender off the key.
+    its own name, so the receiver reads the sender off the key (the ``Keys`` method takes
+    it as ``by``).
     """
 
     put: tuple[str, ...] = ()
@@ -41,7 +42,8 @@ KEY_POLICY: Mapping[str, KeyPolicy] = {
     "disturbance": KeyPolicy(put=("sensor",), by=True),
     "disturbance_ack": KeyPolicy(reply=("sim",)),
     "violation": KeyPolicy(put=("monitor",), reply=("infer",)),
-    "verification": KeyPolicy(put=("monitor",)),
+    # ``by``: ``mrta run`` believes only the monitor of its own launch file.
+    "verification": KeyPolicy(put=("monitor",), by=True),
     "task": KeyPolicy(put=("infer",), reply=("infer", "allocate")),
     "task_failed": KeyPolicy(put=("allocate",)),
     "failsafe": KeyPolicy(put=("infer",), reply=("infer",)),
