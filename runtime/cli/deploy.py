@@ -1,8 +1,8 @@
-"""``mrta deploy init DIR --hosts …`` and ``mrta deploy acl``: a site's security, generated.
+"""``mrta deploy init DIR --hosts …``, ``deploy rotate DIR HOST`` and ``mrta deploy acl``: a site's security, generated.
 
 ``init`` writes a CA, per-router and per-process certificates, router configs linked
-over mutual TLS, per-identity credentials, the ACL and a launch file per host (see
-``mrta.runtime.security.site``). ``acl`` prints the router ACL for a set of process ids,
+over mutual TLS, per-identity credentials, the ACL and a launch file per host, each host
+only its own secrets (see ``mrta.runtime.security.site``); ``rotate`` replaces one host's. ``acl`` prints the router ACL for a set of process ids,
 generated from ``runtime/keys.py`` and the key policy, so it can never drift by hand.
 """
 
@@ -50,6 +50,16 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     init.add_argument("--install-root", metavar="PATH", help="where the host folders will live (e.g. /etc/mrta)")
     init.add_argument("--backend", default="symbolic", help="inference backend in the hub's launch file")
     init.set_defaults(handler=run_init)
+    rotate = cmds.add_parser(
+        "rotate",
+        help="new passwords, keys and certificates for one host (after it was lost or compromised)",
+        description="Give HOST new credentials, TLS keys and certificates (signed by DIR/ca), and the hub "
+        "the host's new router password; then copy the folders it names to their hosts and restart them.",
+        epilog="example: mrta deploy rotate site c",
+    )
+    rotate.add_argument("dir", metavar="DIR", help="the folder `mrta deploy init` wrote")
+    rotate.add_argument("host", metavar="HOST", help="the host whose secrets to replace")
+    rotate.set_defaults(handler=run_rotate)
     acl = cmds.add_parser(
         "acl",
         help="print the router ACL generated from the key layout",
@@ -88,6 +98,16 @@ def run_acl(args: argparse.Namespace) -> int:
     check_chunk(args.site, "site")
     routers = [r.strip() for r in args.routers.split(",") if r.strip()]
     sys.stdout.write(acl_json5(args.site, parse_ids(args.ids), routers))
+    return 0
+
+
+def run_rotate(args: argparse.Namespace) -> int:
+    from mrta.runtime.security.site import rotate_host
+
+    changed = rotate_host(args.dir, args.host)
+    print(f"host {args.host}: new passwords, keys and certificates; the old ones no longer get in")
+    print(f"  copy {', '.join(f'{args.dir}/{h}/' for h in changed)} to {'their hosts' if len(changed) > 1 else 'it'}")
+    print(f"  and restart the router{'s' if len(changed) > 1 else ''} and processes there")
     return 0
 
 

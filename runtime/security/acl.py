@@ -7,8 +7,9 @@ Everything is denied unless a rule allows it (``default_permission: "deny"``):
 * each role may put (and answer queries) only on the keys ``policy.KEY_POLICY`` gives it;
 * heartbeats and liveliness tokens only under the identity's own id, readings and
   disturbances only under ``…/<region>/<identity>`` (``by`` keys): the key names the sender;
-* a linked router (multi-host) may forward everything of the site: it enforced the same
-  ACL on its own clients.
+* a linked router (multi-host) may forward what the identities of the hosts behind it may
+  put (``forwards``; ``mrta deploy init`` gives each link that), or, without that list,
+  everything of the site.
 
 Identities are told apart by their user name (``transport.auth.usrpwd``), linked routers
 by their certificate's common name (mutual TLS). Zenoh's
@@ -20,7 +21,7 @@ too.
 from __future__ import annotations
 
 import json
-from collections.abc import Mapping, Sequence
+from collections.abc import Collection, Mapping, Sequence
 from typing import Any
 
 from mrta.runtime.keys import Keys
@@ -52,8 +53,19 @@ def _with_adv(patterns: Sequence[str]) -> list[str]:
     return [p for k in patterns for p in (k, f"{k}/{ADV}")]
 
 
-def build_acl(site: str | None, identities: Mapping[str, str], routers: Sequence[str] = ()) -> dict[str, Any]:
-    """The ``access_control`` value for ``identities`` (user name -> role) and linked ``routers``."""
+def build_acl(
+    site: str | None,
+    identities: Mapping[str, str],
+    routers: Sequence[str] = (),
+    forwards: Mapping[str, Collection[str]] | None = None,
+) -> dict[str, Any]:
+    """The ``access_control`` value for ``identities`` (user name -> role) and linked ``routers``.
+
+    ``forwards`` (router -> the identities whose messages it may forward: those of the hosts
+    behind it) gives each router link the rules of those identities and nothing more, so a
+    compromised host's router can say only what its own identities may. Without it a linked
+    router may forward everything of the site.
+    """
     missing = [name for name in key_methods() if name not in KEY_POLICY]
     if missing:
         raise ValueError(f"runtime/security/policy.py: no policy for key(s) {', '.join(missing)}")
@@ -74,8 +86,16 @@ def build_acl(site: str | None, identities: Mapping[str, str], routers: Sequence
     policies: list[dict[str, Any]] = [
         {"rules": ["read", "deliver"], "subjects": [f"user:{u}" for u in sorted(identities)] + linked}
     ]
+
+    def speaking_for(users: Collection[str]) -> list[str]:
+        """The router links that forward what any of ``users`` says."""
+        return [
+            f"router:{r}" for r in sorted(routers) if forwards is not None and set(forwards.get(r, ())) & set(users)
+        ]
+
     for role in sorted(set(identities.values())):
         members = [f"user:{u}" for u, r in sorted(identities.items()) if r == role]
+        members += speaking_for([u for u, r in identities.items() if r == role])
         puts = [getattr(keys, n)() for n, p in KEY_POLICY.items() if not p.own and not p.by and role in p.put]
         replies = [getattr(keys, n)() for n, p in KEY_POLICY.items() if not p.own and role in p.reply]
         mine: list[str] = []
@@ -113,8 +133,8 @@ def build_acl(site: str | None, identities: Mapping[str, str], routers: Sequence
                 )
             )
             mine += [f"by:{user}", f"by-adv:{user}"]
-        policies.append({"rules": mine, "subjects": [f"user:{user}"]})
-    if routers:
+        policies.append({"rules": mine, "subjects": [f"user:{user}", *speaking_for([user])]})
+    if routers and forwards is None:
         rules.append(_rule("router-link", EVERY_MESSAGE, "ingress", everything))
         policies.append({"rules": ["router-link"], "subjects": linked})
     return {

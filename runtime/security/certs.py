@@ -61,6 +61,14 @@ class Authority:
         )
         return cls(key, cert)
 
+    @classmethod
+    def load(cls, cert_path: Path, key_path: Path) -> Authority:
+        """The CA ``deploy init`` wrote (``deploy rotate`` signs new certificates with it)."""
+        key = serialization.load_pem_private_key(key_path.read_bytes(), password=None)
+        if not isinstance(key, ec.EllipticCurvePrivateKey):
+            raise ValueError(f"{key_path}: not an EC private key")
+        return cls(key, x509.load_pem_x509_certificate(cert_path.read_bytes()))
+
     def issue(self, common_name: str, names: Sequence[str] = ()) -> tuple[ec.EllipticCurvePrivateKey, x509.Certificate]:
         """A key and a certificate for ``common_name``, valid for host ``names`` (DNS names or IPs)."""
         key = ec.generate_private_key(ec.SECP256R1())
