@@ -80,7 +80,7 @@ class Sensor:
     def publish(self, region: str, resource: str, amount: float, unit: str = "", wait: float | None = None) -> None:
         value = check_value(amount, f"reading of {resource} at {region}", non_negative=True)
         reading = m.ResourceReading(region=check_chunk(region, "region"), resource=resource, amount=value, unit=unit)
-        self._send(self.keys.resource(region, self.name), m.stamp(reading, self.name), "monitor", wait)
+        self._send(self.keys.resource(region, self.name), m.stamp(reading, self.name), "monitor", wait)  # type: ignore[arg-type]
 
     def disturb(
         self, region: str, resource: str, amount: float, mode: Literal["set", "add"] = "set", wait: float | None = None
@@ -90,7 +90,7 @@ class Sensor:
         # "set" gives the new amount (never negative); "add" a change of either sign.
         value = check_value(amount, f"disturbance of {resource} at {region}", non_negative=mode == "set")
         d = m.Disturbance(region=check_chunk(region, "region"), resource=resource, amount=value, mode=mode)
-        self._send(self.keys.disturbance(region, self.name), m.stamp(d, self.name), "executor (sim)", wait)
+        self._send(self.keys.disturbance(region, self.name), m.stamp(d, self.name), "executor (sim)", wait)  # type: ignore[arg-type]
 
     def _send(self, key: str, msg: m.ResourceReading | m.Disturbance, consumer: str, wait: float | None) -> None:
         payload = m.encode(msg)

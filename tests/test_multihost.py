@@ -297,3 +297,67 @@ def _rogue_client_config(tmp_path: Path, site: Path) -> Path:
     write_cert(tls / "sensor.pem", cert)
     write_key(tls / "sensor-key.pem", key)
     return _client_config(tmp_path / "rogue.json5", tls, "sensor", ca=site / "c" / "tls" / "ca.pem")
+
+
+FORGER = textwrap.dedent("""
+    # Host C, compromised: its sensor's credentials (through C's router) and C's router's own
+    # identity (straight to the hub) put "verified" wherever they can, for argv[2] seconds.
+    import json, sys, time
+    from mrta.runtime import messages as m
+    from mrta.runtime.bus.zenoh_bus import ZenohBus
+    sensor = ZenohBus.open(["tcp/127.0.0.1:7447"], timeout=20, config_file=sys.argv[1] + "/credentials/sensor.json5")
+    print("sensor connected", flush=True)
+    router = ZenohBus.open(["tls/198.18.0.1:7448"], timeout=20, config_file=sys.argv[3])
+    print("router-c connected", flush=True)
+    claim = m.VerificationState(verified=True, suffix_cycles=2, evaluations=1)
+    deadline = time.monotonic() + float(sys.argv[2])
+    while time.monotonic() < deadline:
+        for bus in (sensor, router):
+            for key in ("mrta/chemlab/verification/monitor", "mrta/chemlab/verification/sensor",
+                        "mrta/chemlab/verification/router-c", "mrta/chemlab/verification"):
+                bus.publish(key, m.encode(m.stamp(claim, "monitor")))
+        time.sleep(0.2)
+    sensor.close()
+    router.close()
+""")
+
+
+def _router_c_client(tmp_path: Path, site: Path) -> Path:
+    """A client config as host C's router: its user, password and certificate (all on host C)."""
+    text = (site / "c" / "router.json5").read_text()
+    usrpwd = json.loads(text[text.index("{") :])["transport"]["auth"]["usrpwd"]
+    path = _client_config(tmp_path / "router-c.json5", site / "c" / "tls", "router")
+    config = json.loads(path.read_text())
+    config["transport"]["auth"] = {"usrpwd": {"user": usrpwd["user"], "password": usrpwd["password"]}}
+    path.write_text(json.dumps(config))
+    return path
+
+
+def test_a_verification_forged_on_the_sensor_host_is_ignored_by_the_run_on_host_a(hosts, tmp_path):
+    """No simulator runs, so nothing is repaired: host C's "verified" must not end the run as verified."""
+    import threading
+
+    site = Path(hosts.env["MRTA_DIR"])
+    done = hosts.run(
+        "ca", f"mrta deploy init {site} --hosts a=198.18.0.1,b=198.18.0.2,c=198.18.0.3 --world examples/chemlab"
+    )
+    assert done.returncode == 0, done.stderr
+    for host in ("a", "c"):
+        router = hosts.spawn(host, f"mrta router --zenoh-config {site / host / 'router.json5'} --allow-remote")
+        assert router.stdout is not None
+        said = [router.stdout.readline() for _ in range(2)]
+        assert "router listening on" in said[1], said
+        threading.Thread(target=router.stdout.read, daemon=True).start()
+    run = hosts.spawn(
+        "a",
+        f"MRTA_CREDENTIALS_DIR={site / 'a' / 'credentials'} mrta run {site / 'a' / 'world'} "
+        f"--launch {site / 'a' / 'site.toml'} --until-verified --timeout 30",
+    )
+    forger_script = tmp_path / "forger.py"
+    forger_script.write_text(FORGER)
+    forger = hosts.run("c", f"python {forger_script} {site / 'c'} 20 {_router_c_client(tmp_path, site)}", timeout=90)
+    # Both got in: what they put reached host A's router, whose ACL and the run had to say no.
+    assert "sensor connected" in forger.stdout and "router-c connected" in forger.stdout, forger.stderr[-2000:]
+    out, _ = run.communicate(timeout=90)
+    assert run.returncode == 1, out[-4000:]
+    assert "environment LTL verified" not in out and "NOT verified" in out, out[-4000:]
