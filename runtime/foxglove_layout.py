@@ -6,7 +6,7 @@ Left: the 3D panel on ``/scene``, looking down on the floor plan (frame ``site``
 top to bottom: each region's state over time (``/levels/<id>.state``: ok, violated,
 being repaired), every resource with a threshold against it (``/levels/<id>.<resource>``,
 solid; ``.thresholds.<resource>``, dashed), the monitor's verdict
-(``/mrta/<site>/verification``) and the processes' log (``/log``). The topics are those
+(``/mrta/<site>/verification/monitor``) and the processes' log (``/log``). The topics are those
 ``mrta.runtime.foxglove_feed`` logs, so the layout fits any recording of the same site.
 """
 
@@ -87,7 +87,7 @@ def layout(world: World) -> fl.Layout:
                 proportion=0.8,
                 content=fl.RawMessagesPanel(
                     title="verification",
-                    config=fl.RawMessagesConfig(topic_path=f"/mrta/{world.site.name}/verification"),
+                    config=fl.RawMessagesConfig(topic_path=f"/mrta/{world.site.name}/verification/monitor"),
                 ),
             ),
             fl.SplitItem(

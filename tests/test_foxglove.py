@@ -92,7 +92,7 @@ def test_a_recording_has_a_schema_on_every_channel_and_draws_the_site(chemlab, t
     channels = read_mcap(path)
     assert all(ch["schema_id"] != 0 and ch["schema"] for ch in channels.values()), channels.keys()
     bus = {t: ch for t, ch in channels.items() if t.startswith("/mrta/")}
-    assert "/mrta/chemlab/resource/p5" in bus
+    assert "/mrta/chemlab/resource/p5/sim" in bus
     assert {ch["encoding"] for ch in bus.values()} == {"json"}
     assert {ch["schema_encoding"] for ch in bus.values()} == {"jsonschema"}
     assert channels["/scene"]["schema"] == "foxglove.SceneUpdate"

@@ -66,7 +66,7 @@ def test_a_live_run_is_served_to_foxglove_and_recorded_with_schemas(tmp_path):
     assert all(ch["schema_id"] != 0 for ch in recorded.values())
     assert recorded["/scene"]["schema"] == "foxglove.SceneUpdate" and recorded["/scene"]["messages"]
     assert recorded["/log"]["schema"] == "foxglove.Log" and len(recorded["/log"]["messages"]) > 10
-    verification = recorded["/mrta/chemlab/verification"]
+    verification = recorded["/mrta/chemlab/verification/monitor"]
     assert verification["schema"] == "mrta.VerificationState"
     assert json.loads(verification["messages"][-1])["verified"] is True
     assert str(ROOT) not in path.read_bytes().decode("latin-1")  # no absolute path of the world

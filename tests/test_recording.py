@@ -60,7 +60,7 @@ def test_a_recording_replays_to_the_same_final_readings(chemlab, tmp_path):
     assert count_messages(path) == count
     assert metadata(path)["site"] == "chemlab"
     keys = {r.key for r in read_recording(path)}
-    assert "mrta/chemlab/resource/p5" in keys and "mrta/chemlab/progress/p5" in keys
+    assert "mrta/chemlab/resource/p5/sim" in keys and "mrta/chemlab/progress/p5" in keys
 
     # Replay onto a fresh bus and rebuild the readings from what a subscriber hears.
     hub = MemoryHub()
@@ -73,7 +73,7 @@ def test_a_recording_replays_to_the_same_final_readings(chemlab, tmp_path):
         if isinstance(msg, m.ResourceReading):
             heard.setdefault(msg.region, {})[msg.resource] = msg.amount
 
-    sub.subscribe("mrta/chemlab/resource/*", on_sample)
+    sub.subscribe("mrta/chemlab/resource/*/*", on_sample)
     err = io.StringIO()
     assert replay(path, pub, speed=0, progress=True, stream=err) == count
     hub.flush()

@@ -82,7 +82,8 @@ class ReadingTracker:
                 last = self._published.get((region, resource))
                 if everything or last is None or abs(last - amount) > EPSILON:
                     self._published[(region, resource)] = amount
-                    out.append((self.keys.resource(region), self.reading(region, resource, amount)))
+                    # Under the simulator's name (the sim process publishes under its own id).
+                    out.append((self.keys.resource(region, "sim"), self.reading(region, resource, amount)))
         return out
 
     def reading(self, region: str, resource: str, amount: float) -> m.ResourceReading:
