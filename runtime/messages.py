@@ -104,18 +104,25 @@ class Disturbance(_Msg, frozen=True, kw_only=True):
     mode: Literal["set", "add"] = "set"
 
 
+class Refusal(msgspec.Struct, frozen=True, kw_only=True):
+    """The latest sample of one resource a consumer refused: its ``sent``, and why."""
+
+    sent: float
+    why: str
+
+
 class Receipt(_Msg, frozen=True, kw_only=True):
     """A consumer's answer to ``…/<region>/<by>/ack``: what it took from sender ``by`` there.
 
     ``heard``: resource -> ``sent`` of the latest sample of ``by`` it took; ``refused``:
-    resource -> (``sent``, why) of the latest it refused. ``mrta publish`` and the ``Sensor``
-    API wait for their sample to show up in one (``mrta.runtime.sensor``).
+    resource -> the latest it refused. ``mrta publish`` and the ``Sensor`` API wait for
+    their sample to show up in one (``mrta.runtime.sensor``).
     """
 
     region: str
     by: str
     heard: dict[str, float] = {}
-    refused: dict[str, tuple[float, str]] = {}
+    refused: dict[str, Refusal] = {}
 
 
 class Violation(_Msg, frozen=True, kw_only=True):

@@ -111,11 +111,11 @@ class Sensor:
             replies = self.bus.query(f"{key}/ack", timeout=max(0.05, min(1.0, deadline - time.monotonic())))
             receipts = [r for s in replies if isinstance(r := decoder.decode(s.payload, s.key), m.Receipt)]
             for receipt in receipts:
+                refusal = receipt.refused.get(msg.resource)
+                if refusal is not None and refusal.sent == msg.sent:
+                    raise NotDelivered(f"{what}: refused by the {consumer}: {refusal.why}")
                 if receipt.heard.get(msg.resource, -1.0) >= msg.sent:
                     return
-                sent, why = receipt.refused.get(msg.resource, (-1.0, ""))
-                if sent == msg.sent:
-                    raise NotDelivered(f"{what}: refused by the {consumer}: {why}")
             if receipts and not answered:
                 # A consumer just came up: make sure it gets the sample (a repeat is harmless:
                 # the same ``sent`` from the same sender is taken once).

@@ -278,3 +278,19 @@ def test_deploy_init_gives_each_host_only_its_own_secrets_and_rotate_replaces_on
     finally:
         session.close()
     assert cli("deploy", "rotate", str(site), "x").code == 2
+
+
+def test_the_sensor_api_is_told_what_the_consumer_took_and_what_it_refused(chemlab):
+    from mrta.runtime.bus import MemoryBus, MemoryHub
+    from mrta.runtime.sensor import NotDelivered, Sensor
+    from tests.test_processes import build, running
+
+    hub = MemoryHub()
+    with running(build("monitor", chemlab, hub), build("sim", chemlab, hub, speedup=50.0)):
+        sensor = Sensor("chemlab", bus=MemoryBus(hub), name="lab-sensor", wait=5)
+        sensor.publish("p5", "reagent", 4.0)  # returns once the monitor's receipt shows it
+        sensor.disturb("p5", "reagent", 1.0, mode="add")  # and the executor's
+        with pytest.raises(NotDelivered, match="refused by the monitor: no gold at p5"):
+            sensor.publish("p5", "gold", 1.0)
+        with pytest.raises(NotDelivered, match=r"refused by the executor \(sim\): no gold at p5"):
+            sensor.disturb("p5", "gold", 1.0)

@@ -229,6 +229,8 @@ class MonitorProcess(Process):
         if held is None or r.resource not in self.world.resource_by_name:
             self.gate.refuse_sample(r, key, "unknown", f"no {r.resource} at {r.region} in this site")
             return
+        if key:
+            self.gate.took(r, key)  # the sender's receipt (``mrta publish`` waits for it)
         cell = (r.region, r.resource)
         last = self.latest.get(cell)
         if not m.newer(r, last):

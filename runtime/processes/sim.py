@@ -504,10 +504,11 @@ class SimProcess(Process):
         if admitted is None:
             return
         d = admitted
-        if not self._fresh(d, key):
-            return
         if d.region not in self.world.region_by_id or d.resource not in self.world.resource_by_name:
             self.gate.refuse_sample(d, key, "unknown", f"no {d.resource} at {d.region} in this site")
+            return
+        if not self._fresh(d, key):
+            self.gate.took(d, key)  # a repeat of one taken (or refused) before: its receipt stands
             return
         held = self.engine.amounts().get(d.region, {}).get(d.resource, 0.0)
         amount = d.amount if d.mode == "set" else held + d.amount
@@ -518,6 +519,7 @@ class SimProcess(Process):
             self.gate.refuse_sample(d, key, "value", problem)
             return
         amount = max(0.0, amount)
+        self.gate.took(d, key)  # the sender's receipt (``mrta publish`` waits for it)
         self.engine.set_amount(d.region, d.resource, amount, reason=f"disturbance ({d.mode})")
         self.journal.touch()
         self.log.info("disturbance at %s: %s %s %g", d.region, d.resource, d.mode, d.amount)

@@ -43,10 +43,10 @@ class Gate:
         self.decoder = decoder
         self.owner = owner
         self._logged: set[tuple[str, str]] = set()
-        # (kind, region, sender) -> resource -> sent of the latest sample taken / (sent, why) refused:
+        # (kind, region, sender) -> resource -> sent of the latest sample taken / the latest refused:
         # the receipts a consumer answers ``…/<region>/<sender>/ack`` with.
         self.heard: dict[tuple[str, str, str], dict[str, float]] = {}
-        self.refused: dict[tuple[str, str, str], dict[str, tuple[float, str]]] = {}
+        self.refused: dict[tuple[str, str, str], dict[str, m.Refusal]] = {}
 
     def refuse(self, what: str, key: str, sender: str, reason: str, detail: str) -> None:
         """Count a refused sample; log it the first time this sender gives this reason."""
@@ -88,16 +88,29 @@ class Gate:
         if msg.sent > now + FUTURE:
             self.refuse_sample(msg, key, "future", f"sent {msg.sent - now:.1f} s ahead of this host's clock")
             return None
-        cell = (parts[2], region, sender)
+        if msg.sent > now or not msg.source:
+            # A clock a little fast: as if sent now, so it cannot outrank later samples.
+            return msgspec.structs.replace(msg, source=sender, sent=min(msg.sent, now))
+        return msg
+
+    def took(self, msg: Stamped, key: str) -> None:
+        """Say in the receipt for ``key``'s sender that we took ``msg`` (a repeat included).
+
+        Called by the consumer once it has judged the sample, so a receipt never shows one
+        it is about to refuse; a sample refused once stays refused, repeats too.
+        """
+        parts = key.split("/")
+        if len(parts) != 5:
+            return
+        cell = (parts[2], parts[3], parts[4])
+        refused = self.refused.get(cell, {}).get(msg.resource)
+        if refused is not None and refused.sent == msg.sent:
+            return
         heard = self.heard.get(cell)
         if heard is None and len(self.heard) < MAX_CELLS:
             heard = self.heard[cell] = {}
         if heard is not None:
             heard[msg.resource] = msg.sent
-        if msg.sent > now or not msg.source:
-            # A clock a little fast: as if sent now, so it cannot outrank later samples.
-            return msgspec.structs.replace(msg, source=sender, sent=min(msg.sent, now))
-        return msg
 
     def refuse_sample(self, msg: Stamped, key: str, reason: str, detail: str) -> None:
         """Refuse a reading or disturbance, and say so in the receipt its sender asks for."""
@@ -107,7 +120,7 @@ class Gate:
         if len(parts) == 5:
             cell = (parts[2], parts[3], sender)
             if cell in self.refused or len(self.refused) < MAX_CELLS:
-                self.refused.setdefault(cell, {})[msg.resource] = (msg.sent, detail)
+                self.refused.setdefault(cell, {})[msg.resource] = m.Refusal(sent=msg.sent, why=detail)
             self.heard.get(cell, {}).pop(msg.resource, None)
 
     def receipt(self, selector: str) -> list[tuple[str, bytes]]:
