@@ -54,7 +54,12 @@ def _one_of_each() -> list[m.Message]:
         m.SupervisorCommand(action="standby", region="p0"),
         m.HumanInterventionRequest(region="p1", message="help"),
         m.Heartbeat(process="monitor", pid=3),
-        m.Receipt(region="p1", by="sensor", heard={"water": 1.0}, refused={"reagent": m.Refusal(sent=2.0, why="no reagent at p1")}),
+        m.Receipt(
+            region="p1",
+            by="sensor",
+            heard={"water": 1.0},
+            refused={"reagent": m.Refusal(sent=2.0, why="no reagent at p1")},
+        ),
         m.Health(processes={"monitor": m.ProcessHealth(alive=True, restarts=1)}, failsafes=1),
     ]
 

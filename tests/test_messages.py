@@ -28,7 +28,12 @@ def _all_messages() -> list[m._Msg]:
         m.SupervisorCommand(action="standby", region="p0"),
         m.HumanInterventionRequest(region="p1", message="help"),
         m.Heartbeat(process="monitor", dropped=2),
-        m.Receipt(region="p1", by="sensor", heard={"water": 1.5}, refused={"reagent": m.Refusal(sent=2.0, why="no reagent at p1")}),
+        m.Receipt(
+            region="p1",
+            by="sensor",
+            heard={"water": 1.5},
+            refused={"reagent": m.Refusal(sent=2.0, why="no reagent at p1")},
+        ),
         m.Health(processes={"monitor": m.ProcessHealth(alive=True)}, stuck=["allocate: task t1 made no progress"]),
     ]
 
