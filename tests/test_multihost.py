@@ -292,18 +292,20 @@ def test_three_hosts_follow_the_readme_and_end_verified_with_the_router_link_cut
         "python -c \"from mrta.runtime.bus.zenoh_bus import ZenohBus; ZenohBus.open(['tcp/127.0.0.1:7447'], timeout=3)\"",
     )
     assert refused.returncode != 0 and "no Zenoh router reachable" in refused.stderr, refused.stderr[-500:]
+    # Host A's router holds only its own identities' passwords (per-host secrets), so the TLS checks
+    # use host A's `run` identity: its password is right, only the certificate differs.
     rogue = _rogue_client_config(tmp_path, site)
     refused = hosts.run(
-        "c",
-        f'MRTA_CREDENTIALS=$MRTA_DIR/c/credentials/sensor.json5 python -c "from mrta.runtime.bus.zenoh_bus import '
+        "a",
+        f'MRTA_CREDENTIALS=$MRTA_DIR/a/credentials/run.json5 python -c "from mrta.runtime.bus.zenoh_bus import '
         f"ZenohBus; ZenohBus.open(['tls/198.18.0.1:7448'], timeout=3, config_file='{rogue}')\"",
     )
     assert refused.returncode != 0 and "no Zenoh router reachable" in refused.stderr, refused.stderr[-500:]
     # ... while the same client with a certificate of the site's CA gets in.
-    good = _client_config(tmp_path / "good.json5", site / "c" / "tls", "sensor")
+    good = _client_config(tmp_path / "good.json5", site / "a" / "tls", "run")
     admitted = hosts.run(
-        "c",
-        f'MRTA_CREDENTIALS=$MRTA_DIR/c/credentials/sensor.json5 python -c "from mrta.runtime.bus.zenoh_bus import '
+        "a",
+        f'MRTA_CREDENTIALS=$MRTA_DIR/a/credentials/run.json5 python -c "from mrta.runtime.bus.zenoh_bus import '
         f"ZenohBus; ZenohBus.open(['tls/198.18.0.1:7448'], timeout=10, config_file='{good}').close()\"",
     )
     assert admitted.returncode == 0, admitted.stderr[-1000:]
@@ -334,11 +336,11 @@ def _rogue_client_config(tmp_path: Path, site: Path) -> Path:
     from mrta.runtime.security.certs import Authority, write_cert, write_key
 
     rogue = Authority.create("not the site CA")
-    key, cert = rogue.issue("sensor", ["198.18.0.3"])
+    key, cert = rogue.issue("run", ["198.18.0.1"])
     tls = tmp_path / "rogue"
-    write_cert(tls / "sensor.pem", cert)
-    write_key(tls / "sensor-key.pem", key)
-    return _client_config(tmp_path / "rogue.json5", tls, "sensor", ca=site / "c" / "tls" / "ca.pem")
+    write_cert(tls / "run.pem", cert)
+    write_key(tls / "run-key.pem", key)
+    return _client_config(tmp_path / "rogue.json5", tls, "run", ca=site / "a" / "tls" / "ca.pem")
 
 
 FORGER = textwrap.dedent("""
