@@ -322,7 +322,16 @@ def _big_payloads(run: Run, outcome: Outcome) -> None:
     def session(identity: str) -> Any:
         return zenoh.open(zconfig.build(zconfig.client_settings([run.endpoint]), f"{run.credentials}/{identity}.json5"))
 
-    floods = {kind: session(_writer(kind)) for kind in ("plan", "resource")}
+    from mrta.runtime.keys import Keys
+
+    keys = Keys("chemlab")
+    writers = {kind: _writer(kind) for kind in ("plan", "resource")}
+    floods = {kind: session(writer) for kind, writer in writers.items()}
+    # Resource keys end in the sender's identity (the ACL binds it): flood under the writer's own.
+    junk_key = {
+        "plan": lambda i: keys.plan(f"junk-{i}"),
+        "resource": lambda i: keys.resource(f"junk-{i}", writers["resource"]),
+    }
     listener = session("sensor")
     heard: list[int] = []
 
@@ -337,7 +346,7 @@ def _big_payloads(run: Run, outcome: Outcome) -> None:
         try:
             for i in range(6):
                 for kind, flooding in floods.items():
-                    flooding.put(f"mrta/chemlab/{kind}/junk-{i}", junk)
+                    flooding.put(junk_key[kind](i), junk)
                 time.sleep(0.2)
         finally:
             time.sleep(1.0)
