@@ -149,6 +149,51 @@ def test_mrta_router_with_a_config_that_names_its_own_endpoints(tmp_path):
             router.wait()
 
 
+@pytest.mark.integration
+def test_under_the_acl_a_late_subscriber_on_the_whole_site_gets_the_history_like_one_per_kind(tmp_path):
+    """A recorder or the Foxglove server subscribes ``mrta/<site>/**`` and must get the cache.
+
+    An advanced subscriber on ``K`` asks ``K/@adv/**`` for history and listens on
+    ``K/@adv/pub/**`` for heartbeats; the ACL admits a request only if one of its rules
+    includes the request's key expression, and ``mrta/<site>/**/@adv/**`` is included in no
+    per-kind ``@adv`` rule, so without its own read rule ``**`` got nothing (per kind did).
+    """
+    from mrta.runtime.bus.zenoh_bus import Router, ZenohBus
+    from mrta.runtime.security.credentials import Credentials
+
+    creds = Credentials.create(tmp_path / "creds", "chemlab", {"allocate": "allocate", "sim": "sim", "run": "observer"})
+    endpoint = zconfig.loopback_endpoint()
+    keys = Keys("chemlab")
+    router = Router([endpoint], config_file=str(creds.router_config))
+    buses: list = []
+    try:
+        allocate, sim = (
+            ZenohBus.open([endpoint], timeout=10, config_file=str(creds.file(u))) for u in ("allocate", "sim")
+        )
+        buses += [allocate, sim]
+        allocate.publish(keys.plan("p1"), b"plan")
+        sim.publish(keys.progress("p1"), b"progress")
+        # Before the observers exist: only the publishers' caches can give them these. The
+        # whole-site subscriber has a session of its own (one beside it per kind would lend it
+        # their samples), the per-kind ones show the history is there to be had.
+        got: dict[str, set[str]] = {"**": set(), "plan": set(), "progress": set()}
+        patterns = {"**": f"{keys.prefix}/**", "plan": keys.plan(), "progress": keys.progress()}
+        for name, pattern in patterns.items():
+            observer = ZenohBus.open([endpoint], timeout=10, config_file=str(creds.file("run")))
+            buses.append(observer)
+            observer.subscribe(pattern, lambda s, name=name: got[name].add(s.key))
+        want = {keys.plan("p1"), keys.progress("p1")}
+        deadline = time.monotonic() + 15
+        while not (got["**"] >= want and got["plan"] and got["progress"]) and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert got["plan"] == {keys.plan("p1")} and got["progress"] == {keys.progress("p1")}, got
+        assert got["**"] >= want, f"the whole-site subscriber missed the history: {got}"
+    finally:
+        for bus in buses:
+            bus.close()
+        router.close()
+
+
 # --- loopback unless told otherwise -----------------------------------------------------------
 def test_listening_beyond_loopback_needs_an_opt_in_and_is_named_in_a_warning(tmp_path, cli, capsys):
     from mrta.runtime.launchfile import load_launch_file

@@ -3,7 +3,8 @@
 Everything is denied unless a rule allows it (``default_permission: "deny"``):
 
 * every identity may subscribe to, query and watch the liveliness of every key of the
-  site, and the router delivers (egress) everything of the site to it;
+  site, and the router delivers (egress) everything of the site to it; a subscriber on
+  the whole site may also ask every publisher's cache (``<site>/**/@adv/**``, read only);
 * each role may put (and answer queries) only on the keys ``policy.KEY_POLICY`` gives it;
 * heartbeats and liveliness tokens only under the identity's own id;
 * a linked router (multi-host) may forward everything of the site: it enforced the same
@@ -61,9 +62,16 @@ def build_acl(site: str | None, identities: Mapping[str, str], routers: Sequence
     # pattern was seen to stop a session's messages now and then (Zenoh 1.10's ACL).
     patterns = [getattr(keys, n)() for n in sorted(KEY_POLICY)]
     everything = [f"{keys.prefix}/**", *(f"{k}/{ADV}" for k in patterns)]
+    # A subscriber on the whole site (recorder, Foxglove server) asks ``<prefix>/**/@adv/**``
+    # for history, listens on ``…/@adv/pub/**`` for heartbeats and asks ``…/@adv/*/<zid>/…``
+    # to recover. A rule admits a request only if it *includes* the request's key expression,
+    # which no per-kind ``@adv`` rule does: without this one such a subscriber gets neither
+    # history nor recovery. Read messages only, so no identity may put more for it.
+    whole_site = f"{keys.prefix}/**/{ADV}"
     rules: list[dict[str, Any]] = [
-        _rule("read", READ, "ingress", everything),
+        _rule("read", READ, "ingress", [*everything, whole_site]),
         _rule("deliver", EVERY_MESSAGE, "egress", everything),
+        _rule("deliver-read", READ, "egress", [whole_site]),
     ]
     # A linked router is known by its certificate (mutual TLS), which both ends of the link
     # see; a user name only the accepting end sees.
@@ -71,7 +79,7 @@ def build_acl(site: str | None, identities: Mapping[str, str], routers: Sequence
     subjects += [{"id": f"router:{r}", "cert_common_names": [r]} for r in sorted(routers)]
     linked = [f"router:{r}" for r in sorted(routers)]
     policies: list[dict[str, Any]] = [
-        {"rules": ["read", "deliver"], "subjects": [f"user:{u}" for u in sorted(identities)] + linked}
+        {"rules": ["read", "deliver", "deliver-read"], "subjects": [f"user:{u}" for u in sorted(identities)] + linked}
     ]
     for role in sorted(set(identities.values())):
         members = [f"user:{u}" for u, r in sorted(identities.items()) if r == role]
