@@ -178,16 +178,27 @@ def test_under_the_acl_a_late_subscriber_on_the_whole_site_gets_the_history_like
         # their samples), the per-kind ones show the history is there to be had.
         got: dict[str, set[str]] = {"**": set(), "plan": set(), "progress": set()}
         patterns = {"**": f"{keys.prefix}/**", "plan": keys.plan(), "progress": keys.progress()}
+        observers = {}
         for name, pattern in patterns.items():
-            observer = ZenohBus.open([endpoint], timeout=10, config_file=str(creds.file("run")))
-            buses.append(observer)
-            observer.subscribe(pattern, lambda s, name=name: got[name].add(s.key))
+            observers[name] = ZenohBus.open([endpoint], timeout=10, config_file=str(creds.file("run")))
+            buses.append(observers[name])
+            observers[name].subscribe(pattern, lambda s, name=name: got[name].add(s.key))
         want = {keys.plan("p1"), keys.progress("p1")}
         deadline = time.monotonic() + 15
         while not (got["**"] >= want and got["plan"] and got["progress"]) and time.monotonic() < deadline:
             time.sleep(0.05)
         assert got["plan"] == {keys.plan("p1")} and got["progress"] == {keys.progress("p1")}, got
         assert got["**"] >= want, f"the whole-site subscriber missed the history: {got}"
+        # Recovery: the publishers' heartbeats (last sequence number) reach what such a
+        # subscriber listens on, so a lost last sample is fetched again.
+        beats: list[str] = []
+        observers["**"].session.declare_subscriber(
+            f"{keys.prefix}/**/@adv/pub/**", lambda s: beats.append(str(s.key_expr))
+        )
+        deadline = time.monotonic() + 10
+        while not beats and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert beats and all("/@adv/pub/" in k for k in beats), "no heartbeat reaches a whole-site subscriber"
     finally:
         for bus in buses:
             bus.close()
