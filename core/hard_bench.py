@@ -12,12 +12,16 @@ For each point (``mrta.core.instances`` builds the world from a seed):
   solved by HiGHS with nothing else: no exact allocator can be faster than reading its
   problem and solving the relaxation, so ``warm / floor`` says how close to it we are.
 
+Every family is generated from a seed, and a branch and bound's time varies from one
+instance of a family to the next far more than anything else: a point runs over
+``seeds`` seeds and reports the distribution (median, p90, max) and the worst seed,
+each seed beside its own LP floor.
+
 ``objectives`` compares the two allocation objectives on random plans (``compare_objectives``).
 """
 
 from __future__ import annotations
 
-import functools
 import gc
 import json
 import os
@@ -40,77 +44,138 @@ from mrta.core.robot_tree import RoboticPlanningTree
 from mrta.core.solve import CachedInference, Solver, make_inference
 from mrta.core.world import World
 
-# family -> size -> world builder. Sizes are robots, resource types or regions.
-FAMILIES: dict[str, dict[int, Callable[[], World]]] = {
+# family -> size -> world builder from a seed. Sizes are robots, resource types or regions.
+FAMILIES: dict[str, dict[int, Callable[[int], World]]] = {
     "fleet": {
-        15_000: lambda: instances.fleet_world(15_000, types=5, broken=5, per_region=3),
-        100_000: lambda: instances.fleet_world(100_000, types=5, broken=5, per_region=3),
+        15_000: lambda seed: instances.fleet_world(15_000, types=5, broken=5, per_region=3, seed=seed),
+        100_000: lambda seed: instances.fleet_world(100_000, types=5, broken=5, per_region=3, seed=seed),
     },
-    "fleet10": {15_000: lambda: instances.fleet_world(15_000, types=10, broken=6, per_region=4)},
-    "types": {10_000: lambda: instances.types_world(10_000, robots=300)},
-    "regions": {k: functools.partial(instances.regions_world, k) for k in (10, 20, 50)},
+    "fleet10": {15_000: lambda seed: instances.fleet_world(15_000, types=10, broken=6, per_region=4, seed=seed)},
+    "types": {10_000: lambda seed: instances.types_world(10_000, robots=300, seed=seed)},
+    "regions": {k: lambda seed, k=k: instances.regions_world(k, seed=seed) for k in (10, 20, 50)},
 }
+SEEDS = 20  # seeds per point by default
 DESCRIPTION = {
     "fleet": "robots, 5 real-valued types (1–3 per robot), 5 regions x 3 resources, needs 40–400",
     "fleet10": "robots, 10 types, 6 regions x 4 resources",
     "types": "resource types, 300 robots, values distinct per robot",
     "regions": "regions GF pi1 & … & GF piK, n_s = 2, every region broken",
 }
-TARGETS = {  # (family, size) -> (seconds, which time); from issue 11
-    ("fleet", 15_000): (1.0, "warm"),
-    ("fleet", 100_000): (5.0, "warm"),
-    ("types", 10_000): (3.0, "warm"),
-    ("regions", 20): (1.0, "cold"),
-    ("regions", 50): (5.0, "cold"),
+TARGETS = {  # (family, size) -> (seconds, which time, which statistic over the seeds); issues 11 and 21
+    ("fleet", 15_000): (2.0, "warm", "max"),  # and median <= 1 s
+    ("fleet", 100_000): (5.0, "warm", "max"),
+    ("fleet10", 15_000): (3.0, "warm", "max"),
+    ("types", 10_000): (3.0, "cold", "max"),
+    ("regions", 20): (1.0, "cold", "max"),
+    ("regions", 50): (5.0, "cold", "max"),
 }
+
+
+@dataclass
+class SeedRun:
+    """One seed of a point: its times (each the median of ``repeat`` runs), its LP floor, what it solved."""
+
+    seed: int
+    cold_s: float | None = None
+    warm_s: float | None = None
+    floor_s: float | None = None
+    ilps: int = 0
+    satisfied: bool = False
+    repairs: int = 0
+    gaps: int = 0  # allocations not proven optimal (a time limit); 0 without one
+    peak_rss_bytes: int = 0
+
+    def as_dict(self) -> dict[str, Any]:
+        return {
+            "seed": self.seed,
+            "cold_s": self.cold_s,
+            "warm_s": self.warm_s,
+            "lp_floor_s": self.floor_s,
+            "ilps": self.ilps,
+            "satisfied": self.satisfied,
+            "repairs": self.repairs,
+            "not_proven_optimal": self.gaps,
+            "peak_rss_bytes": self.peak_rss_bytes,
+        }
+
+
+def quantile(xs: Sequence[float], q: float) -> float:
+    """The ``q`` quantile by linear interpolation between order statistics (numpy's default)."""
+    return float(np.quantile(np.asarray(xs, dtype=np.float64), q))
 
 
 @dataclass
 class HardPoint:
     family: str
     size: int
-    cold_s: list[float] = field(default_factory=list)
-    warm_s: list[float] = field(default_factory=list)
-    floor_s: list[float] = field(default_factory=list)
-    ilps: int = 0
-    peak_rss_bytes: int = 0
-    satisfied: bool = False
-    repairs: int = 0
-    gaps: int = 0  # allocations not proven optimal (a time limit); 0 without one
+    seeds: list[SeedRun] = field(default_factory=list)
 
-    @staticmethod
-    def _median(xs: list[float]) -> float | None:
-        return statistics.median(xs) if xs else None
+    def _of(self, what: str) -> list[float]:
+        return [v for r in self.seeds if (v := getattr(r, what)) is not None]
+
+    def stats(self, what: str) -> dict[str, Any] | None:
+        """Median, p90 and max of ``what`` (``cold_s``, ``warm_s``, ``floor_s``) over the seeds, and the worst seed."""
+        runs = [r for r in self.seeds if getattr(r, what) is not None]
+        if not runs:
+            return None
+        xs = [float(getattr(r, what)) for r in runs]
+        worst = max(runs, key=lambda r: float(getattr(r, what)))
+        return {
+            "median_s": statistics.median(xs),
+            "p90_s": quantile(xs, 0.9),
+            "max_s": max(xs),
+            "worst_seed": worst.seed,
+            "worst_seed_lp_floor_s": worst.floor_s,
+        }
 
     @property
     def cold(self) -> float | None:
-        return self._median(self.cold_s)
+        xs = self._of("cold_s")
+        return statistics.median(xs) if xs else None
 
     @property
     def warm(self) -> float | None:
-        return self._median(self.warm_s)
+        xs = self._of("warm_s")
+        return statistics.median(xs) if xs else None
 
     @property
     def floor(self) -> float | None:
-        return self._median(self.floor_s)
+        xs = self._of("floor_s")
+        return statistics.median(xs) if xs else None
+
+    @property
+    def peak_rss_bytes(self) -> int:
+        return max((r.peak_rss_bytes for r in self.seeds), default=0)
+
+    @property
+    def satisfied(self) -> bool:
+        return bool(self.seeds) and all(r.satisfied for r in self.seeds)
+
+    @property
+    def ilps(self) -> int:
+        return max((r.ilps for r in self.seeds), default=0)
 
     def as_dict(self) -> dict[str, Any]:
         target = TARGETS.get((self.family, self.size))
+        ratios = [r.warm_s / r.floor_s for r in self.seeds if r.warm_s and r.floor_s]
         return {
             "family": self.family,
             "size": self.size,
+            "seeds": len(self.seeds),
             "cold_median_s": self.cold,
-            "cold_runs_s": self.cold_s,
             "warm_median_s": self.warm,
-            "warm_runs_s": self.warm_s,
             "lp_floor_s": self.floor,
-            "warm_over_floor": (self.warm / self.floor) if self.warm and self.floor else None,
+            "cold": self.stats("cold_s"),
+            "warm": self.stats("warm_s"),
+            "warm_over_floor": statistics.median(ratios) if ratios else None,
+            "warm_over_floor_max": max(ratios) if ratios else None,
             "ilps": self.ilps,
             "peak_rss_bytes": self.peak_rss_bytes,
             "satisfied": self.satisfied,
-            "repairs": self.repairs,
-            "not_proven_optimal": self.gaps,
-            "target": {"seconds": target[0], "on": target[1]} if target else None,
+            "repairs": max((r.repairs for r in self.seeds), default=0),
+            "not_proven_optimal": sum(r.gaps for r in self.seeds),
+            "per_seed": [r.as_dict() for r in self.seeds],
+            "target": {"seconds": target[0], "on": target[1], "statistic": target[2]} if target else None,
         }
 
 
@@ -161,11 +226,11 @@ def lp_floor(problems: Sequence[AllocationProblem]) -> float:
     return total
 
 
-def cold_run(family: str, size: int, allocator: str = "ortools") -> float:
+def cold_run(family: str, size: int, allocator: str = "ortools", seed: int = 0) -> float:
     """Wall time of a fresh process that builds the point's world and solves it once; fills nothing else."""
     t0 = time.perf_counter()
     out = subprocess.run(
-        [sys.executable, "-m", "mrta.core.hard_bench", "cold", family, str(size), allocator],
+        [sys.executable, "-m", "mrta.core.hard_bench", "cold", family, str(size), allocator, str(seed)],
         capture_output=True,
         text=True,
         check=False,
@@ -185,37 +250,58 @@ _last_cold: dict[str, Any] = {}
 def run_point(
     family: str,
     size: int,
-    repeat: int = 3,
+    repeat: int = 1,
     allocator: str = "ortools",
     cold: bool = True,
     say: Callable[[str], None] | None = None,
+    seeds: Sequence[int] = (0,),
 ) -> HardPoint:
-    say = say or (lambda _: None)
+    """The point over ``seeds``; per seed ``repeat`` cold and warm runs (their medians) and its LP floor."""
     point = HardPoint(family, size)
+    for seed in seeds:
+        point.seeds.append(run_seed(family, size, seed, repeat, allocator, cold, say))
+    return point
+
+
+def run_seed(
+    family: str,
+    size: int,
+    seed: int,
+    repeat: int = 1,
+    allocator: str = "ortools",
+    cold: bool = True,
+    say: Callable[[str], None] | None = None,
+) -> SeedRun:
+    say = say or (lambda _: None)
+    run = SeedRun(seed)
     if cold:
+        times = []
         for k in range(repeat):
-            say(f"{family} {size}: cold process {k + 1}/{repeat}")
-            point.cold_s.append(cold_run(family, size, allocator))
-            point.peak_rss_bytes = max(point.peak_rss_bytes, int(_last_cold.get("maxrss_bytes", 0)))
-    say(f"{family} {size}: building the world, warm-up run")
-    world = FAMILIES[family][size]()
+            say(f"{family} {size} seed {seed}: cold process {k + 1}/{repeat}")
+            times.append(cold_run(family, size, allocator, seed))
+            run.peak_rss_bytes = max(run.peak_rss_bytes, int(_last_cold.get("maxrss_bytes", 0)))
+        run.cold_s = statistics.median(times)
+    say(f"{family} {size} seed {seed}: building the world, warm-up run")
+    world = FAMILIES[family][size](seed)
     fleet_of(world)
     inference = CachedInference(world, make_inference(world))
     _search(world, inference, allocator)
+    warm, floors = [], []
     for k in range(repeat):
-        say(f"{family} {size}: warm run {k + 1}/{repeat}")
+        say(f"{family} {size} seed {seed}: warm run {k + 1}/{repeat}")
         gc.collect()
         elapsed, plan, recorder = _search(world, inference, allocator)
-        point.warm_s.append(elapsed)
-        point.satisfied = bool(plan.satisfied)
-        point.repairs = len(plan.repairs)
-        point.ilps = int(getattr(recorder.inner, "solved", len(recorder.problems)))
-        point.gaps = sum(1 for r in recorder.results if r.gap > 0)
-        if k == 0 or point.floor_s[0] < 2.0:  # a slow floor (HiGHS on 10^5 columns) is taken once
-            point.floor_s.append(lp_floor(_distinct(recorder.problems)))
+        warm.append(elapsed)
+        run.satisfied = bool(plan.satisfied)
+        run.repairs = len(plan.repairs)
+        run.ilps = int(getattr(recorder.inner, "solved", len(recorder.problems)))
+        run.gaps = sum(1 for r in recorder.results if r.gap > 0)
+        if k == 0 or floors[0] < 2.0:  # a slow floor (HiGHS on 10^5 columns) is taken once
+            floors.append(lp_floor(_distinct(recorder.problems)))
+    run.warm_s, run.floor_s = statistics.median(warm), statistics.median(floors)
     if not cold:
-        point.peak_rss_bytes = peak_rss()  # of this bench process (no cold run to ask)
-    return point
+        run.peak_rss_bytes = peak_rss()  # of this bench process (no cold run to ask)
+    return run
 
 
 def _distinct(problems: Sequence[AllocationProblem]) -> list[AllocationProblem]:
@@ -234,20 +320,28 @@ def points(family: str) -> list[int]:
 
 
 def table(rows: Sequence[HardPoint]) -> str:
+    """One line per point: cold and warm as median / p90 / max over the seeds, the worst seed beside its floor."""
     head = (
-        f"{'family':<9}{'size':>8}{'cold s':>9}{'warm s':>9}{'LP floor s':>11}"
-        f"{'warm/floor':>11}{'ILPs':>6}{'RSS MiB':>9}  ok  target"
+        f"{'family':<9}{'size':>8}{'seeds':>6}{'cold med/p90/max s':>22}{'warm med/p90/max s':>22}"
+        f"{'worst seed (floor s)':>22}{'floor med s':>12}{'ILPs':>6}{'RSS MiB':>9}  ok  target"
     )
     lines = [head]
     for p in rows:
         target = TARGETS.get((p.family, p.size))
-        ratio = f"{p.warm / p.floor:.2f}" if p.warm and p.floor else "-"
+        cold, warm = p.stats("cold_s"), p.stats("warm_s")
+        worst = f"{warm['worst_seed']} ({_s(warm['worst_seed_lp_floor_s'])})" if warm else "-"
         lines.append(
-            f"{p.family:<9}{p.size:>8}{_s(p.cold):>9}{_s(p.warm):>9}{_s(p.floor):>11}{ratio:>11}"
-            f"{p.ilps:>6}{p.peak_rss_bytes / 2**20:>9.0f}  {'yes' if p.satisfied else 'NO ':<3} "
-            + (f"<= {target[0]:g} s {target[1]}" if target else "")
+            f"{p.family:<9}{p.size:>8}{len(p.seeds):>6}{_triple(cold):>22}{_triple(warm):>22}{worst:>22}"
+            f"{_s(p.floor):>12}{p.ilps:>6}{p.peak_rss_bytes / 2**20:>9.0f}  {'yes' if p.satisfied else 'NO ':<3} "
+            + (f"{target[2]} <= {target[0]:g} s {target[1]}" if target else "")
         )
     return "\n".join(lines)
+
+
+def _triple(stats: dict[str, Any] | None) -> str:
+    if stats is None:
+        return "-"
+    return f"{stats['median_s']:.2f}/{stats['p90_s']:.2f}/{stats['max_s']:.2f}"
 
 
 def _s(x: float | None) -> str:
@@ -347,10 +441,10 @@ def peak_rss() -> int:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
 
 
-def _cold_main(family: str, size: int, allocator: str) -> int:
+def _cold_main(family: str, size: int, allocator: str, seed: int = 0) -> int:
     from mrta.core.solve import solve
 
-    world = FAMILIES[family][size]()
+    world = FAMILIES[family][size](seed)
     report = solve(world, allocator=allocator)
     doc = {
         "satisfied": report.satisfied,
@@ -364,6 +458,7 @@ def _cold_main(family: str, size: int, allocator: str) -> int:
 
 if __name__ == "__main__":
     if len(sys.argv) >= 4 and sys.argv[1] == "cold":
-        sys.exit(_cold_main(sys.argv[2], int(sys.argv[3]), sys.argv[4] if len(sys.argv) > 4 else "ortools"))
-    print("usage: python -m mrta.core.hard_bench cold FAMILY SIZE [ALLOCATOR]", file=sys.stderr)
+        allocator = sys.argv[4] if len(sys.argv) > 4 else "ortools"
+        sys.exit(_cold_main(sys.argv[2], int(sys.argv[3]), allocator, int(sys.argv[5]) if len(sys.argv) > 5 else 0))
+    print("usage: python -m mrta.core.hard_bench cold FAMILY SIZE [ALLOCATOR [SEED]]", file=sys.stderr)
     sys.exit(2)

@@ -328,7 +328,7 @@ def test_generated_site_round_trips_through_toml(tmp_path) -> None:
 
 
 def test_cli_bench_hard_and_objectives(cli) -> None:
-    out = cli("bench", "hard-regions", "--points", "10", "--repeat", "1", "--no-cold", "--json")
+    out = cli("bench", "hard-regions", "--points", "10", "--repeat", "1", "--seeds", "2", "--no-cold", "--json")
     assert out.code == 0, out.err
     (row,) = json.loads(out.out)["hard"]
     assert row["family"] == "regions" and row["satisfied"] and row["ilps"] >= 10
@@ -459,3 +459,41 @@ def test_team_makespan_is_the_least_over_covering_teams_holding_the_forced(seed:
         best = min(best, float(times[team].max() + distance / speeds[team].min()))
     got = team_makespan(values, needs, times, speeds, distance, forced)
     assert got == pytest.approx(best, rel=1e-6)
+
+
+# --- issue 21: every family over several seeds ----------------------------------------------
+SEEDED_SMALL = {
+    "fleet": lambda seed: instances.fleet_world(150, types=5, broken=2, per_region=3, seed=seed, needs=(10.0, 80.0)),
+    "fleet10": lambda seed: instances.fleet_world(200, types=10, broken=2, per_region=4, seed=seed, needs=(10.0, 60.0)),
+    "types": lambda seed: instances.types_world(80, robots=14, seed=seed),
+    "regions": lambda seed: instances.regions_world(4, seed=seed),
+}
+
+
+@pytest.mark.parametrize("seed", [11, 12, 13])
+@pytest.mark.parametrize("family", sorted(SEEDED_SMALL))
+def test_allocation_is_the_plain_ilp_optimum_on_several_seeds_per_family(family: str, seed: int) -> None:
+    problems = captured_problems(SEEDED_SMALL[family](seed))
+    assert problems
+    allocator = registry.create("allocator", "ortools")
+    for problem in problems:
+        ours = allocator.solve(problem)
+        assert ours.feasible and ours.gap == 0.0
+        assert covers(problem, ours.chosen)
+        assert ours.objective == pytest.approx(plain_ilp(problem), rel=1e-9, abs=1e-9)
+
+
+def test_bench_hard_reports_the_distribution_over_seeds(cli) -> None:
+    out = cli("bench", "hard-regions", "--points", "10", "--seeds", "3", "--no-cold", "--json")
+    assert out.code == 0, out.err
+    (row,) = json.loads(out.out)["hard"]
+    assert row["seeds"] == 3 and [r["seed"] for r in row["per_seed"]] == [0, 1, 2]
+    warm = row["warm"]
+    assert warm["median_s"] <= warm["p90_s"] <= warm["max_s"]
+    worst = max(row["per_seed"], key=lambda r: r["warm_s"])
+    assert warm["worst_seed"] == worst["seed"] and warm["worst_seed_lp_floor_s"] == worst["lp_floor_s"]
+    assert all(r["lp_floor_s"] is not None and r["satisfied"] for r in row["per_seed"])
+    # The seeds are different instances, not one instance three times.
+    assert len({json.dumps(instances.regions_raw(10, seed=s)["regions"]) for s in range(3)}) == 3
+    bad = cli("bench", "hard-regions", "--seeds", "0")
+    assert bad.code == 2 and "--seeds" in bad.err

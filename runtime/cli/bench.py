@@ -33,7 +33,20 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
         default="all",
         choices=[*SWEEPS, *HARD, "hard", "objectives", "inference", "latency", "faults", "all"],
     )
-    parser.add_argument("--repeat", type=int, default=3, metavar="N", help="runs per point; the median is shown")
+    parser.add_argument(
+        "--repeat",
+        type=int,
+        default=None,
+        metavar="N",
+        help="runs per point, the median is shown (default 3; hard families: 1 per seed)",
+    )
+    parser.add_argument(
+        "--seeds",
+        type=int,
+        default=None,
+        metavar="N",
+        help="hard families: seeds 0..N-1 per point, reported as median, p90, max and worst seed (default 20)",
+    )
     parser.add_argument("--points", default="", metavar="N,N,...", help="only these sizes (e.g. 6,60)")
     parser.add_argument("--allocator", default="ortools", help="allocator plugin (default: ortools)")
     parser.add_argument("--baseline", choices=["monolithic"], help="also solve each point as one global ILP")
@@ -65,9 +78,15 @@ def run(args: argparse.Namespace) -> int:
     points = [int(p) for p in args.points.split(",") if p.strip()] or None
     sweeps = list(SWEEPS) if args.sweep == "all" else [args.sweep] if args.sweep in SWEEPS else []
     doc: dict[str, Any] = {}
-    if args.repeat < 1:
+    if args.repeat is not None and args.repeat < 1:
         print("mrta bench: --repeat must be at least 1", file=sys.stderr)
         return 2
+    if args.seeds is not None and args.seeds < 1:
+        print("mrta bench: --seeds must be at least 1", file=sys.stderr)
+        return 2
+    repeat = 3 if args.repeat is None else args.repeat
+    hard_repeat = args.repeat or 1  # hard families: one run per seed unless asked
+    args.repeat = repeat  # what the other benches read
     if sweeps:
 
         def progress(point: bench.Point) -> None:
@@ -78,7 +97,7 @@ def run(args: argparse.Namespace) -> int:
             print(bench.table([]), flush=True)
         results = bench.run(
             sweeps,
-            repeat=args.repeat,
+            repeat=repeat,
             points=points,
             allocator=args.allocator,
             baseline=args.baseline,
@@ -90,7 +109,7 @@ def run(args: argparse.Namespace) -> int:
     if args.sweep in HARD:
         families = [args.sweep.removeprefix("hard-")]
     if families:
-        doc["hard"] = _hard(families, points, args)
+        doc["hard"] = _hard(families, points, args, hard_repeat)
     if args.sweep == "objectives":
         from mrta.core import hard_bench
 
@@ -102,13 +121,13 @@ def run(args: argparse.Namespace) -> int:
         from mrta.core import inference_bench
 
         _say("timing the inference module")
-        result = inference_bench.run(repeat=args.repeat, seed=args.seed, world=load_world(args.world))
+        result = inference_bench.run(repeat=repeat, seed=args.seed, world=load_world(args.world))
         doc["inference"] = result
         if not args.json:
             print()
             print(_inference_text(result))
         # The loop with model-like answers at every example site (chemlab, warehouse, greenhouse).
-        loop = inference_bench.model_like(repeat=args.repeat, seed=args.seed)
+        loop = inference_bench.model_like(repeat=repeat, seed=args.seed)
         doc["model_like"] = loop
         if not args.json:
             print()
@@ -144,10 +163,13 @@ def _say(text: str) -> None:
     print(f"… {text}", file=sys.stderr, flush=True)
 
 
-def _hard(families: list[str], points: list[int] | None, args: argparse.Namespace) -> list[dict[str, Any]]:
+def _hard(
+    families: list[str], points: list[int] | None, args: argparse.Namespace, hard_repeat: int
+) -> list[dict[str, Any]]:
     from mrta.core import hard_bench
 
     rows = []
+    seeds = range(hard_bench.SEEDS if args.seeds is None else args.seeds)
     if not args.json:
         print(hard_bench.table([]), flush=True)
     for family in families:
@@ -155,7 +177,13 @@ def _hard(families: list[str], points: list[int] | None, args: argparse.Namespac
             if points and size not in points:
                 continue
             point = hard_bench.run_point(
-                family, size, repeat=args.repeat, allocator=args.allocator, cold=not args.no_cold, say=_say
+                family,
+                size,
+                repeat=hard_repeat,
+                allocator=args.allocator,
+                cold=not args.no_cold,
+                say=_say,
+                seeds=seeds,
             )
             rows.append(point.as_dict())
             if not args.json:
