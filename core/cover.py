@@ -27,7 +27,9 @@ With many rows (10^4 resource types) the rows are generated lazily instead: solv
 subset of rows, add the rows the solution violates, repeat. The solution of a relaxation
 that satisfies every row is optimal for the whole problem.
 
-A time limit is allowed; a solution that is not proven optimal carries its gap.
+A time limit is allowed; a solution that is not proven optimal carries its gap. A
+time limit already spent when the root is solved (0, for an anytime caller that must
+answer now) returns the first incumbent with its gap, no MIP.
 """
 
 from __future__ import annotations
@@ -552,7 +554,8 @@ def _solve_rows(
     if root is None:
         return CoverSolution(False, np.zeros(0, dtype=np.int64), math.inf, math.inf, stats)
     best, upper, d, lower = root.best, root.upper, root.d, root.lower
-    if settled(root):
+    if settled(root) or _spent(deadline):
+        # Out of time already (an anytime caller's deadline): the first incumbent, with its gap.
         return CoverSolution(True, best, upper, min(lower, upper), stats)
     if NEIGHBOURHOOD:
         best, upper = _neighbourhood(values, rhs, times, d, best, upper, lower, stats, deadline)
@@ -567,11 +570,17 @@ def _solve_rows(
     if (rest <= 0).all():  # the forced robots cover alone; times are >= 0, so nothing else helps
         forced = float(times[ones].sum())
         return CoverSolution(True, np.sort(ones), forced, forced, stats)
+    if _spent(deadline):
+        return CoverSolution(True, best, upper, min(lower, upper), stats)
     found = _restricted(values, rhs, times, free, best, upper, stats, deadline, ones)
     if found is not None:
         chosen, objective, bound = found
         return CoverSolution(True, chosen, objective, min(max(lower, bound), objective), stats)
     return CoverSolution(True, best, upper, min(lower, upper), stats)
+
+
+def _spent(deadline: float | None) -> bool:
+    return deadline is not None and time.perf_counter() >= deadline
 
 
 def cover_rhs(needs: FloatArray) -> FloatArray:

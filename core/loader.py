@@ -250,6 +250,9 @@ def validate(world: World) -> None:
                 )
     if world.site.standby is not None and world.site.standby not in regions:
         raise WorldError(src, "site.standby", f"unknown region {world.site.standby!r}; known: {_names(regions)}")
+    deadline = world.site.plan_deadline
+    if deadline is not None and not 0.0 <= deadline <= 3600.0:
+        raise WorldError(src, "site.plan_deadline", f"{deadline:g} s is out of range; give seconds from 0 to 3600")
     _validate_environment(world, regions)
 
 

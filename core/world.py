@@ -86,6 +86,9 @@ class Site(_Base, frozen=True, kw_only=True):
     title: str = ""
     # Region the fleet returns to when inference gives up (the fail-safe).
     standby: str | None = None
+    # Seconds the allocation process may take per plan before it answers with the best
+    # plan found and its gap (then proves it in the background); None: its default.
+    plan_deadline: float | None = None
 
 
 class Environment(_Base, frozen=True, kw_only=True):

@@ -33,7 +33,7 @@ import msgspec
 from mrta.core.issue import Issue
 from mrta.runtime.bounds import message_problem
 
-SCHEMA = 3
+SCHEMA = 4
 # Larger payloads are dropped before decoding: no message of ours comes near this.
 MAX_SIZE = 1 << 20
 
@@ -195,6 +195,9 @@ class AllocationPlan(_Msg, frozen=True, kw_only=True):
     # How often the allocator has sent this revision: above 1 it heard neither an ack nor
     # an end, so an executor for which the task is over repeats its final progress.
     sends: int = 1
+    # Relative optimality gap of the plan's allocations: 0 when proven optimal; above 0 the
+    # plan was answered at the allocator's deadline, and a revision may follow the proof.
+    gap: float = 0.0
 
 
 class PlanAck(_Msg, frozen=True, kw_only=True):

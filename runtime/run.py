@@ -44,6 +44,8 @@ class Repair:
     removed: dict[str, float] = field(default_factory=dict)
     sim_time: float = 0.0
     wall: float = 0.0
+    gap: float = 0.0  # of the latest plan: above 0 it was answered at the allocator's deadline, not proven
+    first_gap: float = 0.0  # of the first plan (a revision "optimum proven" may have followed it)
 
 
 class RunWatcher:
@@ -95,6 +97,10 @@ class RunWatcher:
             r.robots = sorted(set(r.robots) | set(msg.robots))
             r.revisions = max(r.revisions, msg.revision)
             r.status = "allocated"
+            if msg.revision >= r.revisions:
+                r.gap = msg.gap
+            if msg.revision == 0:
+                r.first_gap = msg.gap
         elif isinstance(msg, m.ExecutionProgress) and msg.status in {"completed", "aborted"}:
             self.completions[msg.task_id] = self.completions.get(msg.task_id, 0) + 1
             r = self.repairs.setdefault(msg.task_id, Repair(msg.task_id, msg.region, "", wall=now))
@@ -167,6 +173,10 @@ class RunWatcher:
                 [f"+{a:g} {k}" for k, a in r.delivered.items()] + [f"-{a:g} {k}" for k, a in r.removed.items()]
             )
             realloc = f", {r.revisions} reallocation(s)" if r.revisions else ""
+            if r.gap > 0:
+                realloc += f", plan not proven optimal within the allocator's deadline: gap {r.gap:.2%}"
+            elif r.first_gap > 0:
+                realloc += f", first plan at gap {r.first_gap:.2%}, then proven"
             lines.append(
                 f"  {r.task_id:<14} {r.region:<4} {r.status:<9} {r.formula:<28} robots {','.join(r.robots) or '-'}"
                 f"{realloc}  {moved}  (t={r.sim_time:.1f} sim s)"

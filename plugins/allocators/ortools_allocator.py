@@ -106,6 +106,8 @@ class OrToolsAllocator:
 
     def _remember(self, key: tuple[Any, ...], problem: AllocationProblem, result: AllocationResult) -> AllocationResult:
         self.solved += 1
+        if result.gap > 0:
+            return result  # not proven optimal (a time limit): a later solve with more time may do better
         self._memo[key] = (problem.fleet, result)
         if len(self._memo) > MEMO_SIZE:
             self._memo.popitem(last=False)

@@ -32,6 +32,13 @@ Never silently stuck:
 
 Stuck things show in the heartbeat's status (``stuck: …``), hence in health, in
 ``mrta run``'s progress line and as the supervisor's alarm.
+
+Every plan is answered within ``--plan-deadline`` seconds (``[site] plan_deadline``,
+default 0.3; ``mrta.runtime.processes.anytime``): the exact plan when its ILPs are
+proven optimal in time, otherwise the best plan found with its gap (``gap`` in the plan,
+the log line and the run summary). Such a plan is then proven on a worker thread; when
+the exact team is better and the robots have not left yet, it is sent as the next
+revision (``reason="optimum proven"``). Other regions are planned meanwhile.
 """
 
 from __future__ import annotations
@@ -52,6 +59,7 @@ from mrta.core.world import EPSILON, World
 from mrta.runtime import messages as m
 from mrta.runtime.bus.base import Bus
 from mrta.runtime.process import Process
+from mrta.runtime.processes import anytime
 from mrta.runtime.processes.journal import Journal, add_state_argument, state_dir_from
 from mrta.runtime.security.trust import refuse, task_refusal
 
@@ -62,6 +70,7 @@ RECONCILE_AFTER = 2.0  # wall seconds a plan's robots may be reported free befor
 STUCK_FACTOR = 3.0  # a task is stuck after this many makespans without progress ...
 STUCK_SLACK = 120.0  # ... plus this many simulated seconds
 FINISHED_KEPT = 1000
+LEFT_AFTER = 1e-3  # metres from its planned start: a robot further away has left (no revision of its team)
 SETTLE = 0.5  # seconds after a start before recovered tasks are planned (their history comes in first)  # finished jobs remembered, so a redelivered task is not served again
 
 
@@ -133,10 +142,27 @@ class AllocateProcess(Process):
         silence_timeout: float = 3.0,
         ack_timeout: float = ACK_TIMEOUT,
         state_dir: object = None,
+        plan_deadline: float | str | None = "site",
     ) -> None:
         super().__init__(world, bus, process_id)
         self.allocator = registry.create("allocator", allocator)
         getattr(self.allocator, "warm_up", lambda: None)()  # off the first plan's path
+        # "site": the site's [site] plan_deadline, else the default; None: no deadline (wait for every proof).
+        if plan_deadline == "site":
+            site = world.site.plan_deadline
+            plan_deadline = anytime.DEFAULT_DEADLINE if site is None else site
+        assert not isinstance(plan_deadline, str)
+        self.plan_deadline = plan_deadline
+        self.quick = anytime.Budgeted(self.allocator, plan_deadline)
+        self.prover = (
+            None
+            if plan_deadline is None
+            else anytime.Prover(
+                world, lambda: registry.create("allocator", allocator), self._deliver_proof, self._proof_wanted
+            )
+        )
+        self._planned: tuple[RobotPlan, float, Fleet, str, dict[str, float], list[logistics.SiteRule] | None] | None
+        self._planned = None  # the last plan made, its gap and inputs (for its proof)
         self.fleet = fleet_of(world)
         self.silence_timeout = silence_timeout
         self.ack_timeout = ack_timeout
@@ -181,6 +207,8 @@ class AllocateProcess(Process):
         self.declare(self.bus.queryable(k.robot_state(), lambda _s: self._answer("robot")))
 
     def on_shutdown(self) -> None:
+        if self.prover is not None:
+            self.prover.close()
         self.journal.save(self._journal_state(), force=True)
 
     # --- what others may ask, and the journal ---------------------------------------------
@@ -354,13 +382,19 @@ class AllocateProcess(Process):
     def _plan(
         self, formula: str, required: dict[str, float], candidates: list[str], task: m.VerifiedTask | None = None
     ) -> RobotPlan:
-        tree = RoboticPlanningTree(self.world, self.allocator, fleet=self._subfleet(candidates))
+        fleet = self._subfleet(candidates)
+        tree = RoboticPlanningTree(self.world, self.quick, fleet=fleet)
+        self.quick.begin()  # the plan's deadline starts now
         # A new task's plan respects the site's ordering rules (formula ∧ rules); a
         # reallocation replans the rest of a plan that already did.
+        rules = None
         if task is None:
-            return tree.plan(formula, required)
-        rules = logistics.site_rules(self.world, task.state or self.world.initial_state(), task.issue.to_issue())
-        return tree.plan(formula, required, rules=rules)
+            plan = tree.plan(formula, required)
+        else:
+            rules = logistics.site_rules(self.world, task.state or self.world.initial_state(), task.issue.to_issue())
+            plan = tree.plan(formula, required, rules=rules)
+        self._planned = (plan, self.quick.gap if plan.feasible else 0.0, fleet, formula, dict(required), rules)
+        return plan
 
     def _dispatch(self) -> None:
         """Serve waiting tasks in arrival order with the robots free now."""
@@ -408,6 +442,8 @@ class AllocateProcess(Process):
 
     def _publish_plan(self, job: Job, plan: RobotPlan, revision: int, done: list[str], reason: str) -> None:
         task = job.task
+        made = self._planned if self._planned is not None and self._planned[0] is plan else None
+        gap = made[1] if made is not None else 0.0
         full = list(job.plan.task_visits) if job.plan is not None else list(plan.visits)
         out = m.AllocationPlan(
             task_id=task.id,
@@ -423,6 +459,7 @@ class AllocateProcess(Process):
             task_visits=full,
             reason=reason,
             detected=task.detected,
+            gap=gap,
         )
         job.plan, job.done = out, list(done)
         # Silence is counted from the assignment: a robot is lost when it says nothing for
@@ -435,13 +472,80 @@ class AllocateProcess(Process):
         self._changed()
         self.publish(self.keys.plan(task.region), out)
         self.log.info(
-            "plan %s r%d: %s with %s (makespan %.1f)",
+            "plan %s r%d: %s with %s (makespan %.1f)%s",
             task.id,
             revision,
             " → ".join(out.visits),
             ", ".join(out.robots),
             out.cost,
+            f"; not proven optimal within {self.plan_deadline:g} s: gap {gap:.2%}, proving" if gap > 0 else "",
         )
+        if gap > 0 and made is not None and self.prover is not None:
+            _, _, fleet, formula, required, rules = made
+            self.prover.submit(
+                anytime.Proof(
+                    task_id=task.id,
+                    revision=revision,
+                    fleet=fleet,
+                    formula=formula,
+                    required=required,
+                    rules=rules,
+                    cost=float(plan.cost),
+                    objective=float(plan.objective),
+                    gap=gap,
+                    started=time.monotonic(),
+                )
+            )
+
+    # --- proofs of plans published with a gap (worker thread -> process thread) ---------
+    def _proof_wanted(self, proof: anytime.Proof) -> bool:
+        """Still worth proving (read on the worker thread: a stale answer only wastes the proof)."""
+        job = self.jobs.get(proof.task_id)
+        return job is not None and not job.finished and job.plan is not None and job.plan.revision == proof.revision
+
+    def _deliver_proof(self, proof: anytime.Proof, plan: RobotPlan, seconds: float) -> None:
+        self.post(lambda: self._proved(proof, plan, seconds))
+
+    def _proved(self, proof: anytime.Proof, plan: RobotPlan, seconds: float) -> None:
+        """The exact plan of a task published with a gap: a revision if it is better and nobody has left."""
+        job = self.jobs.get(proof.task_id)
+        if job is None or job.finished or job.plan is None or job.plan.revision != proof.revision:
+            return  # revised (a robot lost) or over meanwhile: the proof is of a plan nobody follows
+        if not plan.feasible or not anytime.better(plan, proof):
+            self.log.info(
+                "plan %s r%d proven optimal in %.2f s (its gap was %.2f%%)",
+                proof.task_id,
+                proof.revision,
+                seconds,
+                100 * proof.gap,
+            )
+            return
+        left = [
+            r
+            for r, start in zip(proof.fleet.ids, proof.fleet.positions, strict=True)
+            if r in job.plan.robots and r in self.robots and _moved(self.robots[r].position, start)
+        ]
+        if left or job.done or job.moved:
+            self.log.info(
+                "plan %s r%d: the proof found a better team (makespan %.1f, not %.1f) in %.2f s, "
+                "but the robots have left; keeping it",
+                proof.task_id,
+                proof.revision,
+                plan.cost,
+                proof.cost,
+                seconds,
+            )
+            return
+        self.log.info(
+            "plan %s r%d: the proof found a better team in %.2f s (makespan %.1f, not %.1f): revising",
+            proof.task_id,
+            proof.revision,
+            seconds,
+            plan.cost,
+            proof.cost,
+        )
+        self._planned = (plan, 0.0, proof.fleet, proof.formula, dict(proof.required), proof.rules)
+        self._publish_plan(job, plan, revision=proof.revision + 1, done=list(job.done), reason="optimum proven")
 
     # --- execution feedback ------------------------------------------------------------
     def on_progress(self, p: m.ExecutionProgress, _key: str) -> None:
@@ -662,7 +766,30 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         default=ACK_TIMEOUT,
         help=f"seconds to wait for the executor's acknowledgement before a plan is sent again (default {ACK_TIMEOUT:g})",
     )
+    parser.add_argument(
+        "--plan-deadline",
+        type=_deadline,
+        default=None,
+        metavar="SECONDS|off",
+        help=(
+            "seconds a plan may take: later, the best plan found is sent with its gap and proven in the background "
+            f"(default: the site's [site] plan_deadline, else {anytime.DEFAULT_DEADLINE:g}; off: wait for the proof)"
+        ),
+    )
     add_state_argument(parser)
+
+
+def _deadline(text: str) -> float | str:
+    """Seconds, or "off" (no deadline); not given (None) means the site's setting."""
+    try:
+        value = anytime.parse_deadline(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+    return "off" if value is None else value
+
+
+def _moved(position: tuple[float, float], start: np.ndarray) -> bool:
+    return bool(np.hypot(position[0] - float(start[0]), position[1] - float(start[1])) > LEFT_AFTER)
 
 
 def build(world: World, bus: Bus, args: argparse.Namespace) -> Process:
@@ -674,4 +801,13 @@ def build(world: World, bus: Bus, args: argparse.Namespace) -> Process:
         silence_timeout=args.silence_timeout,
         ack_timeout=getattr(args, "ack_timeout", ACK_TIMEOUT),
         state_dir=state_dir_from(getattr(args, "state_dir", None)),
+        plan_deadline=_deadline_of(args),
     )
+
+
+def _deadline_of(args: argparse.Namespace) -> float | str | None:
+    """The flag's value for ``AllocateProcess``: not given -> "site", "off" -> None (no deadline)."""
+    given = getattr(args, "plan_deadline", None)
+    if given is None:
+        return "site"
+    return None if given == "off" else given
