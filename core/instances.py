@@ -265,9 +265,18 @@ def to_toml(raw: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
-def write_toml(raw: dict[str, Any], folder: str | Path) -> Path:
-    """Write ``raw`` as ``folder/world.toml``; returns the file."""
+def write_toml(raw: dict[str, Any], folder: str | Path, robot_table: bool = False) -> Path:
+    """Write ``raw`` as ``folder/world.toml``; returns the file.
+
+    ``robot_table``: its ``[[robots]]`` go to ``folder/robots.csv`` instead, named by a
+    ``[[robot_tables]]`` entry (``mrta.core.robot_table``): far faster to load at 10^4+ robots or types.
+    """
+    from mrta.core.robot_table import write_csv
+
     path = Path(folder) / "world.toml"
     path.parent.mkdir(parents=True, exist_ok=True)
+    if robot_table and raw.get("robots"):
+        write_csv(raw["robots"], path.parent / "robots.csv")
+        raw = {**{k: v for k, v in raw.items() if k != "robots"}, "robot_tables": [{"file": "robots.csv"}]}
     path.write_text(to_toml(raw), encoding="utf-8")
     return path

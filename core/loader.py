@@ -19,7 +19,7 @@ from typing import Any
 
 import msgspec
 
-from mrta.core import ltl
+from mrta.core import ltl, robot_table
 from mrta.core.errors import LTLError, OverrideError, WorldError
 from mrta.core.world import World, all_good, value_problem
 
@@ -78,6 +78,7 @@ def _read_with_includes(file: Path, seen: tuple[Path, ...]) -> dict[str, Any]:
         ) from None
     except tomllib.TOMLDecodeError as exc:
         raise WorldError(str(file), "", f"not valid TOML: {exc}") from None
+    raw = robot_table.read_tables(raw, file)  # [[robot_tables]]: CSV files relative to this one
     includes = raw.get("include", [])
     if not isinstance(includes, list) or not all(isinstance(i, str) for i in includes):
         raise WorldError(str(file), "include", 'must be a list of file names, e.g. include = ["fleet.toml"]')
@@ -300,6 +301,8 @@ def _check_capabilities(src: str, where: str, caps: Mapping[str, float], known: 
         raise WorldError(
             src, f"{where}.capabilities", "a robot needs at least one capability, e.g. { carry_water = 5 }"
         )
+    if caps.keys() <= known and min(caps.values()) >= 0:
+        return  # the usual case, checked in C: 10^4 capabilities x 10^2 robots took seconds one by one
     for name, value in caps.items():
         if name not in known:
             raise WorldError(

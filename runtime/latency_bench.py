@@ -105,6 +105,7 @@ def run(n: int = 200, world_path: str | Path = CHEMLAB, region: str = "p1", reso
                 publish(keys.resource(r.id), m.ResourceReading(region=r.id, resource=res, amount=th if th > 0 else 0.0))
         _drain_plans(inbox, publish, keys, 2.0)
         latencies, model = [], []
+        gaps = 0  # plans answered at the allocator's deadline with a gap
         for i in range(n):
             sent = time.perf_counter()
             publish(keys.resource(region), m.ResourceReading(region=region, resource=resource, amount=broken, seq=0))
@@ -118,12 +119,13 @@ def run(n: int = 200, world_path: str | Path = CHEMLAB, region: str = "p1", reso
                     continue
                 if isinstance(msg, m.VerifiedTask) and msg.region == region:
                     task_model = msg.model_seconds
-                elif isinstance(msg, m.AllocationPlan) and msg.region == region:
-                    plan = msg
+                elif isinstance(msg, m.AllocationPlan) and msg.region == region and msg.revision == 0:
+                    plan = msg  # (a later revision, "optimum proven", is not this disturbance's answer)
             if plan is None:
                 raise RuntimeError(f"disturbance {i}: no plan within 10 s")
             latencies.append((time.perf_counter() - sent - task_model) * 1000)
             model.append(task_model * 1000)
+            gaps += plan.gap > 0
             # Play the executor: the region is restored and the task completed.
             restore = m.ResourceReading(region=region, resource=resource, amount=restored)
             publish(keys.resource(region), restore)
@@ -142,6 +144,7 @@ def run(n: int = 200, world_path: str | Path = CHEMLAB, region: str = "p1", reso
             "p99_ms": latencies[min(len(latencies) - 1, int(round(0.99 * len(latencies))) - 1)],
             "max_ms": latencies[-1],
             "model_ms_excluded": sum(model),
+            "plans_with_gap": float(gaps),
         }
     finally:
         if bus is not None:
@@ -158,7 +161,7 @@ def run(n: int = 200, world_path: str | Path = CHEMLAB, region: str = "p1", reso
 
 
 def run_large(
-    n: int = 200, regions: int = 10, robots: int = 3000, say: Callable[[str], None] | None = None
+    n: int = 200, regions: int = 10, robots: int = 3000, say: Callable[[str], None] | None = None, seed: int = 0
 ) -> dict[str, Any]:
     """``run`` on a generated large site: ``regions`` watched regions, ``robots`` real-valued carriers.
 
@@ -169,13 +172,25 @@ def run_large(
     from mrta.core import instances
 
     with tempfile.TemporaryDirectory(prefix="mrta-latency-") as folder:
-        path = instances.write_toml(instances.latency_raw(regions, robots), folder)
+        path = instances.write_toml(instances.latency_raw(regions, robots, seed=seed), folder)
         if say is not None:
-            say(f"latency on {regions} regions x {robots} robots: starting a router and the processes")
+            say(f"latency on {regions} regions x {robots} robots, seed {seed}: starting a router and the processes")
         result = run(n, world_path=path, region="o1", resource="r1")
     result["regions"] = float(regions)
     result["robots"] = float(robots)
+    result["seed"] = float(seed)
     return result
+
+
+def over_seeds(runs: list[dict[str, Any]]) -> dict[str, Any]:
+    """Several seeds' runs in one document: the worst median, p99 and max, and each run."""
+    return {
+        "seeds": runs,
+        "median_ms": max(r["median_ms"] for r in runs),
+        "p99_ms": max(r["p99_ms"] for r in runs),
+        "max_ms": max(r["max_ms"] for r in runs),
+        "plans_with_gap": sum(r.get("plans_with_gap", 0.0) for r in runs),
+    }
 
 
 def _drain_plans(inbox: queue.Queue[m.Message], publish, keys: Keys, seconds: float) -> None:

@@ -497,3 +497,73 @@ def test_bench_hard_reports_the_distribution_over_seeds(cli) -> None:
     assert len({json.dumps(instances.regions_raw(10, seed=s)["regions"]) for s in range(3)}) == 3
     bad = cli("bench", "hard-regions", "--seeds", "0")
     assert bad.code == 2 and "--seeds" in bad.err
+
+
+# --- issue 21: robot tables (CSV) beside world.toml --------------------------------------------
+def test_a_site_with_a_robot_table_loads_as_the_same_site_in_toml(tmp_path) -> None:
+    raw = instances.types_raw(40, robots=12, seed=5)
+    in_toml = load_world(instances.write_toml(raw, tmp_path / "toml"))
+    in_csv = load_world(instances.write_toml(raw, tmp_path / "csv", robot_table=True))
+    assert (tmp_path / "csv" / "robots.csv").exists() and "[[robots]]" not in (tmp_path / "csv/world.toml").read_text()
+    assert [r.id for r in in_csv.robots] == [r.id for r in in_toml.robots]
+    assert all(a == b for a, b in zip(in_csv.robots, in_toml.robots, strict=True))
+    a, b = fleet_of(in_csv), fleet_of(in_toml)
+    assert np.array_equal(a.capabilities, b.capabilities) and np.array_equal(a.positions, b.positions)
+
+
+def _table_site(tmp_path, table: str, extra: str = "") -> str:
+    (tmp_path / "robots.csv").write_text(table, encoding="utf-8")
+    site = (
+        '[site]\nname = "t"\n[environment]\nltl = "GF pi1"\npropositions = { pi1 = "p1" }\n'
+        '[[resources]]\nname = "water"\n[[resources]]\nname = "soil"\n[[regions]]\nid = "p1"\ncenter = [1.0, 1.0]\n'
+        "resources = { water = 1.0 }\nthresholds = { water = 2.0 }\n"
+        '[[regions]]\nid = "p2"\ncenter = [5.0, 5.0]\nresources = { water = 100.0 }\n'
+        '[[suppliers]]\nregion = "p2"\nresource = "water"\n'
+        f'[[robot_tables]]\nfile = "robots.csv"\nclass = "carrier"\n{extra}'
+    )
+    (tmp_path / "world.toml").write_text(site, encoding="utf-8")
+    return str(tmp_path / "world.toml")
+
+
+def test_a_robot_table_may_leave_cells_empty_and_quote_ids(tmp_path) -> None:
+    table = 'id,x,y,speed,carry_water,carry_soil\n"r1",0,0,,3,0\nr2,1.5,2,0.5,,2\nr3,2,2,1,1,1\n'
+    world = load_world(_table_site(tmp_path, table))
+    assert [(r.id, r.robot_class, r.speed) for r in world.robots] == [
+        ("r1", "carrier", 1.0),
+        ("r2", "carrier", 0.5),
+        ("r3", "carrier", 1.0),
+    ]
+    assert world.robots[0].capabilities == {"carry_water": 3.0} and world.robots[1].capabilities == {"carry_soil": 2.0}
+
+
+@pytest.mark.parametrize(
+    ("table", "where", "what"),
+    [
+        ("id,x,y,carry_water\nr1,0,zero,3\n", "row 2, column y", "'zero' is not a number"),
+        ("id,x,carry_water\nr1,0,3\n", "row 1", "no column 'y'"),
+        ("id,x,y,carry_water\nr1,0,0,3\nr2,0,0\n", "row 3", "3 cells, the header has 4"),
+        ("id,x,y,carry_water\nr1,0,0,-3\n", "row 2, column carry_water", ">= 0"),
+        ("id,x,y,carry_water\nr1,,0,3\n", "row 2, column x", "needs a position"),
+        ("id,x,y,carry_water,carry_water\nr1,0,0,3,3\n", "row 1, column 5", "appears twice"),
+        ("id,x,y,carry_water\nr1,0,0,inf\n", "row 2, column carry_water", "finite"),
+    ],
+)
+def test_a_bad_robot_table_names_its_file_row_and_column(tmp_path, table: str, where: str, what: str) -> None:
+    from mrta.core.errors import WorldError
+
+    with pytest.raises(WorldError) as err:
+        load_world(_table_site(tmp_path, table))
+    assert err.value.file.endswith("robots.csv") and err.value.where == where and what in err.value.detail
+
+
+def test_a_missing_robot_table_or_a_bad_entry_is_named(tmp_path, cli) -> None:
+    from mrta.core.errors import WorldError
+
+    path = _table_site(tmp_path, "id,x,y,carry_water\nr1,0,0,3\n")
+    (tmp_path / "robots.csv").unlink()
+    with pytest.raises(WorldError, match="robot table not found"):
+        load_world(path)
+    with pytest.raises(WorldError, match=r"robot_tables\[1\].colour"):
+        load_world(_table_site(tmp_path, "id,x,y,carry_water\nr1,0,0,3\n", '[[robot_tables]]\ncolour = "red"\n'))
+    out = cli("world", "check", _table_site(tmp_path, "id,x,y,carry_water\nr1,0,zz,3\n"))
+    assert out.code == 2 and "robots.csv: row 2, column y" in out.err and "Traceback" not in out.err

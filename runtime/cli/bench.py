@@ -45,7 +45,10 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
         type=int,
         default=None,
         metavar="N",
-        help="hard families: seeds 0..N-1 per point, reported as median, p90, max and worst seed (default 20)",
+        help=(
+            "hard families: seeds 0..N-1 per point, reported as median, p90, max and worst seed (default 20); "
+            "latency --large: one run per seed (default 1)"
+        ),
     )
     parser.add_argument("--points", default="", metavar="N,N,...", help="only these sizes (e.g. 6,60)")
     parser.add_argument("--allocator", default="ortools", help="allocator plugin (default: ortools)")
@@ -137,7 +140,8 @@ def run(args: argparse.Namespace) -> int:
         from mrta.runtime import latency_bench
 
         if args.large:
-            latency = latency_bench.run_large(args.disturbances, say=_say)
+            runs = [latency_bench.run_large(args.disturbances, say=_say, seed=s) for s in range(args.seeds or 1)]
+            latency = runs[0] if len(runs) == 1 else latency_bench.over_seeds(runs)
         else:
             _say(f"latency: starting a router and the processes for {args.disturbances} disturbances")
             latency = latency_bench.run(args.disturbances, world_path=resolve_world_path(args.world))
@@ -147,6 +151,8 @@ def run(args: argparse.Namespace) -> int:
                 f"latency over {args.disturbances} disturbances (reading → violation → task → plan, model time "
                 f"excluded): median {latency['median_ms']:.1f} ms, p99 {latency['p99_ms']:.1f} ms "
                 f"(target p99 < 50 ms), max {latency['max_ms']:.1f} ms"
+                + (f"; over {len(latency['seeds'])} seeds, the worst of each" if "seeds" in latency else "")
+                + f"; {latency.get('plans_with_gap', 0):.0f} plan(s) answered at the deadline with a gap"
             )
     if args.sweep == "faults":
         # Not part of "all" either: each try is a whole `mrta run` with a fault injected.
