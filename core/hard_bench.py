@@ -22,6 +22,7 @@ each seed beside its own LP floor.
 
 from __future__ import annotations
 
+import functools
 import gc
 import json
 import os
@@ -44,6 +45,11 @@ from mrta.core.robot_tree import RoboticPlanningTree
 from mrta.core.solve import CachedInference, Solver, make_inference
 from mrta.core.world import World
 
+
+def _regions_of(k: int, seed: int) -> World:
+    return instances.regions_world(k, seed=seed)
+
+
 # family -> size -> world builder from a seed. Sizes are robots, resource types or regions.
 FAMILIES: dict[str, dict[int, Callable[[int], World]]] = {
     "fleet": {
@@ -52,7 +58,7 @@ FAMILIES: dict[str, dict[int, Callable[[int], World]]] = {
     },
     "fleet10": {15_000: lambda seed: instances.fleet_world(15_000, types=10, broken=6, per_region=4, seed=seed)},
     "types": {10_000: lambda seed: instances.types_world(10_000, robots=300, seed=seed)},
-    "regions": {k: lambda seed, k=k: instances.regions_world(k, seed=seed) for k in (10, 20, 50)},
+    "regions": {k: functools.partial(_regions_of, k) for k in (10, 20, 50)},
 }
 SEEDS = 20  # seeds per point by default
 DESCRIPTION = {
@@ -286,7 +292,8 @@ def run_seed(
     fleet_of(world)
     inference = CachedInference(world, make_inference(world))
     _search(world, inference, allocator)
-    warm, floors = [], []
+    warm: list[float] = []
+    floors: list[float] = []
     for k in range(repeat):
         say(f"{family} {size} seed {seed}: warm run {k + 1}/{repeat}")
         gc.collect()

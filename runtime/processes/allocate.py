@@ -47,6 +47,7 @@ import argparse
 import threading
 import time
 from collections import deque
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import msgspec
@@ -161,7 +162,7 @@ class AllocateProcess(Process):
                 world, lambda: registry.create("allocator", allocator), self._deliver_proof, self._proof_wanted
             )
         )
-        self._planned: tuple[RobotPlan, float, Fleet, str, dict[str, float], list[logistics.SiteRule] | None] | None
+        self._planned: tuple[RobotPlan, float, Fleet, str, dict[str, float], Sequence[logistics.SiteRule] | None] | None
         self._planned = None  # the last plan made, its gap and inputs (for its proof)
         self.fleet = fleet_of(world)
         self.silence_timeout = silence_timeout
