@@ -265,7 +265,13 @@ def run_point(
     """The point over ``seeds``; per seed ``repeat`` cold and warm runs (their medians) and its LP floor."""
     point = HardPoint(family, size)
     for seed in seeds:
-        point.seeds.append(run_seed(family, size, seed, repeat, allocator, cold, say))
+        run = run_seed(family, size, seed, repeat, allocator, cold, say)
+        point.seeds.append(run)
+        if say is not None:  # each seed as it ends: a long bench never keeps everything for the end
+            say(
+                f"{family} {size} seed {seed}: cold {_s(run.cold_s)} s, warm {_s(run.warm_s)} s, "
+                f"LP floor {_s(run.floor_s)} s, {run.ilps} ILPs, {'satisfied' if run.satisfied else 'NOT satisfied'}"
+            )
     return point
 
 
