@@ -140,7 +140,13 @@ def run(args: argparse.Namespace) -> int:
         from mrta.runtime import latency_bench
 
         if args.large:
-            runs = [latency_bench.run_large(args.disturbances, say=_say, seed=s) for s in range(args.seeds or 1)]
+            runs = []
+            for seed in range(args.seeds or 1):
+                runs.append(latency_bench.run_large(args.disturbances, say=_say, seed=seed))
+                _say(
+                    f"seed {seed}: median {runs[-1]['median_ms']:.1f} ms, p99 {runs[-1]['p99_ms']:.1f} ms, "
+                    f"max {runs[-1]['max_ms']:.1f} ms, {runs[-1]['plans_with_gap']:.0f} plan(s) with a gap"
+                )
             latency = runs[0] if len(runs) == 1 else latency_bench.over_seeds(runs)
         else:
             _say(f"latency: starting a router and the processes for {args.disturbances} disturbances")
