@@ -195,3 +195,38 @@ def test_a_plan_from_an_older_allocator_without_a_gap_still_decodes():
     del old["gap"]
     back = m.Decoder().decode(msgspec.msgpack.encode(old))
     assert isinstance(back, m.AllocationPlan) and back.gap == 0.0
+
+
+def test_the_run_summary_names_a_plan_sent_with_its_gap_and_a_proven_one(chemlab):
+    from mrta.runtime.bus.memory import MemoryBus as Bus
+    from mrta.runtime.keys import Keys
+    from mrta.runtime.run import RunWatcher
+
+    hub = MemoryHub()
+    watcher, sender = RunWatcher(chemlab, Bus(hub)), Bus(hub)
+    keys = Keys(chemlab.site.name)
+    issue = m.IssueData(region="p1", deficits={"water": 5.0})
+
+    def plan(task: str, revision: int, gap: float, reason: str = "initial") -> None:
+        msg = m.AllocationPlan(
+            task_id=task,
+            revision=revision,
+            region="p1",
+            visits=["p7", "p1"],
+            robots=["r7"],
+            issue=issue,
+            gap=gap,
+            reason=reason,
+        )
+        sender.publish(keys.plan("p1"), m.encode(m.stamp(msg, "test")))
+
+    plan("t1", 0, 0.0123)
+    plan("t2", 0, 0.02)
+    plan("t2", 1, 0.0, "optimum proven")
+    hub.flush()
+    watcher.pump(0.5)
+    text = watcher.summary()
+    line1 = next(x for x in text.splitlines() if x.strip().startswith("t1"))
+    line2 = next(x for x in text.splitlines() if x.strip().startswith("t2"))
+    assert "not proven optimal within the allocator's deadline: gap 1.23%" in line1
+    assert "first plan at gap 2.00%, then proven" in line2
