@@ -271,14 +271,14 @@ def run(
 ) -> int:
     """Start the launch file's site and (optionally) stop once verified; the exit code."""
     from mrta.runtime.bus.zenoh_bus import ZenohBus
-    from mrta.runtime.foxglove_feed import LogTee
-    from mrta.runtime.recording import Recorder
+    from mrta.runtime.foxglove.feed import LogTee
+    from mrta.runtime.recording.recorder import Recorder
 
     tee = LogTee(out if out is not None else sys.stdout)
     out = tee  # type: ignore[assignment]  # a text stream: the launcher only writes and flushes
     live = None
     if foxglove is not None:
-        from mrta.runtime.foxglove_server import LiveView
+        from mrta.runtime.foxglove.server import LiveView
 
         live = LiveView(world.site.name, world, *foxglove)  # binds first: a busy port fails before any launch
         tee.attach(live.log_line)

@@ -1,7 +1,7 @@
 """The JSON run log: everything ``mrta report`` needs to draw a run.
 
 The simulator writes one (``PyBulletSimulator.run_log()``), a recording converts to one
-(``mrta.runtime.recording.run_log_from_recording``), and anyone can write one by hand:
+(``mrta.runtime.recording.recorder.run_log_from_recording``), and anyone can write one by hand:
 the format is documented in docs/report.md. Fields added later get defaults, so old
 logs keep loading (``format`` names the version).
 """

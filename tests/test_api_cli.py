@@ -89,7 +89,7 @@ def test_bash_completion_script_loads_and_completes_commands(cli):
 
 
 def test_report_task_end_times_are_the_simulators(chemlab, tmp_path):
-    from mrta.runtime.recording import RecordingWriter, run_log_from_recording
+    from mrta.runtime.recording.recorder import RecordingWriter, run_log_from_recording
 
     wall0, sec = 1_700_000_000 * 10**9, 10**9
     issue = m.IssueData(region="p5", deficits={"instruments": 3.0})

@@ -6,7 +6,7 @@ import json
 
 import pytest
 
-from mrta.core import bench
+from mrta.runtime.bench import paper
 
 
 def test_bench_smallest_points_json(cli) -> None:
@@ -25,24 +25,24 @@ def test_bench_table_and_monolithic_baseline(cli) -> None:
 
 
 def test_generated_worlds_break_what_the_paper_says() -> None:
-    assert bench.robots_world(60).robot_count == 60
-    w = bench.resources_world(20)
+    assert paper.robots_world(60).robot_count == 60
+    w = paper.resources_world(20)
     assert len(w.region("p7").violations()) == 20 and w.robot_count == 30
-    assert [r for r in ("p1", "p2", "p3") if bench.regions_world(3).region(r).violations()] == ["p1", "p2", "p3"]
+    assert [r for r in ("p1", "p2", "p3") if paper.regions_world(3).region(r).violations()] == ["p1", "p2", "p3"]
 
 
 def test_real_valued_robots_sweep_goes_through_the_ilp():
     import numpy as np
 
-    from mrta.core import bench
     from mrta.core.fleet import fleet_of
+    from mrta.runtime.bench import paper
 
-    world = bench.robots_world(60, integer=False)
+    world = paper.robots_world(60, integer=False)
     caps = fleet_of(world).capabilities
     assert not np.allclose(caps, np.round(caps))  # no whole numbers, hence no classes of alike robots
-    point = bench.run_point("robots-real", 60, repeat=1, memory=False)
+    point = paper.run_point("robots-real", 60, repeat=1, memory=False)
     assert point.satisfied
-    assert point.paper == bench.PAPER["robots"][60]
+    assert point.paper == paper.PAPER["robots"][60]
     assert point.ilps > 0
     # Each repair's allocation went to the solver, not to the exact class enumeration
     # (which whole-number fleets take) nor to the trivial "nothing needed" answer.
@@ -56,7 +56,7 @@ def test_real_valued_robots_sweep_goes_through_the_ilp():
 @pytest.mark.slow
 @pytest.mark.timeout(120)
 def test_latency_benchmark_runs_end_to_end_over_a_real_router():
-    from mrta.runtime import latency_bench
+    from mrta.runtime.bench import latency as latency_bench
 
     result = latency_bench.run(20)
     assert result["n"] == 20

@@ -14,7 +14,7 @@ from pathlib import Path
 import psutil
 import pytest
 
-from mrta.runtime.fault_bench import still_running
+from mrta.runtime.bench.faults import still_running
 
 from .conftest import CHEMLAB, ROOT
 

@@ -6,14 +6,14 @@ allocator logs its first plan, and asserts that the run still ends verified, wit
 final readings of a fault-free run (the chemlab ends exactly at its thresholds, so a
 second repair of any region shows), every region repaired once or sent to the fail-safe.
 ``sigkill-run`` asserts instead that no child of the killed ``mrta run`` is left.
-The harness is ``mrta.runtime.fault_bench`` (also behind ``mrta bench faults``).
+The harness is ``mrta.runtime.bench.faults`` (also behind ``mrta bench faults``).
 """
 
 from __future__ import annotations
 
 import pytest
 
-from mrta.runtime import fault_bench
+from mrta.runtime.bench import faults as fault_bench
 
 pytestmark = [pytest.mark.slow, pytest.mark.integration]
 

@@ -11,12 +11,12 @@ import jsonschema
 import msgspec
 import pytest
 
-from mrta.runtime import foxglove_schema as fs
 from mrta.runtime import messages as m
 from mrta.runtime.bus import MemoryBus, MemoryHub
-from mrta.runtime.foxglove_feed import LogTee, parse_log_line
-from mrta.runtime.foxglove_scene import OK, REPAIRING, STATE_COLOURS, VIOLATED
-from mrta.runtime.recording import (
+from mrta.runtime.foxglove import schema as fs
+from mrta.runtime.foxglove.feed import LogTee, parse_log_line
+from mrta.runtime.foxglove.scene import OK, REPAIRING, STATE_COLOURS, VIOLATED
+from mrta.runtime.recording.recorder import (
     count_messages,
     metadata,
     read_recording,
@@ -135,7 +135,7 @@ def test_a_recording_has_a_schema_on_every_channel_and_draws_the_site(chemlab, t
 
 def test_a_recording_is_reported_without_the_world_file(cli, chemlab, tmp_path, monkeypatch):
     from mrta.core.loader import load_world
-    from mrta.runtime.recording import metadata
+    from mrta.runtime.recording.recorder import metadata
 
     # Recorded from a copy of the world file, which is then gone: only the attachment is left.
     monkeypatch.chdir(tmp_path)
@@ -175,7 +175,7 @@ def test_a_recording_of_the_old_msgpack_format_still_reads(cli, chemlab, tmp_pat
 
 
 def test_malformed_payloads_are_counted_not_recorded(tmp_path):
-    from mrta.runtime.recording import RecordingWriter
+    from mrta.runtime.recording.recorder import RecordingWriter
 
     with RecordingWriter(tmp_path / "x.mcap", site="s") as w:
         w.write("mrta/s/resource/p1", b"\x93garbage")
@@ -190,7 +190,7 @@ def test_process_log_lines_become_foxglove_logs(tmp_path):
 
     from foxglove.messages import LogLevel
 
-    from mrta.runtime.recording import RecordingWriter
+    from mrta.runtime.recording.recorder import RecordingWriter
 
     assert parse_log_line("[monitor] WARNING mrta.monitor: late reading") == (
         "monitor",
@@ -216,7 +216,7 @@ def test_process_log_lines_become_foxglove_logs(tmp_path):
 
 
 def test_the_live_view_serves_the_scene_to_a_websocket_client(chemlab):
-    from mrta.runtime.foxglove_server import LiveView
+    from mrta.runtime.foxglove.server import LiveView
 
     hub = MemoryHub()
     bus, publisher = MemoryBus(hub), MemoryBus(hub)
@@ -256,7 +256,7 @@ def test_the_live_view_serves_the_scene_to_a_websocket_client(chemlab):
 
 def test_the_live_view_stays_on_loopback_unless_told(cli):
     from mrta.core.errors import InputError
-    from mrta.runtime.foxglove_server import check_endpoint, parse_endpoint
+    from mrta.runtime.foxglove.server import check_endpoint, parse_endpoint
 
     assert parse_endpoint("127.0.0.1:0") == ("127.0.0.1", 0)
     assert parse_endpoint("9000") == ("127.0.0.1", 9000)
@@ -276,12 +276,12 @@ def test_the_live_view_stays_on_loopback_unless_told(cli):
 def test_the_layout_in_docs_is_the_one_the_code_builds_and_names_real_fields(chemlab):
     import re
 
-    from mrta.runtime.foxglove_layout import layout, main
-    from mrta.runtime.foxglove_scene import SiteScene
+    from mrta.runtime.foxglove.layout import layout, main
+    from mrta.runtime.foxglove.scene import SiteScene
     from tests.conftest import ROOT
 
     committed = json.loads((ROOT / "docs" / "foxglove-layout.json").read_text())
-    assert committed == json.loads(layout(chemlab).to_json())  # regenerate: see runtime/foxglove_layout.py
+    assert committed == json.loads(layout(chemlab).to_json())  # regenerate: see runtime/foxglove/layout.py
     scene = SiteScene(chemlab)
     text = json.dumps(committed)
     paths = re.findall(r'"/levels/(\w+)\.([\w.]+)"', text)
@@ -295,8 +295,8 @@ def test_the_layout_in_docs_is_the_one_the_code_builds_and_names_real_fields(che
 
 
 def test_a_region_goes_violated_then_being_repaired_then_ok(chemlab):
-    from mrta.runtime import foxglove_scene
-    from mrta.runtime.foxglove_scene import FREE, SiteScene
+    from mrta.runtime.foxglove import scene as foxglove_scene
+    from mrta.runtime.foxglove.scene import FREE, SiteScene
 
     scene = SiteScene(chemlab)
     assert scene.state("p1") == VIOLATED and scene.state("p7") == FREE  # the world's own readings

@@ -7,8 +7,8 @@ import math
 import pytest
 
 from mrta.runtime import messages as m
-from mrta.runtime.foxglove_tf import POSES_TOPIC, TF_TOPIC
-from mrta.runtime.recording import Recorder
+from mrta.runtime.foxglove.tf import POSES_TOPIC, TF_TOPIC
+from mrta.runtime.recording.recorder import Recorder
 from tests.foxglove_client import decode, read_mcap
 
 
@@ -53,7 +53,7 @@ def test_a_recording_has_a_frame_per_robot_with_its_heading(chemlab, tmp_path):
 
 
 def test_the_layout_shows_the_robots_poses(chemlab):
-    from mrta.runtime.foxglove_layout import layout
+    from mrta.runtime.foxglove.layout import layout
 
     assert POSES_TOPIC in layout(chemlab).to_json()
 
@@ -63,7 +63,7 @@ def test_the_live_view_speaks_both_subprotocols_and_sends_robot_frames(chemlab, 
     import asyncio
 
     from mrta.runtime.bus.memory import MemoryBus, MemoryHub
-    from mrta.runtime.foxglove_server import LiveView
+    from mrta.runtime.foxglove.server import LiveView
     from tests.foxglove_client import subscribe
 
     hub = MemoryHub()
@@ -90,7 +90,7 @@ def test_a_client_publishes_a_disturbance_as_the_sensor(chemlab):
     import json
 
     from mrta.runtime.bus.memory import MemoryBus, MemoryHub
-    from mrta.runtime.foxglove_server import DISTURBANCE_TOPIC, LiveView
+    from mrta.runtime.foxglove.server import DISTURBANCE_TOPIC, LiveView
     from mrta.runtime.sensor import Sensor
     from tests.foxglove_client import publish
 
@@ -197,7 +197,7 @@ def test_a_disturbance_published_from_foxglove_reaches_a_running_site_as_the_sen
     import threading
     import time
 
-    from mrta.runtime.foxglove_server import DISTURBANCE_TOPIC
+    from mrta.runtime.foxglove.server import DISTURBANCE_TOPIC
     from tests.conftest import CHEMLAB
     from tests.foxglove_client import publish
 

@@ -6,7 +6,6 @@ from collections.abc import Sequence
 
 import pytest
 
-from mrta.core import inference_bench
 from mrta.core.errors import InputError
 from mrta.core.inference import (
     Backend,
@@ -18,6 +17,7 @@ from mrta.core.inference import (
 from mrta.core.issue import describe
 from mrta.core.loader import apply_overrides
 from mrta.core.verify import verify
+from mrta.runtime.bench import inference as inference_bench
 
 from .test_verify import TABLE_III
 

@@ -83,7 +83,7 @@ def test_the_recording_of_a_live_run_is_drawn_by_mrta_report(recorded, tmp_path)
     for region in ("p1", "p2", "p3", "p4", "p5"):
         assert f"<td>{region}-" in page  # every repair is in the task table (ids start with the region)
 
-    from mrta.runtime.recording import run_log_from_recording
+    from mrta.runtime.recording.recorder import run_log_from_recording
 
     log = run_log_from_recording(path)
     assert log.verification is not None and log.verification["satisfied"] is True
@@ -123,7 +123,7 @@ def test_replaying_the_recording_reproduces_the_final_readings(recorded, tmp_pat
         [*MRTA, "replay", str(path), "--report", str(tmp_path / "r")], capture_output=True, text=True, timeout=120
     )
     assert out.returncode == 0 and (tmp_path / "r" / "index.html").exists(), out.stderr[-2000:]
-    from mrta.runtime.recording import run_log_from_recording
+    from mrta.runtime.recording.recorder import run_log_from_recording
 
     last = run_log_from_recording(path).samples[-1].readings
     assert {cell: last[cell[0]][cell[1]] for cell in final} == pytest.approx(final)

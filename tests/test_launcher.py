@@ -12,7 +12,7 @@ import time
 import pytest
 
 from mrta.core.errors import InputError
-from mrta.runtime.fault_bench import still_running
+from mrta.runtime.bench.faults import still_running
 from mrta.runtime.launcher import Launcher, ProcessGroup, process_argv
 from mrta.runtime.launchfile import ProcessSpec, load_launch_file
 

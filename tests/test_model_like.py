@@ -4,11 +4,12 @@ from __future__ import annotations
 
 import json
 
-from mrta.core import inference_bench, registry
+from mrta.core import registry
 from mrta.core.inference import GenerationRequest, extract_formula
 from mrta.core.issue import describe
 from mrta.core.verify import verify
 from mrta.plugins.backends.mimic import RIGHT, WRONG, MimicBackend
+from mrta.runtime.bench import inference as inference_bench
 
 
 def _answers(world, region, seeds=range(40)):

@@ -11,7 +11,7 @@ from mrta.runtime import messages as m
 from mrta.runtime.bus import MemoryBus, MemoryHub
 from mrta.runtime.pybullet_sim import PyBulletSimulator
 from mrta.runtime.pybullet_sim.bridge import BusBridge
-from mrta.runtime.recording import (
+from mrta.runtime.recording.recorder import (
     ProgressBar,
     Recorder,
     RecordingError,
@@ -97,7 +97,7 @@ def test_a_recording_becomes_a_run_log(chemlab, tmp_path):
 
 
 def test_a_run_log_from_a_recording_is_on_simulated_time(chemlab, tmp_path):
-    from mrta.runtime.recording import RecordingWriter
+    from mrta.runtime.recording.recorder import RecordingWriter
 
     # A simulator at ten times wall speed, whose recording starts 30 simulated seconds in.
     wall0, s = 1_700_000_000 * 10**9, 10**9
@@ -124,7 +124,7 @@ def test_a_run_log_from_a_recording_is_on_simulated_time(chemlab, tmp_path):
 
 
 def test_replay_to_a_callable_keeps_order(tmp_path):
-    from mrta.runtime.recording import RecordingWriter
+    from mrta.runtime.recording.recorder import RecordingWriter
 
     path = tmp_path / "x.mcap"
     with RecordingWriter(path, site="s") as w:
@@ -159,7 +159,7 @@ def test_progress_bar_draws_on_the_given_stream():
 
 def test_make_sure_records_a_message_the_subscription_has_not_delivered(tmp_path):
     from mrta.runtime.bus.memory import MemoryBus, MemoryHub
-    from mrta.runtime.recording import Recorder, read_recording
+    from mrta.runtime.recording.recorder import Recorder, read_recording
 
     heard = m.encode(m.VerificationState(verified=False, suffix_cycles=2))
     final = m.encode(m.VerificationState(verified=True, suffix_cycles=2))
@@ -175,8 +175,8 @@ def test_make_sure_records_a_message_the_subscription_has_not_delivered(tmp_path
 
 
 def test_a_fail_safe_in_a_recording_is_an_incident_and_a_reason(chemlab, tmp_path):
-    from mrta.runtime.recording import RecordingWriter
-    from mrta.runtime.report import verdict
+    from mrta.runtime.recording.recorder import RecordingWriter
+    from mrta.runtime.recording.report import verdict
 
     wall0 = 1_700_000_000 * 10**9
     with RecordingWriter(tmp_path / "f.mcap", site="chemlab", world=chemlab) as w:

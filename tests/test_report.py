@@ -102,7 +102,7 @@ def test_bad_run_logs_are_input_errors(cli, tmp_path, content):
 
 
 def test_the_verdict_says_why_a_run_did_not_verify(run_json):
-    from mrta.runtime.report import task_summary, verdict
+    from mrta.runtime.recording.report import task_summary, verdict
 
     log = runlog.load(run_json)
     ok, headline, reasons = verdict(log)  # p1, p3, p4 were never repaired in this run
@@ -120,7 +120,7 @@ def test_the_verdict_says_why_a_run_did_not_verify(run_json):
 
 
 def test_the_time_axes_skip_the_start_up_stretch(run_json):
-    from mrta.runtime.report import _start_time
+    from mrta.runtime.recording.report import _start_time
 
     log = runlog.load(run_json)
     assert _start_time(log) == 0.0  # the offline simulator starts working at once

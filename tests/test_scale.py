@@ -14,7 +14,7 @@ import pytest
 import spot
 from ortools.linear_solver import pywraplp
 
-from mrta.core import bench, cover, hard_bench, instances, ltl, registry
+from mrta.core import cover, ltl, registry
 from mrta.core.allocation import AllocationProblem, covers, reduce
 from mrta.core.fleet import Fleet, fleet_of
 from mrta.core.loader import load_world
@@ -22,6 +22,8 @@ from mrta.core.resource_tree import ResourcePlanningTree
 from mrta.core.robot_tree import RoboticPlanningTree
 from mrta.core.solve import Solver, make_inference, solve
 from mrta.core.world import EPSILON
+from mrta.runtime.bench import hard as hard_bench
+from mrta.runtime.bench import instances, paper
 
 
 def plain_ilp(problem: AllocationProblem) -> float:
@@ -53,9 +55,9 @@ SMALL_FAMILIES = {
     "fleet10": lambda: instances.fleet_world(200, types=10, broken=2, per_region=4, seed=2, needs=(10.0, 60.0)),
     "types": lambda: instances.types_world(80, robots=14, seed=3),
     "regions": lambda: instances.regions_world(4, seed=4),
-    "robots": lambda: bench.robots_world(60),
-    "robots-real": lambda: bench.robots_world(60, integer=False),
-    "resources": lambda: bench.resources_world(20),
+    "robots": lambda: paper.robots_world(60),
+    "robots-real": lambda: paper.robots_world(60, integer=False),
+    "resources": lambda: paper.resources_world(20),
 }
 
 

@@ -155,7 +155,7 @@ def main(argv: list[str] | None = None) -> int:
     args.out.mkdir(parents=True, exist_ok=True)
     log = run_story(args.out, gui=args.gui)
     path = runlog.save(log, args.out / "run.json")
-    from mrta.runtime.report import write_report
+    from mrta.runtime.recording.report import write_report
 
     pages = write_report(log, args.out, base=args.out)
     print(f"wrote {path} and {', '.join(p.name for p in pages)} in {args.out}")

@@ -7,7 +7,7 @@ forgotten rule regions (the key, the pump: fine, the planner adds them), ``X`` s
 and the flaws: a forgotten source or acceptor, the region before its source, visits at
 the same time, misused ``G``. On regeneration it reads the failure like a model would:
 with probability ``learn`` the next answer is a right one. ``mrta bench inference``
-measures the loop with it (``mrta.core.inference_bench.model_like``).
+measures the loop with it (``mrta.runtime.bench.inference.model_like``).
 
 Config (``--backend-config``): ``seed`` (default 0), ``wrong`` — the probability that a
 first answer is flawed (default 0.4) — and ``learn`` (default 0.6). The answer for an

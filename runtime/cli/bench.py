@@ -57,14 +57,14 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     parser.add_argument("--sites", type=int, default=20, metavar="N", help="tasks: generated camps (default 20)")
     parser.add_argument("--plans", type=int, default=300, metavar="N", help="objectives: random plans (default 300)")
     parser.add_argument(
-        "--only", default="", metavar="FAULT,...", help="'faults': only these (see mrta.runtime.fault_bench)"
+        "--only", default="", metavar="FAULT,...", help="'faults': only these (see mrta.runtime.bench.faults)"
     )
     parser.add_argument("--json", action="store_true", help="print results as JSON")
     parser.set_defaults(handler=run)
 
 
 def run(args: argparse.Namespace) -> int:
-    from mrta.core import bench  # imported here: OR-Tools and Spot load only for this command
+    from mrta.runtime.bench import paper  # imported here: OR-Tools and Spot load only for this command
 
     points = [int(p) for p in args.points.split(",") if p.strip()] or None
     sweeps = list(SWEEPS) if args.sweep == "all" else [args.sweep] if args.sweep in SWEEPS else []
@@ -74,13 +74,13 @@ def run(args: argparse.Namespace) -> int:
         return 2
     if sweeps:
 
-        def progress(point: bench.Point) -> None:
+        def progress(point: paper.Point) -> None:
             if not args.json:
-                print(bench.table([point]).splitlines()[1], flush=True)
+                print(paper.table([point]).splitlines()[1], flush=True)
 
         if not args.json:
-            print(bench.table([]), flush=True)
-        results = bench.run(
+            print(paper.table([]), flush=True)
+        results = paper.run(
             sweeps,
             repeat=args.repeat,
             points=points,
@@ -96,21 +96,21 @@ def run(args: argparse.Namespace) -> int:
     if families:
         doc["hard"] = _hard(families, points, args)
     if args.sweep == "objectives":
-        from mrta.core import hard_bench
+        from mrta.runtime.bench import hard as hard_bench
 
         _say(f"comparing the objectives on {args.plans} random plans")
         doc["objectives"] = hard_bench.compare_objectives(args.plans, seed=args.seed)
         if not args.json:
             print(_objectives_text(doc["objectives"]))
     if args.sweep == "tasks":
-        from mrta.core import task_bench
+        from mrta.runtime.bench import tasks as task_bench
 
         found = task_bench.run(args.sites, examples_dir=_examples(), allocator=args.allocator, say=_say)
         doc["tasks"] = found.as_dict()
         if not args.json:
             print(task_bench.text(found))
     if args.sweep in ("inference", "all"):
-        from mrta.core import inference_bench
+        from mrta.runtime.bench import inference as inference_bench
 
         _say("timing the inference module")
         result = inference_bench.run(repeat=args.repeat, seed=args.seed, world=load_world(args.world))
@@ -126,7 +126,7 @@ def run(args: argparse.Namespace) -> int:
             print(inference_bench.model_like_text(loop))
     if args.sweep == "latency":
         # Not part of "all": it starts a router and the processes, and takes about a minute.
-        from mrta.runtime import latency_bench
+        from mrta.runtime.bench import latency as latency_bench
 
         if args.large:
             latency = latency_bench.run_large(args.disturbances, say=_say)
@@ -142,7 +142,7 @@ def run(args: argparse.Namespace) -> int:
             )
     if args.sweep == "faults":
         # Not part of "all" either: each try is a whole `mrta run` with a fault injected.
-        from mrta.runtime import fault_bench
+        from mrta.runtime.bench import faults as fault_bench
 
         return fault_bench.main(args, doc)
     if args.json:
@@ -162,7 +162,7 @@ def _say(text: str) -> None:
 
 
 def _hard(families: list[str], points: list[int] | None, args: argparse.Namespace) -> list[dict[str, Any]]:
-    from mrta.core import hard_bench
+    from mrta.runtime.bench import hard as hard_bench
 
     rows = []
     if not args.json:

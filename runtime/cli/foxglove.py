@@ -49,7 +49,7 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
 
 def run_foxglove(args: argparse.Namespace) -> int:
     from mrta.core.loader import load_world
-    from mrta.runtime.foxglove_server import LiveView, check_endpoint, parse_endpoint
+    from mrta.runtime.foxglove.server import LiveView, check_endpoint, parse_endpoint
 
     host, port = parse_endpoint(args.listen, "--listen")
     warning = check_endpoint(host, port, allow_remote=args.allow_remote, option="--listen")
@@ -57,7 +57,7 @@ def run_foxglove(args: argparse.Namespace) -> int:
         print(warning, file=sys.stderr)
     world = load_world(args.world) if args.world else None
     if args.replay:
-        from mrta.runtime.recording import count_messages, recorded_world
+        from mrta.runtime.recording.recorder import count_messages, recorded_world
 
         count_messages(args.replay)  # a missing or broken file is an error before anything listens
         world = world or recorded_world(args.replay)
@@ -70,7 +70,7 @@ def run_foxglove(args: argparse.Namespace) -> int:
     with LiveView(site, world, host, port) as live:
         print(f"Foxglove live view on {live.url} (layout: docs/foxglove-layout.json); Ctrl-C stops", flush=True)
         if args.replay:
-            from mrta.runtime.recording import replay
+            from mrta.runtime.recording.recorder import replay
 
             def show(key: str, payload: bytes) -> None:
                 live.feed.on_message(key, payload)

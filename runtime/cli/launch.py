@@ -131,7 +131,7 @@ def run_run(args: argparse.Namespace) -> int:
         raise InputError(f"--record {record}: is a folder; give a file name, e.g. --record {record / 'run.mcap'}")
     live = None
     if args.foxglove is not None:
-        from mrta.runtime.foxglove_server import check_endpoint, parse_endpoint
+        from mrta.runtime.foxglove.server import check_endpoint, parse_endpoint
 
         live = parse_endpoint(args.foxglove)
         warning = check_endpoint(*live, allow_remote=args.foxglove_allow_remote)

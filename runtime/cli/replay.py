@@ -49,11 +49,11 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
 
 
 def run(args: argparse.Namespace) -> int:
-    from mrta.runtime.recording import count_messages, replay
+    from mrta.runtime.recording.recorder import count_messages, replay
 
     if args.report:
         from mrta.runtime.cli.report import load_run
-        from mrta.runtime.report import write_report
+        from mrta.runtime.recording.report import write_report
 
         for f in write_report(load_run(args.recording, args.world), args.report):
             print(f)

@@ -34,14 +34,14 @@ def load_run(path: str | Path, world: str | None = None) -> runlog.RunLog:
         raise InputError(f"{file}: no such run log or recording")
     if file.suffix == ".mcap":
         from mrta.core.loader import load_world
-        from mrta.runtime.recording import run_log_from_recording
+        from mrta.runtime.recording.recorder import run_log_from_recording
 
         return run_log_from_recording(file, world=load_world(world) if world else None)
     return runlog.load(file)
 
 
 def run(args: argparse.Namespace) -> int:
-    from mrta.runtime.report import write_report
+    from mrta.runtime.recording.report import write_report
 
     log = load_run(args.run, args.world)
     files = write_report(log, args.out, base=Path(args.run).parent)

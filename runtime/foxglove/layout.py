@@ -1,13 +1,13 @@
 """A Foxglove layout for a site's recordings and live view, built with the SDK's layout types.
 
-    python -m mrta.runtime.foxglove_layout examples/chemlab > docs/foxglove-layout.json
+    python -m mrta.runtime.foxglove.layout examples/chemlab > docs/foxglove-layout.json
 
 Left: the 3D panel on ``/scene``, looking down on the floor plan (frame ``site``). Right,
 top to bottom: each region's state over time (``/levels/<id>.state``: ok, violated,
 being repaired), every resource with a threshold against it (``/levels/<id>.<resource>``,
 solid; ``.thresholds.<resource>``, dashed), the monitor's verdict
 (``/mrta/<site>/verification/monitor``) and the processes' log (``/log``). The topics are those
-``mrta.runtime.foxglove_feed`` logs, so the layout fits any recording of the same site.
+``mrta.runtime.foxglove.feed`` logs, so the layout fits any recording of the same site.
 """
 
 from __future__ import annotations
@@ -17,9 +17,9 @@ import sys
 import foxglove.layouts as fl
 
 from mrta.core.world import World
-from mrta.runtime.foxglove_feed import LEVELS_PREFIX, LOG_TOPIC, SCENE_TOPIC
-from mrta.runtime.foxglove_scene import FRAME, SiteScene
-from mrta.runtime.foxglove_tf import POSES_TOPIC
+from mrta.runtime.foxglove.feed import LEVELS_PREFIX, LOG_TOPIC, SCENE_TOPIC
+from mrta.runtime.foxglove.scene import FRAME, SiteScene
+from mrta.runtime.foxglove.tf import POSES_TOPIC
 
 # tab10, as the report colours regions.
 _COLOURS = ("#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b", "#e377c2", "#7f7f7f")
@@ -116,7 +116,7 @@ def main(argv: list[str] | None = None) -> int:
 
     args = sys.argv[1:] if argv is None else argv
     if len(args) != 1:
-        print("usage: python -m mrta.runtime.foxglove_layout WORLD > layout.json", file=sys.stderr)
+        print("usage: python -m mrta.runtime.foxglove.layout WORLD > layout.json", file=sys.stderr)
         return 2
     try:
         world = load_world(resolve_world_path(args[0]))

@@ -1,8 +1,8 @@
 """``mrta bench hard``: the hard instance families, timed cold and warm, beside the LP floor.
 
-For each point (``mrta.core.instances`` builds the world from a seed):
+For each point (``mrta.runtime.bench.instances`` builds the world from a seed):
 
-- **cold**: a fresh ``python -m mrta.core.hard_bench cold FAMILY SIZE`` process builds the
+- **cold**: a fresh ``python -m mrta.runtime.bench.hard cold FAMILY SIZE`` process builds the
   world, translates with Spot, runs inference and the whole offline loop once and exits;
   the wall time of that process is what a user waits for. Its peak RSS is reported.
 - **warm**: in this process, after one warm-up run (Spot translations and inference
@@ -32,13 +32,14 @@ from typing import Any
 
 import numpy as np
 
-from mrta.core import cover, instances, registry
+from mrta.core import cover, registry
 from mrta.core.allocation import AllocationProblem, AllocationResult, Allocator
 from mrta.core.fleet import fleet_of
 from mrta.core.resource_tree import ResourcePlanningTree
 from mrta.core.robot_tree import RoboticPlanningTree
 from mrta.core.solve import CachedInference, Solver, make_inference
 from mrta.core.world import World
+from mrta.runtime.bench import instances
 
 # family -> size -> world builder. Sizes are robots, resource types or regions.
 FAMILIES: dict[str, dict[int, Callable[[], World]]] = {
@@ -165,7 +166,7 @@ def cold_run(family: str, size: int, allocator: str = "ortools") -> float:
     """Wall time of a fresh process that builds the point's world and solves it once; fills nothing else."""
     t0 = time.perf_counter()
     out = subprocess.run(
-        [sys.executable, "-m", "mrta.core.hard_bench", "cold", family, str(size), allocator],
+        [sys.executable, "-m", "mrta.runtime.bench.hard", "cold", family, str(size), allocator],
         capture_output=True,
         text=True,
         check=False,
@@ -365,5 +366,5 @@ def _cold_main(family: str, size: int, allocator: str) -> int:
 if __name__ == "__main__":
     if len(sys.argv) >= 4 and sys.argv[1] == "cold":
         sys.exit(_cold_main(sys.argv[2], int(sys.argv[3]), sys.argv[4] if len(sys.argv) > 4 else "ortools"))
-    print("usage: python -m mrta.core.hard_bench cold FAMILY SIZE [ALLOCATOR]", file=sys.stderr)
+    print("usage: python -m mrta.runtime.bench.hard cold FAMILY SIZE [ALLOCATOR]", file=sys.stderr)
     sys.exit(2)

@@ -1,7 +1,7 @@
 """Recordings of the bus: every message of a site in one MCAP file that Foxglove opens, and back.
 
 A recording (format ``mrta-recording/2``) is written through the Foxglove SDK
-(``mrta.runtime.foxglove_feed``): one JSON channel per bus key (``/mrta/chemlab/resource/p1``)
+(``mrta.runtime.foxglove.feed``): one JSON channel per bus key (``/mrta/chemlab/resource/p1``)
 with the message's JSON Schema (``mrta.ResourceReading``), plus ``/scene``
 (``foxglove.SceneUpdate``), ``/levels/<region>`` and ``/log`` (``foxglove.Log``). Log times
 are wall-clock nanoseconds. A metadata record ``mrta`` names the site and the world file
@@ -81,7 +81,7 @@ class RecordingWriter:
         import foxglove
         from foxglove.mcap import MCAPWriteOptions
 
-        from mrta.runtime.foxglove_feed import SiteFeed
+        from mrta.runtime.foxglove.feed import SiteFeed
 
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
@@ -248,7 +248,7 @@ def _bus_key(channel: Any) -> str | None:
     Format 2 names it in the channel's metadata (the topic is the key with a leading ``/``);
     format 1 used the key as the topic, with message encoding msgpack.
     """
-    from mrta.runtime.foxglove_feed import KEY_METADATA
+    from mrta.runtime.foxglove.feed import KEY_METADATA
 
     if channel.message_encoding == "json" and KEY_METADATA in channel.metadata:
         return str(channel.metadata[KEY_METADATA])
@@ -259,7 +259,7 @@ def _bus_key(channel: Any) -> str | None:
 
 def read_recording(path: str | Path) -> Iterator[Recorded]:
     """Every bus message in log-time order, as msgpack payloads (whatever the file's format)."""
-    from mrta.runtime.foxglove_schema import from_json
+    from mrta.runtime.foxglove.schema import from_json
 
     with _open(path) as stream:
         try:

@@ -17,7 +17,7 @@ import math
 from foxglove.messages import FrameTransform, FrameTransforms, Pose, PosesInFrame, Quaternion, Vector3
 
 from mrta.runtime import messages as m
-from mrta.runtime.foxglove_scene import FRAME, timestamp
+from mrta.runtime.foxglove.scene import FRAME, timestamp
 
 TF_TOPIC = "/tf"
 POSES_TOPIC = "/robots"

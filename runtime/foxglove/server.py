@@ -16,7 +16,7 @@ other address unless the caller opted in (``--foxglove-allow-remote``), because 
 protocol has no authentication and shows everything on the site's bus.
 
 Both subprotocols are accepted, ``foxglove.sdk.v1`` and the older ``foxglove.websocket.v1``
-(``mrta.runtime.foxglove_bridge``: the SDK's server listens on a private loopback port).
+(``mrta.runtime.foxglove.bridge``: the SDK's server listens on a private loopback port).
 
 **Client publish**: a Foxglove client may advertise a channel ``/disturbance`` (or
 ``/mrta/<site>/disturbance/<region>``), encoding ``json``, and send
@@ -45,7 +45,7 @@ from mrta.core.errors import InputError
 from mrta.core.world import World
 from mrta.runtime import messages as m
 from mrta.runtime.bus.base import Bus, Handle, Sample
-from mrta.runtime.foxglove_feed import SiteFeed
+from mrta.runtime.foxglove.feed import SiteFeed
 
 DEFAULT_HOST = "127.0.0.1"
 DEFAULT_PORT = 8765
@@ -123,7 +123,7 @@ class LiveView:
     """A Foxglove WebSocket server showing one site's bus (and taking disturbances from clients)."""
 
     def __init__(self, site: str, world: World | None, host: str = DEFAULT_HOST, port: int = DEFAULT_PORT) -> None:
-        from mrta.runtime.foxglove_bridge import SubprotocolBridge
+        from mrta.runtime.foxglove.bridge import SubprotocolBridge
 
         self.feed = SiteFeed(site, world)
         self.world = world
@@ -175,7 +175,7 @@ class LiveView:
         ``sensor``: a ``mrta.Sensor`` (its own session, as the ``sensor`` identity) for the
         disturbances clients publish; without one they are refused.
         """
-        from mrta.runtime.recording import seed
+        from mrta.runtime.recording.recorder import seed
 
         self._sensor = sensor
         self._bus = bus

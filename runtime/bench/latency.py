@@ -8,7 +8,7 @@ one disturbance is plan arrival minus reading publication, minus the model time 
 inference process reports (``VerifiedTask.model_seconds``; the symbolic backend has
 no model, and the task library answers repeats). Target: p99 < 50 ms.
 
-    python -m mrta.runtime.latency_bench --n 200
+    python -m mrta.runtime.bench.latency --n 200
 """
 
 from __future__ import annotations
@@ -33,7 +33,7 @@ from mrta.runtime.bus.config import loopback_endpoint
 from mrta.runtime.keys import Keys
 from mrta.runtime.security.credentials import ENV_CREDENTIALS, Credentials
 
-CHEMLAB = Path(__file__).resolve().parent.parent / "examples" / "chemlab" / "world.toml"
+CHEMLAB = Path(__file__).resolve().parents[2] / "examples" / "chemlab" / "world.toml"
 
 
 def run(n: int = 200, world_path: str | Path = CHEMLAB, region: str = "p1", resource: str = "water") -> dict[str, Any]:
@@ -168,11 +168,11 @@ def run_large(
 ) -> dict[str, Any]:
     """``run`` on a generated large site: ``regions`` watched regions, ``robots`` real-valued carriers.
 
-    The site (``mrta.core.instances.latency_raw``) is written to a temporary folder, since
+    The site (``mrta.runtime.bench.instances.latency_raw``) is written to a temporary folder, since
     every process loads it from disk. Each disturbance empties region o1 of r1, a need of
     500 units that takes about 90 of the 3,000 robots: every plan is a real cover ILP.
     """
-    from mrta.core import instances
+    from mrta.runtime.bench import instances
 
     with tempfile.TemporaryDirectory(prefix="mrta-latency-") as folder:
         path = instances.write_toml(instances.latency_raw(regions, robots), folder)
@@ -184,7 +184,9 @@ def run_large(
     return result
 
 
-def _drain_plans(inbox: queue.Queue[m.Message], publish, keys: Keys, seconds: float) -> None:
+def _drain_plans(
+    inbox: queue.Queue[m.Message], publish: Callable[[str, m._Msg], None], keys: Keys, seconds: float
+) -> None:
     """Complete whatever the initial violations produced, so the bench starts from a quiet site."""
     deadline = time.monotonic() + seconds
     while time.monotonic() < deadline:

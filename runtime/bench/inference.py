@@ -59,7 +59,7 @@ def chemlab() -> World:
     """The example laboratory from the source tree (``examples/chemlab/world.toml``)."""
     from mrta.core.loader import load_world
 
-    return load_world(Path(__file__).resolve().parent.parent / "examples" / "chemlab" / "world.toml")
+    return load_world(Path(__file__).resolve().parents[2] / "examples" / "chemlab" / "world.toml")
 
 
 def _options(world: World, region: str) -> list[tuple[str, int]]:
@@ -207,7 +207,7 @@ def example(site: str) -> World:
     """An example site from the source tree (``examples/<site>/world.toml``)."""
     from mrta.core.loader import load_world
 
-    return load_world(Path(__file__).resolve().parent.parent / "examples" / site / "world.toml")
+    return load_world(Path(__file__).resolve().parents[2] / "examples" / site / "world.toml")
 
 
 def repairs_every_run(world: World, state: State, issue: Issue, formula: str) -> bool:

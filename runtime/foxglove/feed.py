@@ -1,22 +1,22 @@
 """Bus messages onto Foxglove channels: the one place that decides what Foxglove sees.
 
 A ``SiteFeed`` owns a ``foxglove.Context`` and its channels; a sink attached to that
-context (an MCAP file: ``mrta.runtime.recording``; a WebSocket server:
-``mrta.runtime.foxglove_server``) receives everything logged on them.
+context (an MCAP file: ``mrta.runtime.recording.recorder``; a WebSocket server:
+``mrta.runtime.foxglove.server``) receives everything logged on them.
 
 Channels (topics):
 
 * ``/mrta/<site>/...`` one per bus key (the key with a leading ``/``, as Foxglove names
   topics; the key itself in the channel's metadata ``mrta.key``): the message as JSON
   (msgspec's JSON form, its ``kind`` tag included), schema ``mrta.<Kind>`` derived from the
-  Struct (``mrta.runtime.foxglove_schema``). ``mrta replay`` and ``mrta report`` read these back;
+  Struct (``mrta.runtime.foxglove.schema``). ``mrta replay`` and ``mrta report`` read these back;
 * ``/scene``           ``foxglove.SceneUpdate``: floor, walls, regions coloured by state,
-  robots, their paths (``mrta.runtime.foxglove_scene``) — with a world only;
+  robots, their paths (``mrta.runtime.foxglove.scene``) — with a world only;
 * ``/levels/<region>`` JSON, one number per resource plus ``thresholds`` and ``state``:
   a Plot panel draws ``/levels/p1.water`` directly — with a world only;
 * ``/log``             ``foxglove.Log``: the processes' log lines (``[monitor] INFO ...``);
 * ``/tf``, ``/robots``  ``foxglove.FrameTransforms`` site → each robot, and every robot's
-  pose with its heading (``mrta.runtime.foxglove_tf``): robot names are frame ids.
+  pose with its heading (``mrta.runtime.foxglove.tf``): robot names are frame ids.
 
 A payload that does not decode is counted in ``dropped`` and left out: every channel
 has a schema, and the bus rule (a malformed message never stops anyone) holds here too.
@@ -38,9 +38,9 @@ from foxglove.messages import Log, LogLevel
 
 from mrta.core.world import World
 from mrta.runtime import messages as m
-from mrta.runtime.foxglove_scene import SiteScene, timestamp
-from mrta.runtime.foxglove_schema import json_schema, to_json
-from mrta.runtime.foxglove_tf import POSES_TOPIC, TF_TOPIC, RobotFrames
+from mrta.runtime.foxglove.scene import SiteScene, timestamp
+from mrta.runtime.foxglove.schema import json_schema, to_json
+from mrta.runtime.foxglove.tf import POSES_TOPIC, TF_TOPIC, RobotFrames
 
 KEY_METADATA = "mrta.key"  # on a bus channel: the bus key it carries
 SCENE_TOPIC = "/scene"

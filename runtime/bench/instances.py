@@ -1,6 +1,6 @@
 """Hard instances for ``mrta bench``: seeded generators of sites a user would actually run.
 
-The paper's sweeps (``mrta.core.bench``) are tiny once reduced: one broken region with a
+The paper's sweeps (``mrta.runtime.bench.paper``) are tiny once reduced: one broken region with a
 9-unit need, robots that collapse into 20 candidates, identical capability rows. These
 families are not:
 

@@ -36,7 +36,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-CHEMLAB = Path(__file__).resolve().parent.parent / "examples" / "chemlab"
+CHEMLAB = Path(__file__).resolve().parents[2] / "examples" / "chemlab"
 PLAN_LINE = re.compile(r"^\[allocate\] .*\bplan \S+ r\d+:")
 ROUTER_LINE = re.compile(r"router listening on (tcp/\S+)")
 # The run's router admits only its own identities; the injections play its sensor.
