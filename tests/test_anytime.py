@@ -7,12 +7,13 @@ import threading
 
 import pytest
 
-from mrta.core import instances, registry
+from mrta.core import registry
 from mrta.core.errors import WorldError
 from mrta.core.issue import describe
 from mrta.core.loader import world_from_dict
 from mrta.core.robot_tree import RoboticPlanningTree
 from mrta.runtime import messages as m
+from mrta.runtime.bench import instances
 from mrta.runtime.bus import MemoryBus, MemoryHub
 from mrta.runtime.processes import allocate, anytime
 from tests.test_processes import Tap, _until, build, running
