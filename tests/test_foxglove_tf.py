@@ -8,6 +8,7 @@ import pytest
 
 from mrta.runtime import messages as m
 from mrta.runtime.foxglove.tf import POSES_TOPIC, TF_TOPIC
+from mrta.runtime.keys import Keys
 from mrta.runtime.recording.recorder import Recorder
 from tests.foxglove_client import decode, read_mcap
 
@@ -97,12 +98,13 @@ def test_a_client_publishes_a_disturbance_as_the_sensor(chemlab):
     hub = MemoryHub()
     bus, sensor_bus, tap = MemoryBus(hub), MemoryBus(hub), MemoryBus(hub)
     heard: list[m.Message] = []
-    tap.subscribe("mrta/chemlab/disturbance/*", lambda s: heard.append(m.Decoder().decode(s.payload)))
+    tap.subscribe(Keys("chemlab").disturbance(), lambda s: heard.append(m.Decoder().decode(s.payload)))
     good = json.dumps({"region": "p1", "resource": "water", "amount": 2.5, "mode": "set"}).encode()
     unknown = json.dumps({"region": "p99", "resource": "water", "amount": 1}).encode()
     nan = b'{"region": "p1", "resource": "water", "amount": NaN}'
     with LiveView("chemlab", chemlab, port=0) as live:
-        live.attach(bus, sensor=Sensor("chemlab", bus=sensor_bus, name="foxglove"))
+        # No executor on this bus to confirm receipt: the sensor does not wait for one.
+        live.attach(bus, sensor=Sensor("chemlab", bus=sensor_bus, wait=0))
         info = asyncio.run(publish(live.url, DISTURBANCE_TOPIC, [good, unknown, nan], "foxglove.websocket.v1"))
         for _ in range(100):
             hub.flush()
@@ -115,7 +117,7 @@ def test_a_client_publishes_a_disturbance_as_the_sensor(chemlab):
     hub.flush()
     assert "clientPublish" in info["capabilities"]
     assert (published, refused) == (1, 2)
-    assert [(d.region, d.resource, d.amount, d.source) for d in heard] == [("p1", "water", 2.5, "foxglove")]
+    assert [(d.region, d.resource, d.amount, d.source) for d in heard] == [("p1", "water", 2.5, "sensor")]
 
 
 def _serve(argv: list[str]):

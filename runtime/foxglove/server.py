@@ -202,7 +202,8 @@ class LiveView:
         from mrta.runtime.sensor import Sensor
 
         bus = ZenohBus.open(list(connect), timeout=15.0, config_file=credentials)
-        self._sensor = Sensor(self.feed.site, bus=bus, name="foxglove")
+        # The sender is the credentials' identity (the key names it; the ACL binds it).
+        self._sensor = Sensor(self.feed.site, bus=bus)
         self._sensor_bus = bus
 
     def _publish_loop(self) -> None:
