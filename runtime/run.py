@@ -151,9 +151,12 @@ class RunWatcher:
             held[r.resource] = r.amount
 
     def disagreement(self) -> list[str]:
-        """Regions that break their thresholds in the readings heard here: "p1: water 0 (at least 8)"."""
+        """Watched regions that break their thresholds in the readings heard here: "p1: water 0 (at least 8)"."""
         found = []
+        watched = self.world.proposition_of_region  # the regions the environment LTL speaks of
         for region in self.world.regions:
+            if region.id not in watched:
+                continue
             held = self.heard.get(region.id, {})
             broken = region.violations(held)
             if broken:

@@ -39,7 +39,13 @@ def test_an_unknown_plugin_name_in_a_launch_file_is_refused_too(cli, tmp_path):
 def _watcher(chemlab, state: m.VerificationState) -> RunWatcher:
     hub = MemoryHub()
     watcher, sender = RunWatcher(chemlab, MemoryBus(hub)), MemoryBus(hub)
-    sender.publish(Keys("chemlab").verification(), m.encode(m.stamp(state, "test")))
+    keys = Keys("chemlab")
+    # The run's verdict is earned: it also hears the readings the state speaks of, from the sim.
+    for region, held in state.readings.items():
+        for resource, amount in held.items():
+            reading = m.ResourceReading(region=region, resource=resource, amount=amount)
+            sender.publish(keys.resource(region, "sim"), m.encode(m.stamp(reading, "sim")))
+    sender.publish(keys.verification("monitor"), m.encode(m.stamp(state, "monitor")))
     hub.flush()
     watcher.pump(0.5)
     return watcher
@@ -55,7 +61,8 @@ def test_the_timeout_line_lists_only_broken_regions_in_the_sites_units(chemlab):
 
 
 def test_run_json_is_a_machine_readable_summary(chemlab):
-    readings = {"p1": {"water": 8.0}}
+    # Every region within its thresholds (at least t: t; at most |t|: 0), as the readings heard say.
+    readings = {r.id: {res: max(t, 0.0) for res, t in r.thresholds.items()} for r in chemlab.regions}
     doc = summary_doc(_watcher(chemlab, m.VerificationState(verified=True, suffix_cycles=2, readings=readings)), 0)
     assert json.loads(json.dumps(doc)) == doc
     assert doc["verified"] and doc["exit_code"] == 0 and doc["final_readings"] == readings
