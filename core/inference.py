@@ -39,6 +39,9 @@ from mrta.core.verify import alphabet, infeasibility, verify
 from mrta.core.world import World
 
 PromptKind = Literal["generation", "review", "regeneration"]
+# The prompt set chosen by the backend: ``few-shot`` for a model without a chat template
+# (its ``chat`` attribute is False), else ``default``.
+AUTO = "auto"
 # Where an attempt came from: the first model call, a later one, the task library, or
 # the Robot Module's feedback on an earlier formula.
 Phase = Literal["generation", "regeneration", "library", "feedback"]
@@ -104,6 +107,10 @@ class GenerationRequest:
     kind: PromptKind = "generation"
     # The candidate under review (``kind == "review"``).
     formula: str | None = None
+    # When the region's inference must be over (``time.monotonic()``): no call may outlast it.
+    deadline: float | None = None
+    # Where the prompt's answer ends (a completion prompt: its line); a backend may add its own.
+    stop: tuple[str, ...] = ()
 
 
 @runtime_checkable
@@ -111,6 +118,12 @@ class Backend(Protocol):
     """Generates robot LTL; may also implement ``review(request) -> str`` (prompt P2)."""
 
     def generate(self, request: GenerationRequest) -> str: ...
+
+
+class Progress(Protocol):
+    """Hears the loop's model calls: ``("asking", n, None)`` before call n, ``("done", n, attempt)`` after."""
+
+    def __call__(self, event: str, number: int, attempt: Attempt | None) -> None: ...
 
 
 class PromptSet(Protocol):
@@ -304,11 +317,12 @@ class Inference:
         self,
         world: World,
         backend: str | Backend = "symbolic",
-        prompt_set: str | PromptSet = "default",
+        prompt_set: str | PromptSet = AUTO,
         max_regenerations: int = 3,
         library: TaskLibrary | None = None,
         model_review: bool = False,
         backend_config: Mapping[str, Any] | None = None,
+        backend_name: str | None = None,
     ) -> None:
         if max_regenerations < 0:
             raise InputError(f"max_regenerations must be 0 or more, not {max_regenerations}")
@@ -327,21 +341,37 @@ class Inference:
         else:
             if backend_config:
                 raise InputError("backend_config applies only to a backend given by name")
-            self.backend_name = type(backend).__name__
+            self.backend_name = backend_name or type(backend).__name__
             self.backend = backend
+        if prompt_set == AUTO:
+            # A model without a chat template (a base model) continues text: it gets worked
+            # examples to continue, not instructions it was never tuned to follow.
+            prompt_set = "few-shot" if getattr(self.backend, "chat", True) is False else "default"
         self.prompts: PromptSet = (
             registry.lookup("prompt_set", prompt_set) if isinstance(prompt_set, str) else prompt_set
         )
         prompts_name = prompt_set if isinstance(prompt_set, str) else type(prompt_set).__name__
+        self.prompts_name = prompts_name
         # The task library's key beside the issue: who wrote the formula, with what prompts.
         self.source = f"{self.backend_name}:{backend_identity(self.backend)}:{prompts_name}"
         self.alphabet = alphabet(world)
 
     # -- public ---------------------------------------------------------------------
     def infer(
-        self, state: State, region: str, feedback: Sequence[str] = (), rejected: Sequence[str] = ()
+        self,
+        state: State,
+        region: str,
+        feedback: Sequence[str] = (),
+        rejected: Sequence[str] = (),
+        deadline: float | None = None,
+        progress: Progress | None = None,
     ) -> InferenceResult:
-        """Find a verified robot formula repairing ``region`` under ``state``, or a fail-safe."""
+        """Find a verified robot formula repairing ``region`` under ``state``, or a fail-safe.
+
+        ``deadline`` (``time.monotonic()``) ends the loop: no model call starts past it and
+        every call is handed it, so none outlasts it. ``progress(event, attempt_number,
+        attempt)`` hears each call start (``"asking"``, no attempt yet) and end (``"done"``).
+        """
         started = time.perf_counter()
         issue = self._issue(state, region)
         timings = dict.fromkeys(("generation", "verification", "regeneration", "review", "library"), 0.0)
@@ -378,8 +408,15 @@ class Inference:
 
         for call in range(1 + self.max_regenerations):
             phase: Phase = "generation" if call == 0 else "regeneration"
-            attempt = self._attempt(state, issue, phase, history, banned, timings)
+            if deadline is not None and time.monotonic() >= deadline:
+                reason = "the inference deadline passed" + (" before the first model call" if call == 0 else "")
+                return finish(None, fail_safe=self._fail_safe(issue, history, [reason]))
+            if progress is not None:
+                progress("asking", len(history) + 1, None)
+            attempt = self._attempt(state, issue, phase, history, banned, timings, deadline)
             history.append(attempt)
+            if progress is not None:
+                progress("done", len(history), attempt)
             if attempt.ok and attempt.formula is not None:
                 if self.library is not None:
                     self.library.store(self.world.site.name, issue.signature(), attempt.formula, self.source)
@@ -446,11 +483,15 @@ class Inference:
         history: Sequence[Attempt],
         banned: Mapping[str, Attempt],
         timings: dict[str, float],
+        deadline: float | None = None,
     ) -> Attempt:
         negatives = tuple(a for a in history if not a.ok)
         kind: PromptKind = "regeneration" if negatives else "generation"
         prompt = self.prompts.render(kind, self.world, state, issue, tuple(history))
-        request = GenerationRequest(self.world, state, issue, prompt, tuple(history), kind)
+        stop = tuple(getattr(self.prompts, "stop", ()) or ())
+        request = GenerationRequest(
+            self.world, state, issue, prompt, tuple(history), kind, deadline=deadline, stop=stop
+        )
         t = time.perf_counter()
         try:
             raw = self.backend.generate(request)
@@ -467,8 +508,13 @@ class Inference:
         formula = extract_formula(raw, self.alphabet)
         if formula is None:
             timings["verification"] += time.perf_counter() - t
-            snippet = " ".join(raw.split())[:160]
-            reason = f"no LTL formula found in the answer {snippet!r}; answer with one formula over {', '.join(self.alphabet)}"
+            # The reason goes into the next prompt: say what was wrong, never repeat the
+            # model's own text (a small model only copies it again); ``raw`` keeps it for the report.
+            what = "an empty answer" if not raw.strip() else f"an answer of {len(raw)} characters"
+            reason = (
+                f"no LTL formula found in {what}; answer with one formula over "
+                f"{', '.join(self.alphabet)} only, e.g. F(source & F region)"
+            )
             return Attempt(formula=None, raw=raw, reasons=(reason,), phase=phase)
         key = normalise(formula)
         if key in banned:

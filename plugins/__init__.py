@@ -15,4 +15,5 @@ DEFAULT_PLUGINS: list[str] = [
     "mrta.plugins.backends.replay",
     "mrta.plugins.backends.mimic",
     "mrta.plugins.prompts.default",
+    "mrta.plugins.prompts.few_shot",
 ]

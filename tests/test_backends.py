@@ -33,13 +33,23 @@ class Script:
         self.behaviours = behaviours
         self.bodies: list[dict] = []
         self.lock = threading.Lock()
+        self.in_flight = 0
+        self.most = 0  # the most requests the server had at once
 
     def next(self) -> tuple[str, str]:
         with self.lock:
             return self.behaviours.pop(0) if len(self.behaviours) > 1 else self.behaviours[0]
 
 
-def openai_body(content: str) -> dict:
+def openai_body(content: str, path: str = "/v1/chat/completions") -> dict:
+    if path == "/v1/completions":
+        return {
+            "id": "cmpl-1",
+            "object": "text_completion",
+            "created": 0,
+            "model": "tiny",
+            "choices": [{"index": 0, "text": content, "finish_reason": "stop", "logprobs": None}],
+        }
     return {
         "id": "chatcmpl-1",
         "object": "chat.completion",
@@ -50,7 +60,9 @@ def openai_body(content: str) -> dict:
     }
 
 
-def ollama_body(content: str) -> dict:
+def ollama_body(content: str, path: str = "/api/chat") -> dict:
+    if path == "/api/generate":
+        return {"model": "tiny", "created_at": "2024-01-01T00:00:00Z", "response": content, "done": True}
     return {
         "model": "tiny",
         "created_at": "2024-01-01T00:00:00Z",
@@ -60,7 +72,7 @@ def ollama_body(content: str) -> dict:
     }
 
 
-def serve(path: str, wrap, script: Script) -> Iterator[str]:
+def serve(path: str, wrap, script: Script, extra_paths: tuple[str, ...] = ()) -> Iterator[str]:
     class Handler(BaseHTTPRequestHandler):
         def log_message(self, *args) -> None:  # keep pytest output clean
             pass
@@ -69,18 +81,27 @@ def serve(path: str, wrap, script: Script) -> Iterator[str]:
             length = int(self.headers.get("Content-Length", 0))
             body = json.loads(self.rfile.read(length) or b"{}")
             script.bodies.append({"path": self.path, **body})
-            if self.path != path:
+            if self.path not in (path, *extra_paths):
                 self.send_error(404)
                 return
             kind, content = script.next()
+            with script.lock:
+                script.in_flight += 1
+                script.most = max(script.most, script.in_flight)
             if kind == "slow":
                 time.sleep(SLOW_SECONDS)
+            if kind == "hold":
+                time.sleep(0.3)
+            with script.lock:
+                script.in_flight -= 1
             if kind == "error":
                 payload, status = b'{"error": {"message": "boom"}}', 500
+            elif kind == "busy":
+                payload, status = b'{"error": {"message": "server busy"}}', 503
             elif kind == "malformed":
                 payload, status = b'{"choices": [ {"message": ', 200
             else:
-                payload, status = json.dumps(wrap(content)).encode(), 200
+                payload, status = json.dumps(wrap(content, self.path)).encode(), 200
             try:
                 self.send_response(status)
                 self.send_header("Content-Type", "application/json")
@@ -197,7 +218,9 @@ def test_openai_reads_the_environment(monkeypatch):
     monkeypatch.setenv("MRTA_OPENAI_MODEL", "m-from-env")
     backend = OpenAIBackend()
     assert backend.model == "m-from-env" and str(backend.client.base_url).startswith("http://127.0.0.1:9/v1")
-    assert backend.client.max_retries == 1
+    # The client never retries by itself (a retry after a timeout waits behind the abandoned
+    # request); busy and refused requests are retried by the backend, within the attempt.
+    assert backend.client.max_retries == 0 and backend.options.max_retries == 2
 
 
 # --- ollama --------------------------------------------------------------------------
@@ -350,3 +373,159 @@ def test_prompts_have_the_paper_parts(s1):
     assert "```ltl" in p1 and "Failed attempts" not in p1
     assert "bypassed" in p2 and "F(p2 & F p4)" in p2 and "INVALID" in p2
     assert "`F(p7 & F p4)` failed: never visits p2" in p3 and "p7 → p4" in p3
+
+
+# --- small local models: limits, constrained decoding, completion prompts (issue 23) ----
+
+
+def _one_request(url, backend="openai", **config):
+    """One attempt through the backend as the loop makes it, and the body the server saw."""
+    from mrta.core.inference import GenerationRequest
+    from mrta.core.issue import describe
+    from mrta.core.loader import load_world
+
+    from .conftest import CHEMLAB
+
+    world = load_world(CHEMLAB)
+    state = world.initial_state()
+    request = GenerationRequest(world, state, describe(world, state, "p1"), prompt="the prompt")
+    if backend == "openai":
+        config = {"base_url": f"{url}/v1", "api_key": "t", "model": "tiny", "timeout": "5", **config}
+    else:
+        config = {"host": url, "model": "tiny", "timeout": "5", **config}
+    return registry.create("backend", backend, **config).generate(request)
+
+
+@pytest.mark.timeout(20)
+def test_openai_sends_max_tokens_stop_and_the_grammar():
+    from mrta.core import task_grammar
+
+    script = Script([("ok", "F(p7 & F p1)")])
+    for url in serve("/v1/chat/completions", openai_body, script):
+        _one_request(url, max_tokens="40", stop='["\\n\\n"]', constrain="grammar")
+    body = script.bodies[0]
+    assert body["max_tokens"] == 40 and body["stop"] == ["\n\n"]
+    # llama.cpp's GBNF field, over exactly the site's propositions.
+    assert body["grammar"] == task_grammar.gbnf([f"p{i}" for i in range(8)])
+    assert 'prop ::= "p0" | "p1"' in body["grammar"] and "p8" not in body["grammar"]
+
+
+@pytest.mark.timeout(20)
+def test_openai_structured_outputs_are_a_json_schema_over_the_site():
+    import re
+
+    script = Script([("ok", '{"formula": "F(p6 & F(p7 & F p1))"}')])
+    for url in serve("/v1/chat/completions", openai_body, script):
+        answer = _one_request(url, constrain="json")
+    assert answer == "F(p6 & F(p7 & F p1))"  # the JSON answer unwrapped
+    fmt = script.bodies[0]["response_format"]
+    assert fmt["type"] == "json_schema" and fmt["json_schema"]["strict"] is True
+    pattern = fmt["json_schema"]["schema"]["properties"]["formula"]["pattern"]
+    assert re.match(pattern, "F(p6 & F(p7 & F p1))") and not re.match(pattern, "F(p9 & F p1)")
+    assert not re.match(pattern, "G p1")
+
+
+@pytest.mark.timeout(20)
+def test_ollama_sends_num_predict_stop_and_format():
+    script = Script([("ok", '{"formula": "F(p7 & F p1)"}')])
+    for url in serve("/api/chat", ollama_body, script):
+        answer = _one_request(url, "ollama", max_tokens="32", stop="END", constrain="json")
+    body = script.bodies[0]
+    assert answer == "F(p7 & F p1)"
+    assert body["options"]["num_predict"] == 32 and body["options"]["stop"] == ["END"]
+    assert body["format"]["properties"]["formula"]["type"] == "string"
+
+
+@pytest.mark.timeout(30)
+def test_a_completion_model_gets_the_few_shot_prompts_by_itself(s1):
+    script = Script([("ok", " F(p2 & F p4)")])
+    for url in serve("/v1/completions", openai_body, script):
+        config = {"base_url": f"{url}/v1", "api_key": "t", "model": "tiny", "completion": "true", "timeout": "5"}
+        inference = Inference(s1, backend="openai", backend_config=config, max_regenerations=0)
+        result = inference.infer(s1.initial_state(), "p4")
+    assert inference.prompts_name == "few-shot"
+    assert result.ok and result.formula == "F(p2 & F p4)"
+    body = script.bodies[0]
+    assert body["path"] == "/v1/completions" and body["stop"] == ["\n"]
+    assert body["prompt"].endswith("Region: p4.\nTask:") and "Task: F(q5 & F q3)" in body["prompt"]
+    for url in serve("/api/generate", ollama_body, script := Script([("ok", " F(p2 & F p4)")])):
+        config = {"host": url, "model": "tiny", "completion": "true", "timeout": "5"}
+        assert Inference(s1, backend="ollama", backend_config=config).infer(s1.initial_state(), "p4").ok
+    assert script.bodies[0]["raw"] is True and script.bodies[0]["options"]["stop"] == ["\n"]
+
+
+@pytest.mark.timeout(30)
+@pytest.mark.parametrize("limit", [1, 2])
+def test_requests_in_flight_never_exceed_the_concurrency_limit(limit):
+    script = Script([("hold", GOOD)])
+    for url in serve("/v1/chat/completions", openai_body, script):
+        # Four regions at once, through two backend objects of one process (the check and the loop's).
+        threads = [
+            threading.Thread(target=_one_request, args=(url,), kwargs={"concurrency": str(limit)}) for _ in range(4)
+        ]
+        for t in threads:
+            t.start()
+        for t in threads:
+            t.join()
+    assert len(script.bodies) == 4 and script.most == limit
+
+
+@pytest.mark.timeout(30)
+def test_a_timed_out_request_is_not_retried_so_the_worst_case_is_1_plus_nm_timeouts(s1):
+    script = Script([("slow", GOOD)])
+    for url in serve("/v1/chat/completions", openai_body, script):
+        started = time.monotonic()
+        # Default retries (2): they are for busy or refused requests, never after a timeout.
+        config = {"base_url": f"{url}/v1", "api_key": "t", "model": "tiny", "timeout": "0.4"}
+        result = Inference(s1, backend="openai", backend_config=config, max_regenerations=2).infer(
+            s1.initial_state(), "p4"
+        )
+        took = time.monotonic() - started
+    assert not result.ok and len(script.bodies) == 3  # one request per attempt
+    assert all("did not answer within" in a.reasons[0] for a in result.attempts)
+    assert took < 3 * 0.4 + 1.5  # (1 + N_m) x timeout, plus the verifier's time
+
+
+@pytest.mark.timeout(30)
+def test_busy_is_retried_within_the_attempt_and_told_apart_from_refused(s1):
+    import socket
+
+    script = Script([("busy", ""), ("busy", ""), ("ok", GOOD)])
+    for url in serve("/v1/chat/completions", openai_body, script):
+        answer = _one_request(url, timeout="10")
+    assert "p2" in answer and len(script.bodies) == 3  # two 503s, then the answer, in one attempt
+    for url in serve("/v1/chat/completions", openai_body, Script([("busy", "")])):
+        with pytest.raises(Exception, match="is busy .*503"):
+            _one_request(url, timeout="3", max_retries="1")
+    with socket.socket() as sock:  # a port nothing listens on: refused
+        sock.bind(("127.0.0.1", 0))
+        dead = f"http://127.0.0.1:{sock.getsockname()[1]}"
+    for backend in ("openai", "ollama"):
+        with pytest.raises(Exception, match="connection refused") as failure:
+            _one_request(dead, backend, max_retries="0")
+        assert type(failure.value).__name__ == "BackendDown"
+
+
+@pytest.mark.timeout(20)
+def test_the_deadline_cuts_the_call_and_ends_the_loop(s1):
+    script = Script([("slow", GOOD)])
+    for url in serve("/v1/chat/completions", openai_body, script):
+        config = {"base_url": f"{url}/v1", "api_key": "t", "model": "tiny", "timeout": "60"}
+        inference = Inference(s1, backend="openai", backend_config=config, max_regenerations=5)
+        started = time.monotonic()
+        result = inference.infer(s1.initial_state(), "p4", deadline=started + 0.6)
+        took = time.monotonic() - started
+    assert not result.ok and result.fail_safe is not None and took < SLOW_SECONDS
+    assert "deadline" in result.fail_safe.message and len(script.bodies) == 1
+
+
+@pytest.mark.timeout(20)
+def test_regeneration_prompts_carry_the_reasons_not_the_models_text(s1):
+    echo = "Robot tasks Robot tasks GARBAGE-ECHO " * 20
+    script = Script([("ok", echo), ("ok", "G p4"), ("ok", GOOD)])
+    for url in serve("/v1/chat/completions", openai_body, script):
+        result = openai_inference(s1, url, script_timeout=5).infer(s1.initial_state(), "p4")
+    assert result.ok and len(script.bodies) == 3
+    second, third = (b["messages"][-1]["content"] for b in script.bodies[1:])
+    assert "GARBAGE-ECHO" not in second and "GARBAGE-ECHO" not in third
+    assert "no LTL formula found" in second and "`G p4` failed" in third

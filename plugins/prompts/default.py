@@ -116,7 +116,9 @@ def failed_attempts(attempts: Sequence[Attempt], heading: bool) -> str:
         return "" if heading else "(none)"
     lines = ["", "## Failed attempts (do not repeat them)"] if heading else []
     for a in failed:
-        shown = f"`{a.formula}`" if a.formula else f"an answer without a formula ({' '.join(a.raw.split())[:80]!r})"
+        # The verifier's reasons only: the model's own text (garbage, an echo of the prompt) is
+        # never fed back, or a small model copies it into every later answer.
+        shown = f"`{a.formula}`" if a.formula else "an answer without a formula"
         lines.append(f"- {shown} failed: {'; '.join(a.reasons)}")
         if a.counterexample:
             lines.append(f"  bypassing run: {' → '.join(a.counterexample)}")

@@ -12,6 +12,9 @@ from __future__ import annotations
 import argparse
 import contextlib
 import os
+import sys
+import threading
+import time
 from collections.abc import Iterator, Mapping
 from pathlib import Path
 from typing import Any
@@ -56,8 +59,20 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
         metavar="KEY=VALUE",
         help="backend option, e.g. model=gpt-4o, base_url=http://127.0.0.1:8000/v1, timeout=30 (repeatable)",
     )
-    infer.add_argument("--prompt-set", default="default", help="prompt set plugin (default: default)")
+    infer.add_argument(
+        "--prompt-set",
+        default="auto",
+        help="prompt set plugin (default: auto — few-shot for a model without a chat template, else default)",
+    )
     infer.add_argument("--max-regenerations", type=int, default=3, metavar="N", help="N_m (default: 3)")
+    infer.add_argument(
+        "--deadline",
+        type=float,
+        metavar="S",
+        help="seconds the whole inference may take, regenerations included, before the fail-safe "
+        "(default: none offline, 30 as a bus process)",
+    )
+    infer.add_argument("--quiet", action="store_true", help="no progress lines on stderr while the model thinks")
     infer.add_argument("--model-review", action="store_true", help="also ask the model to review (prompt P2)")
     infer.add_argument(
         "--library",
@@ -129,10 +144,32 @@ def preflight_launch(launch: LaunchFile) -> None:
             args, _ = parser.parse_known_args(spec.args)
         except argparse.ArgumentError as exc:
             raise InputError(f"{launch.source or 'launch file'}: process {spec.id!r}: {exc}") from None
+        where = f"{launch.source or 'launch file'}: process {spec.id!r}"
+        if not args.deadline > 0:
+            raise InputError(f"{where}: --deadline {args.deadline:g}: must be a positive number of seconds")
+        if args.max_regenerations < 0:
+            raise InputError(f"{where}: --max-regenerations {args.max_regenerations}: must be 0 or more")
         # The process will run with its own `env` (OPENAI_BASE_URL, OLLAMA_HOST, …): check the
         # server it will talk to, not the one this shell's environment names.
         with _environment(spec.env):
-            check_backend(args.backend, backend_config(args.backend_config))
+            backend = check_backend(args.backend, backend_config(args.backend_config))
+        note = deadline_note(backend, args.deadline, args.max_regenerations)
+        if note:
+            print(f"mrta: note: {where}: {note}", file=sys.stderr)
+
+
+def deadline_note(backend: object, deadline: float, regenerations: int) -> str:
+    """Say so when the deadline, not N_m, bounds a region's inference (a slow model then gets fewer tries)."""
+    timeout = getattr(backend, "timeout", None)
+    if not isinstance(timeout, (int, float)):
+        return ""
+    worst = (1 + regenerations) * float(timeout)
+    if worst <= deadline:
+        return ""
+    return (
+        f"the {deadline:g} s deadline comes before (1 + {regenerations}) x {float(timeout):g} s = {worst:g} s of "
+        "model calls: a slow model gets fewer attempts than --max-regenerations allows (docs/llm.md)"
+    )
 
 
 @contextlib.contextmanager
@@ -199,7 +236,10 @@ def run_infer(args: argparse.Namespace) -> int:
     if args.connect:
         # One command name, two jobs: with --connect this is the site's inference process.
         from mrta.runtime.cli.processes import run_process
+        from mrta.runtime.processes.infer import DEFAULT_DEADLINE
 
+        if args.deadline is None:
+            args.deadline = DEFAULT_DEADLINE
         check_backend(args.backend, backend_config(args.backend_config))
         return run_process("mrta.runtime.processes.infer", args)
     if not args.region:
@@ -210,8 +250,12 @@ def run_infer(args: argparse.Namespace) -> int:
         return 0
     if args.max_regenerations < 0:
         raise InputError(f"--max-regenerations {args.max_regenerations}: must be 0 or more")
+    if args.deadline is not None and not args.deadline > 0:
+        raise InputError(f"--deadline {args.deadline:g}: must be a positive number of seconds")
     config = backend_config(args.backend_config)
-    check_backend(args.backend, config)  # a misconfigured backend is one clear error (exit 2), not N fail-safes
+    # A misconfigured backend is one clear error (exit 2), not N fail-safes; the checked
+    # backend is the one used (a local model loads once).
+    backend = check_backend(args.backend, config)
     library = None
     if not args.no_cache:
         from mrta.runtime.task_library import SqliteTaskLibrary
@@ -220,14 +264,16 @@ def run_infer(args: argparse.Namespace) -> int:
     try:
         inference = Inference(
             world,
-            backend=args.backend,
+            backend=backend,
+            backend_name=args.backend,
             prompt_set=args.prompt_set,
             max_regenerations=args.max_regenerations,
             library=library,
             model_review=args.model_review,
-            backend_config=config,
         )
-        result = inference.infer(world.initial_state(), args.region)
+        deadline = time.monotonic() + args.deadline if args.deadline is not None else None
+        with Waiting(args.backend, quiet=args.quiet or args.json or args.backend in ("symbolic", "replay")) as wait:
+            result = inference.infer(world.initial_state(), args.region, deadline=deadline, progress=wait)
     finally:
         if library is not None:
             library.close()
@@ -238,6 +284,58 @@ def run_infer(args: argparse.Namespace) -> int:
     else:
         print(report(world, result, rules))
     return 0 if result.ok else 1
+
+
+class Waiting:
+    """``mrta infer``'s progress on stderr: each model call as it starts and ends, and every
+    ``EVERY`` seconds while the model thinks (a CPU model can take a minute per answer)."""
+
+    EVERY = 5.0
+
+    def __init__(self, backend: str, quiet: bool = False) -> None:
+        self.backend = backend
+        self.quiet = quiet
+        self.started = 0.0
+        self.number = 0
+        self.waiting = threading.Event()
+        self.stopped = threading.Event()
+        self.thread: threading.Thread | None = None
+
+    def __enter__(self) -> Waiting:
+        if not self.quiet:
+            self.thread = threading.Thread(target=self._tick, name="infer-progress", daemon=True)
+            self.thread.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.stopped.set()
+        self.waiting.set()
+
+    def _say(self, text: str) -> None:
+        if not self.quiet:
+            print(f"… {text}", file=sys.stderr, flush=True)
+
+    def _tick(self) -> None:
+        while not self.stopped.is_set():
+            self.waiting.wait()
+            if self.stopped.wait(self.EVERY):
+                return
+            if self.waiting.is_set() and not self.stopped.is_set():
+                self._say(
+                    f"attempt {self.number}: still waiting for {self.backend} ({time.monotonic() - self.started:.0f} s)"
+                )
+
+    def __call__(self, event: str, number: int, attempt: Any) -> None:
+        if event == "asking":
+            self.number, self.started = number, time.monotonic()
+            self._say(f"attempt {number}: asking {self.backend}")
+            self.waiting.set()
+            return
+        self.waiting.clear()
+        seconds = time.monotonic() - self.started
+        verdict = "accepted" if attempt is not None and attempt.ok else "rejected"
+        shown = attempt.formula if attempt is not None and attempt.formula else "(no formula)"
+        self._say(f"attempt {number}: {shown} {verdict} after {seconds:.1f} s")
 
 
 def result_document(result: InferenceResult) -> dict[str, Any]:
@@ -253,6 +351,9 @@ def report(world: World, result: InferenceResult, rules: list[str] | None = None
         verdict = "accepted" if a.ok else "rejected"
         lines.append(f"attempt {i} ({a.phase})  {shown}  {verdict}")
         lines.extend(f"    - {reason}" for reason in a.reasons)
+        if a.formula is None and a.raw.strip():
+            # Shown here, never sent back to the model (the next prompt carries the reasons only).
+            lines.append(f"    answer: {' '.join(a.raw.split())[:160]!r}")
         if a.counterexample:
             lines.append(f"    bypassing run: {' → '.join(a.counterexample)}")
     lines.append("")

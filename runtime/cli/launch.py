@@ -50,6 +50,13 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
         help="backend option for inference, e.g. model=llama3.1 (repeatable; see docs/llm.md)",
     )
     run.add_argument("--prompt-set", help="prompt set plugin")
+    run.add_argument(
+        "--deadline",
+        type=float,
+        metavar="S",
+        help="seconds one region's inference may take, regenerations included (default 30; a CPU model needs more)",
+    )
+    run.add_argument("--max-regenerations", type=int, metavar="N", help="N_m, regenerations before the fail-safe")
     run.add_argument("--allocator", help="allocator plugin (default: the launch file's, ortools)")
     run.add_argument("--speedup", type=float, help="simulated seconds per wall second")
     run.add_argument(
@@ -99,6 +106,8 @@ def run_run(args: argparse.Namespace) -> int:
     for value, kind, flag in (
         (args.backend, "infer", "--backend"),
         (args.prompt_set, "infer", "--prompt-set"),
+        (args.deadline, "infer", "--deadline"),
+        (args.max_regenerations, "infer", "--max-regenerations"),
         (args.allocator, "allocate", "--allocator"),
         (args.speedup, "sim", "--speedup"),
         (args.engine, "sim", "--engine"),

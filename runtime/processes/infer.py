@@ -131,7 +131,7 @@ class InferProcess(Process):
         process_id: str | None = None,
         *,
         backend: str = "symbolic",
-        prompt_set: str = "default",
+        prompt_set: str = "auto",
         max_regenerations: int = 3,
         max_retries: int = 3,
         deadline: float = DEFAULT_DEADLINE,
@@ -329,7 +329,11 @@ class InferProcess(Process):
             self._bounded.local.deadline = deadline
             try:
                 with self._core:
-                    return self.inference.infer(state, v.region, feedback=feedback, rejected=rejected), None
+                    # The deadline goes to every model call too: none outlasts it (docs/llm.md).
+                    result = self.inference.infer(
+                        state, v.region, feedback=feedback, rejected=rejected, deadline=deadline
+                    )
+                    return result, None
             except Exception as exc:  # a backend crash is reported like a fail-safe, not fatal
                 return None, exc
 
@@ -506,7 +510,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         metavar="KEY=VALUE",
         help="backend option, e.g. model=llama3.1 or base_url=http://127.0.0.1:8000/v1 (repeatable; docs/llm.md)",
     )
-    parser.add_argument("--prompt-set", default="default", help="prompt set plugin")
+    parser.add_argument(
+        "--prompt-set",
+        default="auto",
+        help="prompt set plugin (default auto: few-shot for a model without a chat template, else default)",
+    )
     parser.add_argument("--max-regenerations", type=int, default=3, help="N_m, regenerations before the fail-safe")
     parser.add_argument(
         "--deadline",
@@ -531,6 +539,8 @@ def build(world: World, bus: Bus, args: argparse.Namespace) -> Process:
         raise InputError(f"--deadline {deadline:g}: must be a positive number of seconds")
     if workers < 1:
         raise InputError(f"--workers {workers}: must be 1 or more")
+    if args.max_regenerations < 0:
+        raise InputError(f"--max-regenerations {args.max_regenerations}: must be 0 or more")
     return InferProcess(
         world,
         bus,
