@@ -7,9 +7,16 @@ previous repair left. A method succeeds on a scenario when, for every region, th
 formal verifier accepts its formula and executing the formula's shortest accepted visit
 sequence with the offline model (``logistics.apply``) restores the region.
 
-Methods: ``symbolic`` (the Inference Module with the symbolic backend, regeneration on)
-and ``rule_based`` (the paper's rule-based baseline: a fixed template
-``F(supplier & F region)`` per broken resource, conjoined, with no verification loop).
+Methods: ``symbolic`` (the Inference Module with the symbolic backend, regeneration on),
+or any backend given by name (``run(backend="transformers", backend_config=…)``, with
+``max_regenerations`` 0 for the paper's "w/o regeneration" row); ``rule_based`` (the
+paper's rule-based baseline: a fixed template ``F(supplier & F region)`` per broken
+resource, conjoined, with no verification loop); and ``heuristic`` (the paper's heuristic
+optimisation baseline, which "constructs the visiting sequence based on task priorities
+and precedence constraints": broken resources by priority — the largest shortfall first
+— each served by suppliers in order of what they can spare until the shortfall is
+covered, every source before the region and every acceptor after it, as one nested-``F``
+sequence; it knows suppliers and acceptors but not converters, and is not verified).
 """
 
 from __future__ import annotations
@@ -133,6 +140,49 @@ def rule_based(world: World, state: State, issue: Issue) -> tuple[str | None, in
     return " & ".join(parts), 0
 
 
+def heuristic(world: World, state: State, issue: Issue) -> tuple[str | None, int]:
+    """The visiting sequence by priority and precedence: sources by what they spare, the region, acceptors."""
+    before: list[str] = []
+    for resource, short in sorted(issue.deficits.items(), key=lambda item: (-item[1], item[0])):
+        suppliers = sorted(
+            (s for s in world.suppliers_of(resource) if s.region != issue.region),
+            key=lambda s: (-world.spare(s, state), s.region),
+        )
+        covered = 0.0
+        for s in suppliers:
+            if covered >= short - EPSILON:
+                break
+            before.append(s.region)
+            covered += world.spare(s, state)
+    after = [
+        world.acceptors_of(resource)[0].region
+        for resource in sorted(issue.surpluses)
+        if world.acceptors_of(resource) and world.acceptors_of(resource)[0].region != issue.region
+    ]
+    visits = [*dict.fromkeys(before), issue.region, *dict.fromkeys(after)]
+    return _sequence(visits), 0
+
+
+def _sequence(visits: Sequence[str]) -> str:
+    """``F(a & F(b & F c))``: the visits in this order."""
+    text = f"F {visits[-1]}"
+    for region in reversed(visits[:-1]):
+        text = f"F({region} & {text})"
+    return text
+
+
+def with_backend(name: str, backend: Any, max_regenerations: int = 3) -> Method:
+    """The Inference Module with one backend object (a local model loads once for every scenario)."""
+
+    def method(world: World, state: State, issue: Issue) -> tuple[str | None, int]:
+        result = Inference(world, backend=backend, backend_name=name, max_regenerations=max_regenerations).infer(
+            state, issue.region
+        )
+        return result.formula, result.regenerations
+
+    return method
+
+
 def attempt(world: World, sc: Scenario, method: Method) -> dict[str, Any]:
     """Run one method on one scenario: every region in turn, on the state the last repair left."""
     site = materialise(world, sc)
@@ -171,17 +221,50 @@ def _with_rules(world: World, state: State, issue: Issue, formula: str) -> str:
     return str(executed(text, logistics.binding(logistics.site_rules(world, state, issue), ltl.propositions(text))))
 
 
-def run(repeat: int = 10, seed: int = 0, world: World | None = None) -> dict[str, Any]:
-    """``repeat`` random scenarios of each kind; success rate and time per method (Table IV)."""
+def run(
+    repeat: int = 10,
+    seed: int = 0,
+    world: World | None = None,
+    backend: str | None = None,
+    backend_config: Mapping[str, Any] | None = None,
+    max_regenerations: int = 3,
+    progress: Callable[[str], None] | None = None,
+) -> dict[str, Any]:
+    """``repeat`` random scenarios of each kind; success rate and time per method (Table IV).
+
+    ``backend`` names the backend whose row is measured (default ``symbolic``), beside the
+    rule-based and heuristic baselines; it is created (and checked) once.
+    """
     if repeat < 1:
         raise ValueError("repeat must be at least 1")
+    if max_regenerations < 0:
+        raise ValueError("max_regenerations must be 0 or more")
     site = world if world is not None else chemlab()
     rng = random.Random(seed)
     scenarios = [scenario(site, kind, rng) for kind in KINDS for _ in range(repeat)]
-    methods: Mapping[str, Method] = {"symbolic": symbolic, "rule_based": rule_based}
-    report: dict[str, Any] = {"site": site.site.name, "repeat": repeat, "seed": seed, "methods": {}}
+    measured: Method = symbolic
+    name = "symbolic"
+    if backend is not None and (backend != "symbolic" or backend_config or max_regenerations != 3):
+        from mrta.core.inference import check_backend
+
+        name = backend if max_regenerations else f"{backend} (w/o regeneration)"
+        measured = with_backend(backend, check_backend(backend, backend_config), max_regenerations)
+    methods: Mapping[str, Method] = {name: measured, "rule_based": rule_based, "heuristic": heuristic}
+    report: dict[str, Any] = {
+        "site": site.site.name,
+        "repeat": repeat,
+        "seed": seed,
+        "backend": backend or "symbolic",
+        "backend_config": dict(backend_config or {}),
+        "max_regenerations": max_regenerations,
+        "methods": {},
+    }
     for name, method in methods.items():
-        runs = [(sc, attempt(site, sc, method)) for sc in scenarios]
+        runs = []
+        for i, sc in enumerate(scenarios, 1):
+            runs.append((sc, attempt(site, sc, method)))
+            if progress is not None:
+                progress(f"{name}: scenario {i}/{len(scenarios)} ({sc.kind}) {'ok' if runs[-1][1]['ok'] else 'failed'}")
         row: dict[str, Any] = {
             "success_rate": sum(r["ok"] for _, r in runs) / len(runs),
             "time_s": statistics.fmean(r["seconds"] for _, r in runs),
@@ -191,6 +274,9 @@ def run(repeat: int = 10, seed: int = 0, world: World | None = None) -> dict[str
             mine = [r for sc, r in runs if sc.kind == kind]
             row[f"SR-{kind}"] = sum(r["ok"] for r in mine) / len(mine)
         report["methods"][name] = row
+        report.setdefault("runs", {})[name] = [
+            {"kind": sc.kind, "ok": r["ok"], "formulas": r["formulas"], "seconds": r["seconds"]} for sc, r in runs
+        ]
     report["scenarios"] = [
         {"kind": sc.kind, "breakages": [msgspec.to_builtins(b) for b in sc.breakages]} for sc in scenarios
     ]

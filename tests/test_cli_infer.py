@@ -130,3 +130,73 @@ def test_every_verify_example_in_help_and_docs_gets_the_verdict_it_claims(cli):
             assert r.code == expected, (world, region, formula, r.out)
             found += 1
     assert found >= 4
+
+
+# --- a slow model: progress, deadline, N_m on every command (issue 23) -------------------
+
+
+def test_infer_shows_progress_while_it_waits_and_keeps_the_models_text_out_of_the_prompts(cli):
+    from .fake_llm import fake_llm
+
+    with fake_llm("I cannot help with that.") as url:
+        r = cli(
+            "infer",
+            str(CHEMLAB),
+            "--region",
+            "p1",
+            "--no-cache",
+            "--backend",
+            "openai",
+            "--backend-config",
+            f"base_url={url}/v1",
+            "--backend-config",
+            "model=tiny",
+            "--max-regenerations",
+            "1",
+            "--deadline",
+            "20",
+        )
+    assert r.code == 1
+    assert "… attempt 1: asking openai" in r.err and "… attempt 2: (no formula) rejected after" in r.err
+    # The report shows the model's answer; the reason (which the next prompt carries) does not.
+    assert "answer: 'I cannot help with that.'" in r.out
+    assert "no LTL formula found in an answer of 24 characters" in r.out
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["--deadline", "0"], "--deadline"),
+        (["--max-regenerations", "-1"], "must be 0 or more"),
+    ],
+)
+def test_run_takes_deadline_and_max_regenerations_and_checks_them_before_starting(cli, args, message):
+    r = cli("run", str(CHEMLAB), *args, "--timeout", "5")
+    assert r.code == 2 and message in r.err and "unrecognized" not in r.err, r.err
+
+
+def test_run_passes_deadline_and_max_regenerations_to_the_inference_process(monkeypatch, cli):
+    import mrta.runtime.run as run_module
+
+    seen = {}
+
+    def fake_run(world, launch, **kw):
+        seen["args"] = next(p.args for p in launch.process if p.kind == "infer")
+        return 0
+
+    monkeypatch.setattr(run_module, "run", fake_run)
+    r = cli("run", str(CHEMLAB), "--deadline", "240", "--max-regenerations", "1")
+    assert r.code == 0, r.err
+    args = seen["args"]
+    assert args[args.index("--deadline") + 1] == "240.0" and args[args.index("--max-regenerations") + 1] == "1"
+
+
+def test_bench_inference_measures_any_backend_beside_both_baselines_and_the_paper(cli):
+    r = cli("bench", "inference", "--repeat", "1", "--backend", "mimic", "--json")
+    assert r.code == 0, r.err
+    doc = json.loads(r.out)["inference"]
+    assert set(doc["methods"]) == {"mimic", "rule_based", "heuristic"}
+    text = cli("bench", "inference", "--repeat", "1", "--backend", "mimic", "--max-regenerations", "0").out
+    assert "mimic (w/o regeneration)" in text and "heuristic" in text
+    for paper_row in ("Rule-based Method", "Heuristic Optimization", "Ours (GPT-4o)"):
+        assert paper_row in text

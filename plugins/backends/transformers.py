@@ -141,6 +141,7 @@ class TransformersBackend:
         constrain: str | None = None,
         chat: str | bool = "auto",
         temperature: float | str = 0.7,
+        threads: int | str | None = None,
     ) -> None:
         where = setting(path, "MRTA_TRANSFORMERS_MODEL")
         package_name = setting(package, "MRTA_TRANSFORMERS_PACKAGE")
@@ -163,6 +164,9 @@ class TransformersBackend:
             if self.path.is_file() and self.path.suffix != ".gguf":
                 raise InputError(f"backend 'transformers': path {str(self.path)!r} is a file but not a .gguf model")
         self._transformers, self._torch = _imports()
+        if threads not in (None, ""):
+            # On a shared machine, fewer threads than cores can be several times faster (no spinning).
+            self._torch.set_num_threads(int(number("transformers", "threads", threads, int)))
         if where is None:
             assert package_name is not None
             gguf, key = package_gguf(package_name, folder_cache)
