@@ -130,6 +130,8 @@ def converted(gguf: Callable[[], Path], key: str, cache: Path, transformers: Any
 
 
 class TransformersBackend:
+    RESAMPLES = 2  # draws after one that repeats a rejected formula
+
     def __init__(
         self,
         path: str | None = None,
@@ -140,7 +142,7 @@ class TransformersBackend:
         stop: Any = None,
         constrain: str | None = None,
         chat: str | bool = "auto",
-        temperature: float | str = 0.7,
+        temperature: float | str = 1.0,
         threads: int | str | None = None,
     ) -> None:
         where = setting(path, "MRTA_TRANSFORMERS_MODEL")
@@ -259,27 +261,36 @@ class TransformersBackend:
             keep = max(1, int(limit) - self.max_new_tokens)
             inputs = {k: v[:, -keep:] for k, v in inputs.items()}
         pad = self.tokenizer.pad_token_id if self.tokenizer.pad_token_id is not None else self.tokenizer.eos_token_id
-        options: dict[str, Any] = {"max_new_tokens": self.max_new_tokens, "do_sample": False, "pad_token_id": pad}
-        if any(a.reasons for a in request.attempts):
-            # A regeneration: greedy decoding would write the rejected answer again. Sample,
-            # seeded by the attempt's number, so a session is still repeatable.
-            self._torch.manual_seed(len(request.attempts))
-            options.update(do_sample=True, temperature=self.temperature, top_k=20)
-        if request.deadline is not None:
-            # Decoding stops at the region's deadline: the answer so far is judged like any other.
-            options["max_time"] = max(0.1, seconds_for(request, float("inf")))
         stops = list(self.stop or request.stop)
-        if self.constrain != "none":
-            # The grammar ends the answer itself (only end-of-text is allowed after a whole formula).
-            options["logits_processor"] = self._transformers.LogitsProcessorList([self._grammar_processor(request)])
-        elif stops:
-            options.update(stop_strings=stops, tokenizer=self.tokenizer)
-        with self._lock, self._torch.no_grad():
-            output = self.model.generate(**inputs, **options)
-        new = output[0][inputs["input_ids"].shape[1] :]
-        answer = str(self.tokenizer.decode(new, skip_special_tokens=True))
-        for s in stops:
-            answer = answer.split(s, 1)[0]
+        rejected = {" ".join(a.formula.split()) for a in request.attempts if a.reasons and a.formula}
+        answer = ""
+        # A regeneration samples (greedy decoding would write the rejected answer again),
+        # seeded by the attempt's number so a session is repeatable; an answer that only
+        # repeats a rejected formula is drawn again, hotter, up to RESAMPLES times.
+        for draw in range(1 + (self.RESAMPLES if request.attempts else 0)):
+            options: dict[str, Any] = {"max_new_tokens": self.max_new_tokens, "do_sample": False, "pad_token_id": pad}
+            if any(a.reasons for a in request.attempts):
+                self._torch.manual_seed(len(request.attempts) * 100 + draw)
+                options.update(do_sample=True, temperature=self.temperature * (1 + 0.5 * draw), top_k=40)
+            if request.deadline is not None:
+                left = seconds_for(request, float("inf"))
+                if draw and left < 1.0:
+                    break  # no time for another draw: the last answer stands
+                # Decoding stops at the region's deadline: the answer so far is judged like any other.
+                options["max_time"] = max(0.1, left)
+            if self.constrain != "none":
+                # The grammar ends the answer itself (only end-of-text is allowed after a whole formula).
+                options["logits_processor"] = self._transformers.LogitsProcessorList([self._grammar_processor(request)])
+            elif stops:
+                options.update(stop_strings=stops, tokenizer=self.tokenizer)
+            with self._lock, self._torch.no_grad():
+                output = self.model.generate(**inputs, **options)
+            new = output[0][inputs["input_ids"].shape[1] :]
+            answer = str(self.tokenizer.decode(new, skip_special_tokens=True))
+            for s in stops:
+                answer = answer.split(s, 1)[0]
+            if " ".join(answer.split()) not in rejected:
+                break
         return answer
 
 
