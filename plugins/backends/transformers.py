@@ -126,6 +126,8 @@ def converted(gguf: Callable[[], Path], key: str, cache: Path, transformers: Any
         shutil.rmtree(folder, ignore_errors=True)
         os.replace(partial, folder)
         del model
+        if source.parent == cache / "gguf":
+            source.unlink(missing_ok=True)  # assembled here from a package: the copy replaces it (250 MB)
     return folder
 
 
@@ -166,6 +168,7 @@ class TransformersBackend:
             if self.path.is_file() and self.path.suffix != ".gguf":
                 raise InputError(f"backend 'transformers': path {str(self.path)!r} is a file but not a .gguf model")
         self._transformers, self._torch = _imports()
+        self._transformers.utils.logging.disable_progress_bar()  # no loading bars in `mrta infer`'s output
         if threads not in (None, ""):
             # On a shared machine, fewer threads than cores can be several times faster (no spinning).
             self._torch.set_num_threads(int(number("transformers", "threads", threads, int)))
