@@ -352,6 +352,10 @@ class Inference:
         )
         prompts_name = prompt_set if isinstance(prompt_set, str) else type(prompt_set).__name__
         self.prompts_name = prompts_name
+        if model_review and getattr(self.prompts, "reviews", True) is False:
+            raise InputError(
+                f"--model-review needs a chat model: the {prompts_name!r} prompt set has no review prompt (P2)"
+            )
         # The task library's key beside the issue: who wrote the formula, with what prompts.
         self.source = f"{self.backend_name}:{backend_identity(self.backend)}:{prompts_name}"
         self.alphabet = alphabet(world)

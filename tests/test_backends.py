@@ -529,3 +529,10 @@ def test_regeneration_prompts_carry_the_reasons_not_the_models_text(s1):
     second, third = (b["messages"][-1]["content"] for b in script.bodies[1:])
     assert "GARBAGE-ECHO" not in second and "GARBAGE-ECHO" not in third
     assert "no LTL formula found" in second and "`G p4` failed" in third
+
+
+def test_model_review_with_a_completion_model_is_an_input_error(s1):
+    from mrta.core.errors import InputError
+
+    with pytest.raises(InputError, match="--model-review needs a chat model"):
+        Inference(s1, backend=_Script([], []), prompt_set="few-shot", model_review=True)

@@ -70,6 +70,8 @@ class FewShotPromptSet:
 
     # The answer is the rest of the line.
     stop = ("\n",)
+    # A base model cannot judge a formula: no P2 (``Inference`` refuses --model-review with this set).
+    reviews = False
 
     def render(
         self,
