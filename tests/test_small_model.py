@@ -45,7 +45,7 @@ def _offline():
 def backend():
     for module in ("transformers", "torch", "gguf", "llguidance", MODEL):
         pytest.importorskip(module)
-    return registry.create("backend", "transformers", package=MODEL, max_new_tokens="40")
+    return registry.create("backend", "transformers", package=MODEL, max_new_tokens="64")
 
 
 def test_the_shipped_model_loads_from_its_converted_copy_and_gets_completion_prompts(backend, chemlab):
@@ -89,7 +89,7 @@ def test_the_inference_process_publishes_only_verified_formulas(chemlab):
         chemlab,
         hub,
         backend="transformers",
-        backend_config={"package": MODEL, "max_new_tokens": "40"},
+        backend_config={"package": MODEL, "max_new_tokens": "64"},
         max_regenerations=1,
         deadline=600.0,
     )

@@ -10,7 +10,7 @@ llguidance); they are imported only when this backend is created. Config
 - ``cache`` (MRTA_MODEL_CACHE, default ``~/.cache/mrta/models``): where a GGUF model is
   converted once into a transformers folder; later loads read that copy (seconds, not a
   minute, and a fraction of the memory);
-- ``max_new_tokens`` (default 48), ``device`` (default ``cpu``), ``stop`` (extra stop
+- ``max_new_tokens`` (default 64: six visits), ``device`` (default ``cpu``), ``stop`` (extra stop
   sequences), ``constrain`` (``grammar``, the default when llguidance is installed: the
   answer can only be a formula over the site's propositions, by llguidance's grammar
   engine over ``mrta.core.task_grammar``; ``none``), ``chat`` (``auto``: use the
@@ -139,7 +139,7 @@ class TransformersBackend:
         path: str | None = None,
         package: str | None = None,
         cache: str | None = None,
-        max_new_tokens: int | str = 48,
+        max_new_tokens: int | str = 64,
         device: str = "cpu",
         stop: Any = None,
         constrain: str | None = None,
