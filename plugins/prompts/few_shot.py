@@ -33,6 +33,8 @@ EXAMPLES = (
     ("q4 has too much water. Sources: none. Sinks: q8. Region: q4.", "F(q4 & F q8)"),
     ("q9 needs tools and reagent. Sources: q2, q6, q5. Sinks: none. Region: q9.", "F(q2 & F(q6 & F(q5 & F q9)))"),
     ("q2 needs reagent and has too much water. Sources: q5. Sinks: q8. Region: q2.", "F(q5 & F(q2 & F q8))"),
+    ("q7 has too much water. Sources: none. Sinks: q6. Region: q7.", "F(q7 & F q6)"),
+    ("q5 needs tools and has too much water. Sources: q1, q3. Sinks: q6. Region: q5.", "F(q1 & F(q3 & F(q5 & F q6)))"),
 )
 
 
