@@ -38,6 +38,7 @@ from typing import Any
 
 CHEMLAB = Path(__file__).resolve().parent.parent / "examples" / "chemlab"
 PLAN_LINE = re.compile(r"^\[allocate\] .*\bplan \S+ r\d+:")
+COMPLETION_LINE = re.compile(r"^\[sim\] .*\btask \S+ completed at t=")
 ROUTER_LINE = re.compile(r"router listening on (tcp/\S+)")
 # The run's router admits only its own identities; the injections play its sensor.
 CREDENTIALS_LINE = re.compile(r"\[launch\] credentials in (\S+)")
@@ -327,8 +328,30 @@ def _nan_disturbance(run: Run, _o: Outcome) -> None:
         bus.close()
 
 
+def _freeze_then_kill_at_completion(run: Run, outcome: Outcome) -> None:
+    """Monitor and infer frozen at the first plan, then SIGKILLed with the sim at the next completion.
+
+    They miss the completion and restart from journals that say the task is out; the
+    simulator restarts from one that says it ended: only its holders know how it ended.
+    """
+    frozen = [run.child("monitor"), run.child("infer")]
+    for proc in frozen:
+        proc.send_signal(signal.SIGSTOP)
+
+    def on_line(line: str) -> None:
+        if COMPLETION_LINE.search(line):
+            del line_hooks[id(outcome)]
+            for proc in [*frozen, run.child("sim")]:
+                with contextlib.suppress(Exception):
+                    proc.kill()
+
+    line_hooks[id(outcome)] = on_line
+
+
 # Verdicts a fault settles after the run ended (the sensor's reading must be in the last state).
 outcome_hooks: dict[int, Callable[[], None]] = {}
+# Faults in two steps: called with every later line of `mrta run` until they remove themselves.
+line_hooks: dict[int, Callable[[str], None]] = {}
 
 FAULTS: dict[str, Fault] = {
     f.name: f
@@ -342,6 +365,11 @@ FAULTS: dict[str, Fault] = {
         Fault("sensor-outage", "a sensor reading published while the router is down", _sensor_during_outage),
         Fault("big-payloads", "10 MB payloads on plan and resource keys around the first plan", _big_payloads),
         Fault("nan-disturbance", "a NaN disturbance on p2 water", _nan_disturbance),
+        Fault(
+            "freeze-kill-at-completion",
+            "SIGSTOP monitor and infer, then SIGKILL them and the sim at the next completion",
+            _freeze_then_kill_at_completion,
+        ),
     )
 }
 
@@ -362,6 +390,8 @@ def run_once(fault: Fault | None, world: Path = CHEMLAB, timeout: float = 45.0) 
                 continue
             if line is None:
                 break
+            if (step := line_hooks.get(id(outcome))) is not None:
+                step(line)
             if fault is not None and not outcome.injected and PLAN_LINE.search(line):
                 outcome.injected, injected_at = True, time.monotonic()
                 try:
@@ -384,6 +414,7 @@ def run_once(fault: Fault | None, world: Path = CHEMLAB, timeout: float = 45.0) 
             outcome.recover_s = (time.monotonic() - injected_at) if outcome.injected else None
     finally:
         run.kill_all()
+        line_hooks.pop(id(outcome), None)
         hook = outcome_hooks.pop(id(outcome), None)
         if hook is not None:
             hook()

@@ -23,6 +23,7 @@ cost 2-3 ms of `mrta bench latency`, more the longer the site ran.
     mrta/<site>/robot/<id>/state         RobotState        sim          -> allocate
     mrta/<site>/robot/<id>/failure       RobotFailure      sim, tests   -> allocate, sim
     mrta/<site>/progress/<region>        ExecutionProgress sim          -> monitor, infer, allocate
+    mrta/<site>/holding/<region>         (queryable only)  allocate, sim answer the region's tasks held and ended
     mrta/<site>/command/<target>         SupervisorCommand supervise    -> sim (``fleet``), processes
     mrta/<site>/human                    HumanInterventionRequest  supervise -> operators
     mrta/<site>/health                   Health            supervise    -> operators, run
@@ -90,6 +91,10 @@ class Keys:
     def progress(self, region: str = "*") -> str:
         return f"{self.prefix}/progress/{region}"
 
+    def holding(self, region: str = "*") -> str:
+        """Queryable only: the allocator and the simulator answer what they hold of a region's tasks."""
+        return f"{self.prefix}/holding/{region}"
+
     def command(self, target: str = "*") -> str:
         return f"{self.prefix}/command/{target}"
 
@@ -120,6 +125,7 @@ class Keys:
             self.robot_state("r1"),
             self.robot_failure("r1"),
             self.progress("p1"),
+            self.holding("p1"),
             self.command("fleet"),
             self.human(),
             self.health(),

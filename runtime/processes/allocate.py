@@ -53,6 +53,7 @@ from mrta.runtime import messages as m
 from mrta.runtime.bus.base import Bus
 from mrta.runtime.process import Process
 from mrta.runtime.processes.journal import Journal, add_state_argument, state_dir_from
+from mrta.runtime.processes.reconcile import Ended, TaskStates
 from mrta.runtime.security.trust import refuse, task_refusal
 
 ACK_TIMEOUT = 1.5  # wall seconds to wait for the executor's ack before a plan is sent again
@@ -100,6 +101,7 @@ class AllocateJournal(msgspec.Struct, kw_only=True):
     finished: list[str] = []  # ids of the latest finished tasks (a redelivered one is not served again)
     failed: list[str] = []
     robots: list[m.RobotState] = []
+    ends: list[Ended] = []  # how the latest tasks of each region ended (answered on ``holding/*``)
 
 
 @dataclass
@@ -162,6 +164,7 @@ class AllocateProcess(Process):
         # report) say nothing about the failure, so they do not clear it.
         self.unconfirmed: set[str] = set()
         self.ended_ids: dict[str, None] = {}  # finished in an earlier life (from the journal), in order
+        self.states = TaskStates(self.keys)  # answers ``holding/*``: tasks held, and how they ended
 
     def on_setup(self) -> None:
         k = self.keys
@@ -179,6 +182,7 @@ class AllocateProcess(Process):
         self.declare(self.bus.queryable(k.plan(), lambda _s: self._answer("plan")))
         self.declare(self.bus.queryable(k.task(), lambda _s: self._answer("task")))
         self.declare(self.bus.queryable(k.robot_state(), lambda _s: self._answer("robot")))
+        self.declare(self.bus.queryable(k.holding(), self.states.answer))
 
     def on_shutdown(self) -> None:
         self.journal.save(self._journal_state(), force=True)
@@ -200,6 +204,7 @@ class AllocateProcess(Process):
         tasks = [(k.task(j.task.region), m.encode(j.task)) for j in running if j.task.violation_id]
         with self._answers_lock:
             self._answers["plan"], self._answers["task"] = plans, tasks
+        self.states.hold(j.plan or j.task for j in running)
         self.journal.touch()
 
     def _refresh_robots(self) -> None:
@@ -230,6 +235,7 @@ class AllocateProcess(Process):
             ],
             failed=sorted(self.failed),
             robots=[self._robot_state(r) for r in self.robots],
+            ends=self.states.journal(),
         )
 
     def _resume(self) -> None:
@@ -250,6 +256,7 @@ class AllocateProcess(Process):
             if e.queued:
                 self.queue.append(e.task.id)
         self.ended_ids = dict.fromkeys(saved.finished)
+        self.states.restore(saved.ends)
         self.failed = {r for r in saved.failed if r in self.robots}
         for s in saved.robots:
             view = self.robots.get(s.robot)
@@ -394,17 +401,16 @@ class AllocateProcess(Process):
 
     def _fail(self, task: m.VerifiedTask, reason: str, detail: str) -> None:
         """Hand ``task`` back to inference (``TaskFailed``): infeasible or stuck, with why."""
-        self.publish(
-            self.keys.task_failed(task.region),
-            m.TaskFailed(
-                task_id=task.id,
-                violation_id=task.violation_id,
-                region=task.region,
-                reason=reason,
-                detail=detail,
-                formula=task.formula,
-            ),
+        failed = m.TaskFailed(
+            task_id=task.id,
+            violation_id=task.violation_id,
+            region=task.region,
+            reason=reason,
+            detail=detail,
+            formula=task.formula,
         )
+        self.states.end(failed)  # answered on ``holding/*``: a restarted inference learns it
+        self.publish(self.keys.task_failed(task.region), failed)
 
     def _publish_plan(self, job: Job, plan: RobotPlan, revision: int, done: list[str], reason: str) -> None:
         task = job.task
@@ -445,6 +451,8 @@ class AllocateProcess(Process):
 
     # --- execution feedback ------------------------------------------------------------
     def on_progress(self, p: m.ExecutionProgress, _key: str) -> None:
+        if p.status in {"completed", "aborted"} and self.states.end(p):
+            self.journal.touch()
         job = self.jobs.get(p.task_id)
         if job is None or job.finished:
             return  # not ours, or a repeat of the end

@@ -49,6 +49,7 @@ from mrta.runtime import messages as m
 from mrta.runtime.bus.base import Bus
 from mrta.runtime.process import Process
 from mrta.runtime.processes.journal import Journal, add_state_argument, state_dir_from
+from mrta.runtime.processes.reconcile import Ended, Reconciler
 
 DEFAULT_DEADLINE = 30.0  # seconds per region and inference run, regenerations included
 DEFAULT_WORKERS = 4
@@ -168,6 +169,8 @@ class InferProcess(Process):
         self._tasks_open: dict[str, m.VerifiedTask] = {}
         self._answers: dict[str, list[tuple[str, bytes]]] = {"task": [], "violation": [], "failsafe": []}
         self._answers_lock = threading.Lock()
+        # A task is out only while the allocator or the simulator holds it (reconcile.py).
+        self.reconciler = Reconciler(self, self._under_way, self._adopt_end, self._unheld)
 
     def on_setup(self) -> None:
         k = self.keys
@@ -177,6 +180,7 @@ class InferProcess(Process):
         self.listen(k.verification(), {m.VerificationState: self.on_verification})
         self.listen(k.resource(), {m.ResourceReading: self.on_reading})
         self.listen(k.plan(), {m.AllocationPlan: self.on_plan})
+        self.listen(k.heartbeat(), {m.Heartbeat: self.reconciler.watch.on_heartbeat})
         self._resume()
         self.declare(self.bus.queryable(k.task(), lambda _s: self._answer("task")))
         self.declare(self.bus.queryable(k.violation(), lambda _s: self._answer("violation")))
@@ -228,6 +232,7 @@ class InferProcess(Process):
                     self.handling[t.region] = h = Handling(violation=v, formula=t.formula)
                     self._hold(h, t)
             source = "bus"
+        self.reconciler.at_start()  # tasks that ended while we were down: their holders say how
         self._changed()
         if self.handling:
             self.log.info(
@@ -244,6 +249,32 @@ class InferProcess(Process):
         h.planned, h.sent_at, h.sends = False, time.monotonic(), 1
         self.tasks[task.id] = h
         self._tasks_open[task.id] = task
+
+    # --- reconciled with the holders (allocator, simulator) ----------------------------------
+    def _under_way(self) -> dict[str, str]:
+        return {t: h.violation.region for t, h in self.tasks.items() if self.handling.get(h.violation.region) is h}
+
+    def _adopt_end(self, end: Ended) -> None:
+        if isinstance(end, m.TaskFailed):
+            self.on_task_failed(end, "")
+        else:
+            self.on_progress(end, "")
+
+    def _unheld(self, task_id: str, why: str) -> None:
+        """No live process holds the task: infer the region again, or let it go if it is fine."""
+        h = self.tasks.pop(task_id, None)
+        self._tasks_open.pop(task_id, None)
+        if h is None or self.handling.get(h.violation.region) is not h:
+            return
+        region, h.task_id = h.violation.region, ""
+        if self._broken(region):
+            self.log.warning("%s: inferring %s again", why, region)
+            self._changed()
+            self._start(h)
+        else:
+            self.log.warning("%s: %s meets its thresholds; nothing more to do", why, region)
+            del self.handling[region]
+            self._changed()
 
     def _journal_state(self) -> InferJournal:
         return InferJournal(
@@ -480,10 +511,14 @@ class InferProcess(Process):
                 del self.deferred[region]
                 self.dropped_violations += 1
                 self.log.warning("violation %s dropped: the readings say %s meets its thresholds", v.id, region)
+        self.reconciler.on_tick(now)
         if self.journal.due(now):
             self.journal.save(self._journal_state(), force=True)
 
     def status(self) -> str:
+        alarms = self.reconciler.alarms()
+        if alarms:
+            return "stuck: " + "; ".join(alarms)
         running = sum(1 for h in self.handling.values() if h.running)
         return f"handling {len(self.handling)} (inferring {running}), open tasks {len(self._tasks_open)}"
 

@@ -43,6 +43,7 @@ from mrta.runtime import messages as m
 from mrta.runtime.bus.base import Bus
 from mrta.runtime.process import Process
 from mrta.runtime.processes.journal import Journal, add_state_argument, state_dir_from
+from mrta.runtime.processes.reconcile import Ended, Reconciler
 
 RECONCILE_PERIOD = 10.0  # wall seconds between checks that the tasks we wait for are still open
 # The kinds of process that hold tasks open and answer ``task/*``: a task is forgotten as
@@ -104,6 +105,11 @@ class MonitorProcess(Process):
         self._dirty = True
         self._changed_at = 0.0  # wall time of the reading that made the state dirty
         self._last_eval = 0.0
+        # A region is under way only while a live process holds its task (reconcile.py);
+        # inference acts on one no one holds, we report it stuck if that did not help.
+        self.reconciler = Reconciler(
+            self, self._under_way, self._adopt_end, lambda _task, _why: None, after=stuck_after
+        )
 
     def on_setup(self) -> None:
         k = self.keys
@@ -161,6 +167,7 @@ class MonitorProcess(Process):
         self.journal.touch()
         if quiet:
             return
+        self.reconciler.at_start()  # tasks that ended while we were down: their holders say how
         self.recovered = len(self.outstanding)
         if self.outstanding:
             self.log.info(
@@ -174,6 +181,7 @@ class MonitorProcess(Process):
     def on_heartbeat(self, hb: m.Heartbeat, _key: str) -> None:
         if hb.process_kind in HOLDERS:
             self._holders[hb.process] = (hb.process_kind, time.monotonic())
+        self.reconciler.watch.on_heartbeat(hb)
 
     def holders_up(self) -> bool:
         """Is every kind of task holder beating, so that its answer to ``task/*`` counts?"""
@@ -190,6 +198,18 @@ class MonitorProcess(Process):
             if o.task_id and o.task_id not in open_tasks:
                 del self.outstanding[region]
                 self._dirty = True
+
+    def _under_way(self) -> dict[str, str]:
+        return {o.task_id: region for region, o in self.outstanding.items() if o.task_id}
+
+    def _adopt_end(self, end: Ended) -> None:
+        if isinstance(end, m.ExecutionProgress):
+            self.on_progress(end, "")
+            return
+        for o in self.outstanding.values():
+            if o.task_id == end.task_id:  # inference infers again or engages the fail-safe
+                o.task_id, o.since = "", time.monotonic()
+                self.journal.touch()
 
     def _ask(self, selector: str, kind: type) -> list:  # type: ignore[type-arg]
         found = []
@@ -327,6 +347,7 @@ class MonitorProcess(Process):
             # ask who holds what, take their ids, forget what no one holds.
             self._last_reconcile = now
             self._recover_repairs(quiet=True)
+        self.reconciler.on_tick(now)
         if self.journal.due(now):
             self.journal.save(self._journal_state(), force=True)
 
@@ -337,7 +358,7 @@ class MonitorProcess(Process):
             f"{region} has had no task for {now - o.since:.0f} s"
             for region, o in sorted(self.outstanding.items())
             if not o.task_id and not o.failsafe and now - o.since >= self.stuck_after
-        ]
+        ] + self.reconciler.alarms(now)
 
     def status(self) -> str:
         stuck = self.stuck()

@@ -38,6 +38,7 @@ from mrta.runtime.bus.base import Bus
 from mrta.runtime.engine import DEFAULT_ENGINE, ENGINES, Engine, make_engine
 from mrta.runtime.process import Process
 from mrta.runtime.processes.journal import Journal, add_state_argument, new_epoch, state_dir_from
+from mrta.runtime.processes.reconcile import TaskStates
 from mrta.runtime.security.trust import refuse, task_refusal
 
 STATE_PERIOD = 0.1  # wall seconds between robot-state publications of a moving robot
@@ -82,6 +83,7 @@ class SimProcess(Process):
         self.epoch = new_epoch()
         self.seq = 0
         self.ended: dict[str, m.ExecutionProgress] = {}
+        self.states = TaskStates(self.keys)  # answers ``holding/*``: plans running, tasks ended
         # Events (disturbances, failures, commands, sensors' readings) applied, per kind and
         # source: a copy redelivered from a publisher's history is not applied twice.
         self.applied: dict[str, float] = {}
@@ -112,9 +114,11 @@ class SimProcess(Process):
         self.listen(k.robot_failure(), {m.RobotFailure: self.on_failure})
         self.listen(k.command(), {m.SupervisorCommand: self.on_command})
         self._resume()
+        self._refresh_plans()  # the plans resumed are answered at once
         self.declare(self.bus.queryable(k.resource(), lambda _s: self._snap("resource")))
         self.declare(self.bus.queryable(k.plan(), lambda _s: self._snap("plan")))
         self.declare(self.bus.queryable(k.robot_state(), lambda _s: self._snap("robot")))
+        self.declare(self.bus.queryable(k.holding(), self.states.answer))
         self._publish_all_readings()
         self._publish_robot_states(everyone=True)
         self.log.info("engine %s, speedup %g", self.engine.name, self.speedup)
@@ -130,6 +134,7 @@ class SimProcess(Process):
         if saved is not None:
             self.epoch = new_epoch(saved.epoch)
             self.seq, self.ended, self.applied = saved.seq, dict(saved.ended), dict(saved.applied)
+            self.states.restore(self.ended.values())
             amounts, robots, plans, sim_time, self.resumed = (
                 saved.amounts,
                 saved.robots,
@@ -241,6 +246,7 @@ class SimProcess(Process):
 
     def _ended(self, p: m.ExecutionProgress) -> None:
         self.ended[p.task_id] = p
+        self.states.end(p)
         while len(self.ended) > ENDED_KEPT:
             del self.ended[next(iter(self.ended))]
 
@@ -256,6 +262,7 @@ class SimProcess(Process):
 
     def _refresh_plans(self) -> None:
         self._refresh("plan", [(self.keys.plan(p.region), p) for p in self.engine.plans()])
+        self.states.hold(self.engine.plans())
 
     # --- publishing what the engine says ---------------------------------------------------
     def _send(self, out: list[tuple[str, m.Message]]) -> None:

@@ -46,6 +46,8 @@ KEY_POLICY: Mapping[str, KeyPolicy] = {
     "robot_state": KeyPolicy(put=("sim",), reply=("sim", "allocate")),
     "robot_failure": KeyPolicy(put=("sim", "sensor")),
     "progress": KeyPolicy(put=("sim",)),
+    # Which tasks of a region are held and how those that ended ended (runtime/processes/reconcile.py).
+    "holding": KeyPolicy(reply=("allocate", "sim")),
     "command": KeyPolicy(put=("supervise",)),
     "human": KeyPolicy(put=("supervise",)),
     "health": KeyPolicy(put=("supervise",)),
