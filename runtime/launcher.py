@@ -43,6 +43,7 @@ from mrta.runtime import lifeline, scratch
 from mrta.runtime.bus.base import BusUnavailable
 from mrta.runtime.bus.config import free_port
 from mrta.runtime.launchfile import LaunchFile, ProcessSpec
+from mrta.runtime.processes.journal import check_state_dir
 from mrta.runtime.security.credentials import (
     ENV_CREDENTIALS,
     ENV_CREDENTIALS_DIR,
@@ -351,6 +352,8 @@ class Launcher:
         scratch.sweep()  # what runs killed before us left behind
         if not self.state_dir:
             self.state_dir, self._own_state_dir = str(scratch.make("mrta-state")), True
+        else:
+            check_state_dir(self.state_dir)  # $MRTA_STATE_DIR unusable: one line naming it, exit 1
         state = {"MRTA_STATE_DIR": self.state_dir}
         if settings.router and not settings.connect:
             if self.connect.startswith(("tcp/", "tls/")) and wait_for_port(self.connect, timeout=0.0, tries=1):

@@ -296,6 +296,7 @@ class Heartbeat(_Msg, frozen=True, kw_only=True):
     dropped: int = 0
     published: int = 0
     status: str = "running"
+    degraded: str = ""  # why the process works on with less than it should (its journal not written)
 
 
 class ProcessHealth(msgspec.Struct, frozen=True, kw_only=True):
@@ -408,7 +409,7 @@ class Decoder:
             log.warning(
                 "dropped a %s message on %s: %s (%d dropped so far)",
                 reason,
-                key or "?",
+                (key or "?")[:200],
                 detail[:200],
                 self.dropped_total,
             )

@@ -28,7 +28,7 @@ from collections.abc import Callable
 from typing import Any, ClassVar
 
 from mrta.core.world import World
-from mrta.runtime import lifeline, messages
+from mrta.runtime import lifeline, logbound, messages
 from mrta.runtime.bus.base import Bus, Handle, Sample
 from mrta.runtime.keys import Keys
 
@@ -50,6 +50,7 @@ class Process:
         self.id = process_id or self.kind
         self.keys = Keys(world.site.name)
         self.log = logging.getLogger(f"mrta.{self.kind}")
+        self.limited = logbound.Limiter(self.log)  # warnings the bus can repeat: rate-limited
         self.decoder = messages.Decoder()
         self.published = 0
         self.started = time.monotonic()
@@ -81,6 +82,11 @@ class Process:
 
     def status(self) -> str:
         return "running"
+
+    def degraded(self) -> str:
+        """Why this process works on with less than it should ("" when it does not): its journal unwritten."""
+        journal = getattr(self, "journal", None)
+        return str(getattr(journal, "degraded", "") or "")
 
     # --- helpers for subclasses ----------------------------------------------------
     def listen(self, key_expr: str, handlers: dict[type, Callable[[Any, str], None]]) -> None:
@@ -198,6 +204,7 @@ class Process:
                 dropped=self.decoder.dropped_total,
                 published=self.published,
                 status=self.status(),
+                degraded=self.degraded(),
             ),
         )
 
@@ -240,3 +247,4 @@ def configure_logging(level: str = "INFO") -> None:
     prefix = os.environ.get("MRTA_LOG_PREFIX")
     head = f"[{prefix}] " if prefix else ""
     logging.basicConfig(level=level, format=f"{head}%(levelname)s %(name)s: %(message)s", force=True)
+    logbound.install()  # no line is unbounded, whatever the bus sent

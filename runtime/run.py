@@ -63,8 +63,9 @@ class RunWatcher:
         self.verified_at: float | None = None
         self.failsafes: list[m.FailSafe] = []
         self.stuck_reports: list[str] = []  # what the supervisor's health says is stuck
+        self.degraded: dict[str, str] = {}  # process -> why it works on with less (its heartbeat)
         k = self.keys
-        for key in (k.verification(), k.task(), k.plan(), k.progress(), k.failsafe(), k.health()):
+        for key in (k.verification(), k.task(), k.plan(), k.progress(), k.failsafe(), k.health(), k.heartbeat()):
             bus.subscribe(key, self.inbox.put)
 
     def pump(self, timeout: float = 0.1) -> None:
@@ -109,6 +110,11 @@ class RunWatcher:
             self.failsafes.append(msg)
         elif isinstance(msg, m.Health):
             self.stuck_reports = list(msg.stuck)
+        elif isinstance(msg, m.Heartbeat):
+            if msg.degraded:
+                self.degraded[msg.process] = msg.degraded
+            else:
+                self.degraded.pop(msg.process, None)
 
     @property
     def verified(self) -> bool:
@@ -146,6 +152,8 @@ class RunWatcher:
             state = f"broken: {', '.join(broken)}" if broken else "checking"
         if self.stuck_reports:
             state += f"  |  STUCK: {'; '.join(self.stuck_reports)}"
+        if self.degraded:
+            state += f"  |  DEGRADED: {'; '.join(f'{p}: {why}' for p, why in sorted(self.degraded.items()))}"
         return (
             f"[run] {time.monotonic() - self.started:5.1f} s  repairs done {counts.get('completed', 0)}, "
             f"running {running}, failed {counts.get('aborted', 0) + len(self.failsafes)}  |  {state}"

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import signal
 import threading
 
@@ -115,14 +116,22 @@ def add_process_arguments(
 
 
 def run_process(module_name: str, args: argparse.Namespace) -> int:
+    from mrta.runtime import lifeline
     from mrta.runtime.bus.zenoh_bus import ZenohBus
     from mrta.runtime.keys import check_chunk
     from mrta.runtime.process import configure_logging, serve
+    from mrta.runtime.processes.journal import check_state_dir, state_dir_from
 
     configure_logging(args.log_level)
     world = load_world(args.world)
     check_chunk(args.id, "process id")
     module = importlib.import_module(module_name)
+    state_dir = state_dir_from(getattr(args, "state_dir", None))
+    if state_dir is not None and not os.environ.get(lifeline.PARENT_ENV):
+        # Unusable: one line naming it, exit 1 (not a run that forgets). A launcher checked
+        # its folder at start; a child it restarts later goes on degraded instead (the disk
+        # filled up during the run: the site keeps working).
+        check_state_dir(state_dir)
     bus = ZenohBus.open(args.connect or None, timeout=args.connect_timeout, config_file=args.zenoh_config)
     try:
         process = module.build(world, bus, args)

@@ -476,7 +476,7 @@ class AllocateProcess(Process):
         if job is None or job.plan is None:
             return
         if a.status == "rejected":
-            self.log.warning("the executor rejected plan %s r%d", a.task_id, a.revision)
+            self.limited.warning("rejected", "the executor rejected plan %s r%d", a.task_id, a.revision)
             return
         if a.revision > job.acked:
             job.acked = a.revision

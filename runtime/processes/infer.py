@@ -33,6 +33,7 @@ or supervisor finds them. A restarted inference process resumes its journal
 from __future__ import annotations
 
 import argparse
+import logging
 import threading
 import time
 import uuid
@@ -47,6 +48,7 @@ from mrta.core.issue import describe
 from mrta.core.world import World
 from mrta.runtime import messages as m
 from mrta.runtime.bus.base import Bus
+from mrta.runtime.logbound import short
 from mrta.runtime.process import Process
 from mrta.runtime.processes.journal import Journal, add_state_argument, state_dir_from
 from mrta.runtime.processes.reconcile import Ended, Reconciler
@@ -315,7 +317,7 @@ class InferProcess(Process):
     # --- violations ------------------------------------------------------------------------------
     def on_violation(self, v: m.Violation, _key: str) -> None:
         if v.region not in self.world.region_by_id:
-            self.log.warning("violation for unknown region %r dropped", v.region)
+            self.limited.warning("unknown", "violation for unknown region %s dropped", short(v.region))
             return
         current = self.handling.get(v.region)
         if current is not None:
@@ -323,7 +325,14 @@ class InferProcess(Process):
             # redelivered sample is noted, never inferred again.
             if v.id != current.violation.id and v.id not in current.aliases:
                 current.aliases.add(v.id)
-                self.log.info("violation %s: %s is already being repaired (%s)", v.id, v.region, current.violation.id)
+                self.limited.log(
+                    logging.INFO,
+                    "alias",
+                    "violation %s: %s is already being repaired (%s)",
+                    short(v.id),
+                    v.region,
+                    current.violation.id,
+                )
             return
         if not self._broken(v.region):
             # Judged by the readings, not the id: a stale or forged violation, or one that
@@ -510,7 +519,9 @@ class InferProcess(Process):
             if now - since >= DEFER:
                 del self.deferred[region]
                 self.dropped_violations += 1
-                self.log.warning("violation %s dropped: the readings say %s meets its thresholds", v.id, region)
+                self.limited.warning(
+                    "unborne", "violation %s dropped: the readings say %s meets its thresholds", short(v.id), region
+                )
         self.reconciler.on_tick(now)
         if self.journal.due(now):
             self.journal.save(self._journal_state(), force=True)

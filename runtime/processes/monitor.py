@@ -41,6 +41,7 @@ from mrta.core.resource_tree import ResourcePlanningTree, assume_restored
 from mrta.core.world import EPSILON, World
 from mrta.runtime import messages as m
 from mrta.runtime.bus.base import Bus
+from mrta.runtime.logbound import short
 from mrta.runtime.process import Process
 from mrta.runtime.processes.journal import Journal, add_state_argument, state_dir_from
 from mrta.runtime.processes.reconcile import Ended, Reconciler
@@ -238,7 +239,7 @@ class MonitorProcess(Process):
     def on_reading(self, r: m.ResourceReading, _key: str) -> None:
         held = self.readings.get(r.region)
         if held is None or r.resource not in self.world.resource_by_name:
-            self.log.warning("reading for unknown %s/%s ignored", r.region, r.resource)
+            self.limited.warning("unknown", "reading for unknown %s/%s ignored", short(r.region), short(r.resource))
             return
         cell = (r.region, r.resource)
         last = self.latest.get(cell)

@@ -36,6 +36,7 @@ from mrta.core.world import EPSILON, World, value_problem
 from mrta.runtime import messages as m
 from mrta.runtime.bus.base import Bus
 from mrta.runtime.engine import DEFAULT_ENGINE, ENGINES, Engine, make_engine
+from mrta.runtime.logbound import short
 from mrta.runtime.process import Process
 from mrta.runtime.processes.journal import Journal, add_state_argument, new_epoch, state_dir_from
 from mrta.runtime.processes.reconcile import TaskStates
@@ -456,7 +457,7 @@ class SimProcess(Process):
         if not self._plan_trusted(plan, key):
             return
         if not self._valid(plan):
-            self.log.warning("plan %s names unknown robots or regions; ignored", plan.task_id)
+            self.limited.warning("bad-plan", "plan %s names unknown robots or regions; ignored", short(plan.task_id))
             self._ack(plan, "rejected", -1)
             return
         running = {p.task_id: p.revision for p in self.engine.plans()}
@@ -501,14 +502,18 @@ class SimProcess(Process):
         if not self._fresh(d, key):
             return
         if d.region not in self.world.region_by_id or d.resource not in self.world.resource_by_name:
-            self.log.warning("disturbance names unknown %s/%s; ignored", d.region, d.resource)
+            self.limited.warning(
+                "unknown", "disturbance names unknown %s/%s; ignored", short(d.region), short(d.resource)
+            )
             return
         held = self.engine.amounts().get(d.region, {}).get(d.resource, 0.0)
         amount = d.amount if d.mode == "set" else held + d.amount
         # The decoder refuses NaN and absurd values; a region still never holds less than nothing.
         problem = value_problem(max(0.0, amount), non_negative=True)
         if problem is not None:
-            self.log.warning("disturbance at %s: %s %s %r refused: %s", d.region, d.resource, d.mode, d.amount, problem)
+            self.limited.warning(
+                "refused", "disturbance at %s: %s %s %r refused: %s", d.region, d.resource, d.mode, d.amount, problem
+            )
             return
         amount = max(0.0, amount)
         self.engine.set_amount(d.region, d.resource, amount, reason=f"disturbance ({d.mode})")
@@ -559,7 +564,7 @@ class SimProcess(Process):
             self._fail(c.robot, c.reason or "commanded")
         elif c.action == "repair_robot" and c.robot:
             if not self.engine.repair_robot(c.robot):
-                self.log.warning("engine %s cannot repair robot %s", self.engine.name, c.robot)
+                self.limited.warning("repair", "engine %s cannot repair robot %s", self.engine.name, short(c.robot))
             self._publish_robot_states()
         elif c.action == "standby":
             region = c.region or self.world.site.standby
