@@ -21,11 +21,19 @@ payload unchanged) is still read.
 * ``replay(path, bus)`` publishes them again, paced like the original (or faster), with
   a progress bar on stderr;
 * ``run_log_from_recording(path)`` turns the messages into a ``RunLog`` for ``mrta report``.
+
+**A recording survives a kill.** The writer closes its chunk every ``CHUNK_SECONDS`` (as
+well as at the SDK's size bound), so a ``mrta run --record`` killed by SIGKILL leaves a
+file whose every chunk but the last is complete. Such a file has no summary or footer:
+the readers then read it front to back with the mcap library's own reader for unindexed
+files (``NonSeekingReader``) up to its last complete record, and ``damage(path)`` says how
+much was lost (``mrta report`` and ``mrta replay`` print it).
 """
 
 from __future__ import annotations
 
 import bisect
+import os
 import sys
 import threading
 import time
@@ -35,7 +43,8 @@ from pathlib import Path
 from typing import IO, Any
 
 import msgspec
-from mcap.reader import make_reader
+from mcap.reader import McapReader, NonSeekingReader, make_reader
+from mcap.stream_reader import StreamReader
 
 from mrta.core.errors import InputError
 from mrta.core.world import World
@@ -48,6 +57,8 @@ FORMAT = "mrta-recording/2"
 LEGACY_ENCODING = "msgpack"  # format 1
 METADATA = "mrta"
 WORLD_ATTACHMENT = "world.json"
+CHUNK_SECONDS = 2.0  # a chunk is closed at least this often: a killed writer loses at most this much
+MAGIC = b"\x89MCAP0\r\n"  # an MCAP file ends with it once its writer closed it
 
 
 class RecordingError(InputError):
@@ -101,6 +112,18 @@ class RecordingWriter:
             )
         self._lock = threading.Lock()
         self._closed = False
+        self._stop = threading.Event()
+        self._flusher = threading.Thread(target=self._flush_every, name="recording-chunks", daemon=True)
+        self._flusher.start()
+
+    def _flush_every(self) -> None:
+        # The SDK closes a chunk at its size bound only (1 MiB: minutes of a run); closing it
+        # on time too means a killed run keeps all but its last ``CHUNK_SECONDS``.
+        while not self._stop.wait(CHUNK_SECONDS):
+            with self._lock:
+                if self._closed:
+                    return
+                self._writer.flush()  # nothing written since the last one: nothing to close
 
     @property
     def count(self) -> int:
@@ -118,6 +141,7 @@ class RecordingWriter:
             if self._closed:
                 return
             self._closed = True
+        self._stop.set()
         self.feed.close()
         self._writer.close()
 
@@ -211,13 +235,66 @@ def _unreadable(path: str | Path, exc: Exception) -> RecordingError:
     return RecordingError(f"{path}: not a readable MCAP recording ({exc})")
 
 
+def cut_short(path: str | Path) -> bool:
+    """Is this an MCAP file its writer never closed (killed: it starts as one, it has no end)?"""
+    try:
+        with Path(path).open("rb") as stream:
+            if stream.read(len(MAGIC)) != MAGIC:
+                return False  # not MCAP at all: the ordinary reader says so
+            stream.seek(0, os.SEEK_END)
+            if stream.tell() < 2 * len(MAGIC):
+                return True
+            stream.seek(-len(MAGIC), os.SEEK_END)
+            return stream.read() != MAGIC
+    except OSError:
+        return False
+
+
+def _reader(stream: IO[bytes], path: str | Path) -> McapReader:
+    """The indexed reader for a closed file, the front-to-back one for a file cut short."""
+    return NonSeekingReader(stream) if cut_short(path) else make_reader(stream)
+
+
+def _until_cut(records: Iterator[Any], path: str | Path) -> Iterator[Any]:
+    """``records`` of a file cut short up to its last complete one (what follows is lost)."""
+    truncated = cut_short(path)
+    try:
+        yield from records
+    except Exception as exc:
+        if not truncated:
+            raise _unreadable(path, exc) from None
+
+
+def damage(path: str | Path) -> str:
+    """What a recording cut short lost (its writer killed), or "" for a file closed in order."""
+    if not cut_short(path):
+        return ""
+    size = Path(path).stat().st_size
+    good, chunks = 0, 0
+    with _open(path) as stream:
+        reader = StreamReader(stream, emit_chunks=True)
+        try:
+            for record in reader.records:
+                good = stream.tell()
+                chunks += type(record).__name__ == "Chunk"
+        except Exception:
+            pass
+    lost = size - good
+    return (
+        f"{path}: the recording was cut short (its writer was killed?): read up to its last complete "
+        f"record ({chunks} chunk(s)); the last {lost} of {size} bytes could not be read"
+    )
+
+
 def metadata(path: str | Path) -> dict[str, str]:
     """The ``mrta`` metadata record (site, world, format) of a recording, empty if it has none."""
     with _open(path) as stream:
         try:
-            for record in make_reader(stream).iter_metadata():
+            for record in _until_cut(_reader(stream, path).iter_metadata(), path):
                 if record.name == METADATA:
                     return dict(record.metadata)
+        except RecordingError:
+            raise
         except Exception as exc:  # the mcap reader raises several unrelated types on bad files
             raise _unreadable(path, exc) from None
     return {}
@@ -227,11 +304,13 @@ def recorded_world(path: str | Path) -> World | None:
     """The world a recording carries (format 2), or the one its metadata names, if that file exists."""
     with _open(path) as stream:
         try:
-            for attachment in make_reader(stream).iter_attachments():
+            for attachment in _until_cut(_reader(stream, path).iter_attachments(), path):
                 if attachment.name == WORLD_ATTACHMENT:
                     return msgspec.json.decode(attachment.data, type=World)
         except msgspec.MsgspecError as exc:
             raise RecordingError(f"{path}: its {WORLD_ATTACHMENT} is not a world: {exc}") from None
+        except RecordingError:
+            raise
         except Exception as exc:
             raise _unreadable(path, exc) from None
     named = metadata(path).get("world", "")
@@ -263,7 +342,13 @@ def read_recording(path: str | Path) -> Iterator[Recorded]:
 
     with _open(path) as stream:
         try:
-            for _schema, channel, message in make_reader(stream).iter_messages(log_time_order=True):
+            if cut_short(path):
+                # Front to back up to the last complete chunk; then in log-time order, as below.
+                read = list(_until_cut(NonSeekingReader(stream).iter_messages(log_time_order=False), path))
+                messages: Iterator[Any] = iter(sorted(read, key=lambda item: item[2].log_time))
+            else:
+                messages = make_reader(stream).iter_messages(log_time_order=True)
+            for _schema, channel, message in messages:
                 key = _bus_key(channel)
                 if key is None:
                     continue
@@ -282,6 +367,8 @@ def read_recording(path: str | Path) -> Iterator[Recorded]:
 
 def count_messages(path: str | Path) -> int:
     """How many bus messages a recording holds (the derived Foxglove channels not counted)."""
+    if cut_short(path):
+        return sum(1 for _ in read_recording(path))  # no summary to count from
     with _open(path) as stream:
         try:
             summary = make_reader(stream).get_summary()

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import sys
 
 from mrta.runtime.bus.base import Bus
 from mrta.runtime.cli.common import endpoint, non_negative_float, positive_float
@@ -49,7 +50,7 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
 
 
 def run(args: argparse.Namespace) -> int:
-    from mrta.runtime.recording import count_messages, replay
+    from mrta.runtime.recording import count_messages, damage, replay
 
     if args.report:
         from mrta.runtime.cli.report import load_run
@@ -59,6 +60,9 @@ def run(args: argparse.Namespace) -> int:
             print(f)
         return 0
     count_messages(args.recording)  # a missing or broken file is an error before we connect
+    lost = damage(args.recording)  # its writer killed: replayed up to its last complete chunk
+    if lost:
+        print(f"mrta: warning: {lost}", file=sys.stderr)
     bus = _open_bus(args.connect, args.connect_timeout)
     try:
         count = replay(args.recording, bus, speed=args.speed, progress=not args.no_progress)

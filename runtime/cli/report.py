@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
 
 from mrta.core.errors import InputError
@@ -34,9 +35,13 @@ def load_run(path: str | Path, world: str | None = None) -> runlog.RunLog:
         raise InputError(f"{file}: no such run log or recording")
     if file.suffix == ".mcap":
         from mrta.core.loader import load_world
-        from mrta.runtime.recording import run_log_from_recording
+        from mrta.runtime.recording import damage, run_log_from_recording
 
-        return run_log_from_recording(file, world=load_world(world) if world else None)
+        log = run_log_from_recording(file, world=load_world(world) if world else None)
+        lost = damage(file)  # a recording whose writer was killed: read up to its last complete chunk
+        if lost:
+            print(f"mrta: warning: {lost}", file=sys.stderr)
+        return log
     return runlog.load(file)
 
 
