@@ -99,6 +99,7 @@ class RunWatcher:
         elif isinstance(msg, m.ExecutionProgress) and msg.status in {"completed", "aborted"}:
             self.completions[msg.task_id] = self.completions.get(msg.task_id, 0) + 1
             r = self.repairs.setdefault(msg.task_id, Repair(msg.task_id, msg.region, "", wall=now))
+            r.robots = sorted(set(r.robots) | set(msg.robots))  # a plan not heard: its end names them
             r.status, r.delivered, r.removed, r.sim_time, r.wall = (
                 msg.status,
                 msg.delivered,
@@ -158,6 +159,27 @@ class RunWatcher:
             f"[run] {time.monotonic() - self.started:5.1f} s  repairs done {counts.get('completed', 0)}, "
             f"running {running}, failed {counts.get('aborted', 0) + len(self.failsafes)}  |  {state}"
         )
+
+    def catch_up(self, timeout: float = 1.0) -> int:
+        """Count every completion before the summary: what is queued, then what the holders answer.
+
+        The readings that verify can arrive before the completion they belong to (another
+        key): the tasks heard of but not seen to end are asked for on ``holding/*``
+        (allocator, simulator; ``runtime/processes/reconcile.py``). The completions added.
+        """
+        from mrta.runtime.processes.reconcile import ask
+
+        self.pump(0.0)
+        open_ = {r.task_id: r.region for r in self.repairs.values() if r.status in {"inferred", "allocated"}}
+        if not open_:
+            return 0
+        found = ask(self.bus, self.keys, self.decoder, open_.values(), timeout=timeout)
+        added = 0
+        for task_id, end in found.ended.items():
+            if task_id in open_ and task_id not in self.completions:
+                self._handle(Sample(self.keys.progress(end.region), m.encode(end)))
+                added += 1
+        return added
 
     def summary(self) -> str:
         elapsed = time.monotonic() - self.started
@@ -275,6 +297,7 @@ def run(
                     )
                     code = 1
                     break
+            watcher.catch_up()  # no completion missed: heard late, or only the holders have it
             launcher.group.say("[run] summary\n" + watcher.summary())
         finally:
             if recorder is not None:
