@@ -21,6 +21,11 @@ that died in the same instant). Every stop signal that finds the parent gone arm
 (``hard_exit_if_orphaned``, from the processes' signal handlers): the kernel's SIGTERM
 may start a shutdown that ends the interpreter before the watchdog thread wakes.
 
+What a hard exit ends is a hang, so it first says where: ``faulthandler`` (C level, it
+works while the interpreter is stuck or finalising) dumps every thread's stack to stderr
+(the launcher's log, prefixed with the process) when SIGALRM comes, then hands the signal
+back to the kernel's default action, which ends the process.
+
 ``preexec`` also starts mrta's own children with SIGINT ignored: Python then installs no
 ``KeyboardInterrupt`` handler at start-up, so a SIGINT that lands while a child is still
 importing or already finalising cannot end in "Fatal Python error … KeyboardInterrupt".
@@ -30,8 +35,10 @@ Each mrta process installs its own SIGINT handler once it can stop cleanly (``se
 
 from __future__ import annotations
 
+import contextlib
 import ctypes
 import ctypes.util
+import faulthandler
 import logging
 import os
 import signal
@@ -115,7 +122,10 @@ def _terminate_self() -> None:
 
 
 def _hard_exit_later() -> None:
-    """SIGALRM in ``HARD_EXIT_AFTER`` s; mrta installs no handler for it, so it ends the process."""
+    """SIGALRM in ``HARD_EXIT_AFTER`` s: the stuck threads dumped, then the kernel's default ends us."""
+    with contextlib.suppress(Exception):  # stderr gone: the exit still comes
+        # chain=True: after the dump the default action (terminate) runs, as with no handler.
+        faulthandler.register(signal.SIGALRM, file=sys.stderr, all_threads=True, chain=True)
     signal.setitimer(signal.ITIMER_REAL, HARD_EXIT_AFTER)
 
 
