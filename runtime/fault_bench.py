@@ -90,19 +90,21 @@ class Outcome:
 class Run:
     """One ``mrta run`` child, its output lines, and its descendants."""
 
-    def __init__(self, world: Path, timeout: float, extra: list[str] | None = None) -> None:
-        argv = [
-            sys.executable,
-            "-m",
-            "mrta.runtime",
-            "run",
-            str(world),
-            "--until-verified",
-            "--timeout",
-            f"{timeout:g}",
-        ]
+    def __init__(
+        self,
+        world: Path,
+        timeout: float,
+        extra: list[str] | None = None,
+        until_verified: bool = True,
+        state_dir: str | None = None,
+    ) -> None:
+        argv = [sys.executable, "-m", "mrta.runtime", "run", str(world)]
+        argv += ["--until-verified"] if until_verified else []
+        argv += ["--timeout", f"{timeout:g}"]
         env = {**os.environ, "PYTHONUNBUFFERED": "1"}
-        env.pop("MRTA_STATE_DIR", None)  # each try starts from a clean site
+        env.pop("MRTA_STATE_DIR", None)  # each try starts from a clean site ...
+        if state_dir:
+            env["MRTA_STATE_DIR"] = state_dir  # ... but a site restarted after a power cut (chaos_bench)
         self.popen = subprocess.Popen(
             [*argv, *(extra or [])],
             stdout=subprocess.PIPE,

@@ -24,14 +24,14 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
             "included) and warm, beside the LP-relaxation floor of the same ILPs. 'objectives' compares the "
             "summed-travel-time and makespan objectives on random plans. 'inference' times the Inference "
             "Module; 'latency' the live loop over a router (--large: 10 regions x 3,000 robots); 'faults' the "
-            "fault matrix."
+            "fault matrix; 'chaos' a soak of --minutes under random faults and disturbances, its invariants checked."
         ),
     )
     parser.add_argument(
         "sweep",
         nargs="?",
         default="all",
-        choices=[*SWEEPS, *HARD, "hard", "objectives", "inference", "latency", "faults", "all"],
+        choices=[*SWEEPS, *HARD, "hard", "objectives", "inference", "latency", "faults", "chaos", "all"],
     )
     parser.add_argument("--repeat", type=int, default=3, metavar="N", help="runs per point; the median is shown")
     parser.add_argument("--points", default="", metavar="N,N,...", help="only these sizes (e.g. 6,60)")
@@ -55,11 +55,18 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     parser.add_argument(
         "--only", default="", metavar="FAULT,...", help="'faults': only these (see mrta.runtime.fault_bench)"
     )
+    parser.add_argument(
+        "--minutes", type=float, default=3.0, metavar="M", help="'chaos': how long the soak runs (default 3)"
+    )
     parser.add_argument("--json", action="store_true", help="print results as JSON")
     parser.set_defaults(handler=run)
 
 
 def run(args: argparse.Namespace) -> int:
+    if args.sweep == "chaos":  # not part of "all": a soak of its own (mrta.runtime.chaos_bench)
+        from mrta.runtime import chaos_bench
+
+        return chaos_bench.main(args, {})
     from mrta.core import bench  # imported here: OR-Tools and Spot load only for this command
 
     points = [int(p) for p in args.points.split(",") if p.strip()] or None

@@ -75,7 +75,8 @@ class TaskStates:
         return True
 
     def ended(self, task_id: str, region: str) -> Ended | None:
-        return self._ends.get(region, {}).get(task_id)
+        held = self._ends.get(region)
+        return held.get(task_id) if held is not None else None
 
     def hold(self, items: Iterable[m.VerifiedTask | m.AllocationPlan]) -> None:
         """The tasks held now (replaces the last call's)."""
