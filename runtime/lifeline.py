@@ -24,7 +24,9 @@ may start a shutdown that ends the interpreter before the watchdog thread wakes.
 What a hard exit ends is a hang, so it first says where: ``faulthandler`` (C level, it
 works while the interpreter is stuck or finalising) dumps every thread's stack to stderr
 (the launcher's log, prefixed with the process) when SIGALRM comes, then hands the signal
-back to the kernel's default action, which ends the process.
+back to the kernel's default action, which ends the process. The launcher that read that
+stderr is usually the one that died, so half a second before, the same dump also goes to
+``<temp dir>/mrta-hang-<pid>.txt`` (removed again when the process ends in order).
 
 ``preexec`` also starts mrta's own children with SIGINT ignored: Python then installs no
 ``KeyboardInterrupt`` handler at start-up, so a SIGINT that lands while a child is still
@@ -35,6 +37,7 @@ Each mrta process installs its own SIGINT handler once it can stop cleanly (``se
 
 from __future__ import annotations
 
+import atexit
 import contextlib
 import ctypes
 import ctypes.util
@@ -43,9 +46,11 @@ import logging
 import os
 import signal
 import sys
+import tempfile
 import threading
 import time
 from collections.abc import Callable
+from pathlib import Path
 
 PARENT_ENV = "MRTA_PARENT_PID"
 PR_SET_PDEATHSIG = 1
@@ -126,7 +131,31 @@ def _hard_exit_later() -> None:
     with contextlib.suppress(Exception):  # stderr gone: the exit still comes
         # chain=True: after the dump the default action (terminate) runs, as with no handler.
         faulthandler.register(signal.SIGALRM, file=sys.stderr, all_threads=True, chain=True)
+    _dump_to_file_later(HARD_EXIT_AFTER - 0.5)
     signal.setitimer(signal.ITIMER_REAL, HARD_EXIT_AFTER)
+
+
+def hang_file(pid: int | None = None) -> Path:
+    """Where a process's stacks go when its hard exit comes (the launcher that read its stderr is gone)."""
+    return Path(tempfile.gettempdir()) / f"mrta-hang-{pid or os.getpid()}.txt"
+
+
+def _dump_to_file_later(seconds: float) -> None:
+    path = hang_file()
+    try:
+        stream = path.open("w")
+    except OSError:
+        return
+    faulthandler.dump_traceback_later(max(0.1, seconds), repeat=False, file=stream, exit=False)
+
+    def tidy() -> None:  # an orderly end: no hang to tell of
+        faulthandler.cancel_dump_traceback_later()
+        stream.close()
+        with contextlib.suppress(OSError):
+            if path.stat().st_size == 0:
+                path.unlink()
+
+    atexit.register(tidy)
 
 
 def orphaned() -> bool:

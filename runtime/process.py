@@ -58,6 +58,7 @@ class Process:
         self._handlers: dict[type, Callable[[Any, str], None]] = {}
         self._declared: list[Handle] = []
         self._stopping = threading.Event()
+        self._stop_asked = False  # set by a signal handler: a plain store, no lock (see ``stop``)
         self._last_heartbeat = 0.0
         self._last_tick = 0.0
         self.exit_code = 0
@@ -122,19 +123,24 @@ class Process:
 
         A signal handler passes ``wake=False``: it runs on the main thread between two
         bytecodes, maybe inside ``Queue.get`` holding the inbox's lock, and putting on the
-        inbox then deadlocks (the process never exits). ``run`` sees the flag within a tick.
+        inbox then deadlocks (the process never exits). Setting the ``Event`` takes a lock
+        too, its condition's: a second stop signal landing while the first handler is inside
+        ``Event.set`` (SIGTERM from the kernel and from the lifeline's watchdog, when the
+        launcher was SIGKILLed) deadlocked there — the close hang of issue 20, found by the
+        hard exit's thread dump. So a handler only stores a flag; ``run`` sees it within a tick.
         """
-        self._stopping.set()
+        self._stop_asked = True
         if wake:
+            self._stopping.set()
             self._inbox.put(_STOP)
 
     @property
     def stopping(self) -> bool:
-        return self._stopping.is_set()
+        return self._stop_asked or self._stopping.is_set()
 
     def run(self) -> None:
         last = time.monotonic()
-        while not self._stopping.is_set():
+        while not self.stopping:
             now = time.monotonic()
             if now - last > FROZEN_AFTER:
                 # SIGSTOP, a suspended VM, a debugger: the router has dropped our session by
@@ -161,7 +167,7 @@ class Process:
                 continue
             self._handle(item)
             # Drain what is already queued before the next tick, so bursts are handled in order.
-            while not self._stopping.is_set():
+            while not self.stopping:
                 try:
                     item = self._inbox.get_nowait()
                 except queue.Empty:

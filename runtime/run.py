@@ -15,7 +15,6 @@ import queue
 import signal
 import sys
 import tempfile
-import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -240,8 +239,9 @@ def run(
 
         live = LiveView(world.site.name, world, *foxglove)  # binds first: a busy port fails before any launch
         tee.attach(live.log_line)
-    stop = threading.Event()
-    previous = {sig: signal.signal(sig, lambda *_: stop.set()) for sig in (signal.SIGINT, signal.SIGTERM)}
+    # A signal only appends (Event.set takes a lock a second signal inside the handler would deadlock on).
+    asked: list[int] = []
+    previous = {sig: signal.signal(sig, lambda s, _f: asked.append(s)) for sig in (signal.SIGINT, signal.SIGTERM)}
     with tempfile.TemporaryDirectory(prefix="mrta-run-") as tmp:
         path = write_json(launch, Path(tmp) / "launch.json")
         launcher = Launcher(launch, path, out=out)
@@ -264,7 +264,7 @@ def run(
             watcher = RunWatcher(world, bus)
             next_progress = time.monotonic() + PROGRESS_PERIOD
             stuck_since: float | None = None
-            while not stop.is_set():
+            while not asked:
                 watcher.pump(0.1)
                 if time.monotonic() >= next_progress:
                     # Progress on long runs, between the processes' own log lines.

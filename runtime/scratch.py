@@ -50,4 +50,19 @@ def sweep(folder: str | Path | None = None) -> list[Path]:
             removed.append(entry)
     if removed:
         log.info("removed %d directory(ies) left by runs that were killed", len(removed))
+    _sweep_empty_hang_files(root)
     return removed
+
+
+_HANG = re.compile(r"^mrta-hang-(\d+)\.txt$")
+
+
+def _sweep_empty_hang_files(root: Path) -> None:
+    """The lifeline's dump files that stayed empty (their process was killed): nothing to tell."""
+    for entry in root.glob("mrta-hang-*.txt"):
+        match = _HANG.match(entry.name)
+        try:
+            if match and not pid_alive(int(match.group(1))) and entry.stat().st_size == 0:
+                entry.unlink()
+        except OSError:
+            continue

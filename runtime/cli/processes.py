@@ -15,7 +15,7 @@ import argparse
 import importlib
 import os
 import signal
-import threading
+import time
 
 from mrta.core.loader import load_world
 from mrta.runtime.bus.config import DEFAULT_ENDPOINT
@@ -155,15 +155,18 @@ def run_router(args: argparse.Namespace) -> int:
     listen = None if from_file else (args.listen or [DEFAULT_ENDPOINT])
     check_listen(from_file or listen or [], args.allow_remote, "the router")
     connect = None if args.zenoh_config and not args.connect else args.connect
-    stop = threading.Event()
+    asked: list[int] = []
 
-    def on_signal(*_: object) -> None:
+    def on_signal(signum: int, _frame: object) -> None:
         lifeline.hard_exit_if_orphaned()
-        stop.set()
+        # No lock here (Event.set takes one): a second signal landing inside this handler
+        # deadlocked on it, and the router never closed (issue 20, the close hang).
+        asked.append(signum)
 
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, on_signal)
     with Router(listen, connect, config_file=args.zenoh_config) as router:
         print(f"router listening on {', '.join(router.listen)}", flush=True)
-        stop.wait()
+        while not asked:
+            time.sleep(0.1)
     return 0
