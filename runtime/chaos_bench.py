@@ -391,6 +391,7 @@ def soak(
         next_disturb = time.monotonic() + DISTURB_EVERY
         next_fault = time.monotonic() + rng.uniform(*FAULT_EVERY)
         next_say = time.monotonic() + 30.0
+        told = 0  # breaches said so far
         while (now := time.monotonic()) < started + seconds:
             site.pump_lines()
             if site.ended is not None:
@@ -411,6 +412,10 @@ def soak(
                 else:
                     _inject(site, kind, targets, counts, frozen)
                 next_fault = time.monotonic() + rng.uniform(*FAULT_EVERY)
+            if say is not None and len(counts.broken()) > told:
+                for breach in counts.broken()[told:]:
+                    say(f"[chaos] {(now - started) / 60:4.1f} min: BREACH {breach}")
+                told = len(counts.broken())
             if say is not None and now >= next_say:
                 next_say += 30.0
                 say(
