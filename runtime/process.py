@@ -28,7 +28,7 @@ from collections.abc import Callable
 from typing import Any, ClassVar
 
 from mrta.core.world import World
-from mrta.runtime import lifeline, messages
+from mrta.runtime import lifeline, logbound, messages
 from mrta.runtime.bus.base import Bus, Handle, Sample
 from mrta.runtime.keys import Keys
 from mrta.runtime.security.senders import Gate
@@ -51,6 +51,7 @@ class Process:
         self.id = process_id or self.kind
         self.keys = Keys(world.site.name)
         self.log = logging.getLogger(f"mrta.{self.kind}")
+        self.limited = logbound.Limiter(self.log)  # warnings the bus can repeat: rate-limited
         self.decoder = messages.Decoder()
         # Sender from the key, time from our clock (``mrta.runtime.security.senders``).
         self.gate = Gate(self.decoder, self.kind)
@@ -60,6 +61,7 @@ class Process:
         self._handlers: dict[type, Callable[[Any, str], None]] = {}
         self._declared: list[Handle] = []
         self._stopping = threading.Event()
+        self._stop_asked = False  # set by a signal handler: a plain store, no lock (see ``stop``)
         self._last_heartbeat = 0.0
         self._last_tick = 0.0
         self.exit_code = 0
@@ -84,6 +86,11 @@ class Process:
 
     def status(self) -> str:
         return "running"
+
+    def degraded(self) -> str:
+        """Why this process works on with less than it should ("" when it does not): its journal unwritten."""
+        journal = getattr(self, "journal", None)
+        return str(getattr(journal, "degraded", "") or "")
 
     # --- helpers for subclasses ----------------------------------------------------
     def listen(self, key_expr: str, handlers: dict[type, Callable[[Any, str], None]]) -> None:
@@ -119,19 +126,24 @@ class Process:
 
         A signal handler passes ``wake=False``: it runs on the main thread between two
         bytecodes, maybe inside ``Queue.get`` holding the inbox's lock, and putting on the
-        inbox then deadlocks (the process never exits). ``run`` sees the flag within a tick.
+        inbox then deadlocks (the process never exits). Setting the ``Event`` takes a lock
+        too, its condition's: a second stop signal landing while the first handler is inside
+        ``Event.set`` (SIGTERM from the kernel and from the lifeline's watchdog, when the
+        launcher was SIGKILLed) deadlocked there — the close hang of issue 20, found by the
+        hard exit's thread dump. So a handler only stores a flag; ``run`` sees it within a tick.
         """
-        self._stopping.set()
+        self._stop_asked = True
         if wake:
+            self._stopping.set()
             self._inbox.put(_STOP)
 
     @property
     def stopping(self) -> bool:
-        return self._stopping.is_set()
+        return self._stop_asked or self._stopping.is_set()
 
     def run(self) -> None:
         last = time.monotonic()
-        while not self._stopping.is_set():
+        while not self.stopping:
             now = time.monotonic()
             if now - last > FROZEN_AFTER:
                 # SIGSTOP, a suspended VM, a debugger: the router has dropped our session by
@@ -158,7 +170,7 @@ class Process:
                 continue
             self._handle(item)
             # Drain what is already queued before the next tick, so bursts are handled in order.
-            while not self._stopping.is_set():
+            while not self.stopping:
                 try:
                     item = self._inbox.get_nowait()
                 except queue.Empty:
@@ -201,6 +213,7 @@ class Process:
                 dropped=self.decoder.dropped_total,
                 published=self.published,
                 status=self.status(),
+                degraded=self.degraded(),
             ),
         )
 
@@ -243,3 +256,4 @@ def configure_logging(level: str = "INFO") -> None:
     prefix = os.environ.get("MRTA_LOG_PREFIX")
     head = f"[{prefix}] " if prefix else ""
     logging.basicConfig(level=level, format=f"{head}%(levelname)s %(name)s: %(message)s", force=True)
+    logbound.install()  # no line is unbounded, whatever the bus sent

@@ -15,7 +15,6 @@ import queue
 import signal
 import sys
 import tempfile
-import threading
 import time
 from collections.abc import Collection
 from dataclasses import dataclass, field
@@ -79,8 +78,18 @@ class RunWatcher:
         self.verified_at: float | None = None
         self.failsafes: list[m.FailSafe] = []
         self.stuck_reports: list[str] = []  # what the supervisor's health says is stuck
+        self.degraded: dict[str, str] = {}  # process -> why it works on with less (its heartbeat)
         k = self.keys
-        for key in (k.verification(), k.task(), k.plan(), k.progress(), k.failsafe(), k.health(), k.resource()):
+        for key in (
+            k.verification(),
+            k.task(),
+            k.plan(),
+            k.progress(),
+            k.failsafe(),
+            k.health(),
+            k.resource(),
+            k.heartbeat(),
+        ):
             bus.subscribe(key, self.inbox.put)
 
     def pump(self, timeout: float = 0.1) -> None:
@@ -126,6 +135,7 @@ class RunWatcher:
                 self._reading(reading, "")
             self.completions[msg.task_id] = self.completions.get(msg.task_id, 0) + 1
             r = self.repairs.setdefault(msg.task_id, Repair(msg.task_id, msg.region, "", wall=now))
+            r.robots = sorted(set(r.robots) | set(msg.robots))  # a plan not heard: its end names them
             r.status, r.delivered, r.removed, r.sim_time, r.wall = (
                 msg.status,
                 msg.delivered,
@@ -137,6 +147,11 @@ class RunWatcher:
             self.failsafes.append(msg)
         elif isinstance(msg, m.Health):
             self.stuck_reports = list(msg.stuck)
+        elif isinstance(msg, m.Heartbeat):
+            if msg.degraded:
+                self.degraded[msg.process] = msg.degraded
+            else:
+                self.degraded.pop(msg.process, None)
 
     def _reading(self, r: m.ResourceReading, key: str) -> None:
         if key:
@@ -221,10 +236,33 @@ class RunWatcher:
             state = f"broken: {', '.join(broken)}" if broken else "checking"
         if self.stuck_reports:
             state += f"  |  STUCK: {'; '.join(self.stuck_reports)}"
+        if self.degraded:
+            state += f"  |  DEGRADED: {'; '.join(f'{p}: {why}' for p, why in sorted(self.degraded.items()))}"
         return (
             f"[run] {time.monotonic() - self.started:5.1f} s  repairs done {counts.get('completed', 0)}, "
             f"running {running}, failed {counts.get('aborted', 0) + len(self.failsafes)}  |  {state}"
         )
+
+    def catch_up(self, timeout: float = 1.0) -> int:
+        """Count every completion before the summary: what is queued, then what the holders answer.
+
+        The readings that verify can arrive before the completion they belong to (another
+        key): the tasks heard of but not seen to end are asked for on ``holding/*``
+        (allocator, simulator; ``runtime/processes/reconcile.py``). The completions added.
+        """
+        from mrta.runtime.processes.reconcile import ask
+
+        self.pump(0.0)
+        open_ = {r.task_id: r.region for r in self.repairs.values() if r.status in {"inferred", "allocated"}}
+        if not open_:
+            return 0
+        found = ask(self.bus, self.keys, self.decoder, open_.values(), timeout=timeout)
+        added = 0
+        for task_id, end in found.ended.items():
+            if task_id in open_ and task_id not in self.completions:
+                self._handle(Sample(self.keys.progress(end.region), m.encode(end)))
+                added += 1
+        return added
 
     def summary(self) -> str:
         elapsed = time.monotonic() - self.started
@@ -295,8 +333,9 @@ def run(
 
         live = LiveView(world.site.name, world, *foxglove)  # binds first: a busy port fails before any launch
         tee.attach(live.log_line)
-    stop = threading.Event()
-    previous = {sig: signal.signal(sig, lambda *_: stop.set()) for sig in (signal.SIGINT, signal.SIGTERM)}
+    # A signal only appends (Event.set takes a lock a second signal inside the handler would deadlock on).
+    asked: list[int] = []
+    previous = {sig: signal.signal(sig, lambda s, _f: asked.append(s)) for sig in (signal.SIGINT, signal.SIGTERM)}
     with tempfile.TemporaryDirectory(prefix="mrta-run-") as tmp:
         path = write_json(launch, Path(tmp) / "launch.json")
         launcher = Launcher(launch, path, out=out)
@@ -322,7 +361,7 @@ def run(
             claimed_since: float | None = None
             next_progress = time.monotonic() + PROGRESS_PERIOD
             stuck_since: float | None = None
-            while not stop.is_set():
+            while not asked:
                 watcher.pump(0.1)
                 if time.monotonic() >= next_progress:
                     # Progress on long runs, between the processes' own log lines.
@@ -366,6 +405,7 @@ def run(
                     )
                     code = 1
                     break
+            watcher.catch_up()  # no completion missed: heard late, or only the holders have it
             launcher.group.say("[run] summary\n" + watcher.summary())
             if on_summary is not None:
                 on_summary(watcher, code)  # `mrta run --json` (mrta.runtime.run_json)

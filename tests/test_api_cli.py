@@ -114,3 +114,14 @@ def test_report_task_end_times_are_the_simulators(chemlab, tmp_path):
             w.write(f"mrta/chemlab/{key}", m.encode(msg), log_time=wall0 + offset)
     task = next(t for t in run_log_from_recording(path, world=chemlab).tasks if t.id == "t1")
     assert task.ended == 47.75  # what the simulator (and `mrta run`'s summary) say
+
+
+def test_the_built_in_launch_file_passes_the_plugin_check():
+    # Its infer process asks for `--prompt-set auto` (chosen by the model's template), which is
+    # no plugin's name but a valid choice: `mrta run` must not refuse its own defaults.
+    from mrta.runtime.cli.preflight import check_plugin_names
+    from mrta.runtime.launchfile import default_launch_path, load_launch_file
+
+    launch = load_launch_file(default_launch_path(), world=str(CHEMLAB))
+    assert any("auto" in p.args for p in launch.process if p.kind == "infer")
+    check_plugin_names(launch)

@@ -27,14 +27,14 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
             "task against the best plan of any formula the verifier accepts for the same repair (every order "
             "and supplier), at the examples and --sites generated camps. 'inference' times the Inference "
             "Module; 'latency' the live loop over a router (--large: 10 regions x 3,000 robots); 'faults' the "
-            "fault matrix."
+            "fault matrix; 'chaos' a soak of --minutes under random faults and disturbances, its invariants checked."
         ),
     )
     parser.add_argument(
         "sweep",
         nargs="?",
         default="all",
-        choices=[*SWEEPS, *HARD, "hard", "objectives", "tasks", "inference", "latency", "faults", "all"],
+        choices=[*SWEEPS, *HARD, "hard", "objectives", "tasks", "inference", "latency", "faults", "chaos", "all"],
     )
     parser.add_argument(
         "--repeat",
@@ -92,11 +92,18 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     parser.add_argument(
         "--only", default="", metavar="FAULT,...", help="'faults': only these (see mrta.runtime.bench.faults)"
     )
+    parser.add_argument(
+        "--minutes", type=float, default=3.0, metavar="M", help="'chaos': how long the soak runs (default 3)"
+    )
     parser.add_argument("--json", action="store_true", help="print results as JSON")
     parser.set_defaults(handler=run)
 
 
 def run(args: argparse.Namespace) -> int:
+    if args.sweep == "chaos":  # not part of "all": a soak of its own (mrta.runtime.bench.chaos)
+        from mrta.runtime.bench import chaos as chaos_bench
+
+        return chaos_bench.main(args, {})
     from mrta.runtime.bench import paper  # imported here: OR-Tools and Spot load only for this command
 
     points = [int(p) for p in args.points.split(",") if p.strip()] or None

@@ -15,6 +15,7 @@ import importlib
 
 from mrta.core import registry
 from mrta.core.errors import InputError
+from mrta.core.inference import AUTO
 from mrta.runtime.launchfile import LaunchFile
 
 # Process kind -> (its module, (option dest, plugin kind)...).
@@ -22,6 +23,8 @@ PLUGIN_OPTIONS = {
     "infer": ("mrta.runtime.processes.infer", (("backend", "backend"), ("prompt_set", "prompt_set"))),
     "allocate": ("mrta.runtime.processes.allocate", (("allocator", "allocator"),)),
 }
+# Names that are not plugins but choose one: ``auto`` picks the prompt set by the model's template.
+CHOOSERS = {"prompt_set": {AUTO}}
 
 
 def check_plugin_names(launch: LaunchFile) -> None:
@@ -38,9 +41,9 @@ def check_plugin_names(launch: LaunchFile) -> None:
         for dest, kind in options:
             name = getattr(args, dest)
             installed = registry.registry(kind)
-            if name not in installed:
+            if name not in installed and name not in CHOOSERS.get(kind, set()):
                 flag = "--" + dest.replace("_", "-")
                 raise InputError(
                     f"{flag} {name!r} (process {spec.id!r}): no such {kind.replace('_', ' ')}; "
-                    f"installed: {', '.join(sorted(installed))} (see `mrta plugins`)"
+                    f"installed: {', '.join(sorted([*installed, *CHOOSERS.get(kind, ())]))} (see `mrta plugins`)"
                 )

@@ -13,8 +13,9 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import signal
-import threading
+import time
 
 from mrta.core.loader import load_world
 from mrta.runtime.bus.config import DEFAULT_ENDPOINT
@@ -119,14 +120,22 @@ def add_process_arguments(
 
 
 def run_process(module_name: str, args: argparse.Namespace) -> int:
+    from mrta.runtime import lifeline
     from mrta.runtime.bus.zenoh_bus import ZenohBus
     from mrta.runtime.keys import check_chunk
     from mrta.runtime.process import configure_logging, serve
+    from mrta.runtime.processes.journal import check_state_dir, state_dir_from
 
     configure_logging(args.log_level)
     world = load_world(args.world)
     check_chunk(args.id, "process id")
     module = importlib.import_module(module_name)
+    state_dir = state_dir_from(getattr(args, "state_dir", None))
+    if state_dir is not None and not os.environ.get(lifeline.PARENT_ENV):
+        # Unusable: one line naming it, exit 1 (not a run that forgets). A launcher checked
+        # its folder at start; a child it restarts later goes on degraded instead (the disk
+        # filled up during the run: the site keeps working).
+        check_state_dir(state_dir)
     bus = ZenohBus.open(args.connect or None, timeout=args.connect_timeout, config_file=args.zenoh_config)
     try:
         process = module.build(world, bus, args)
@@ -150,15 +159,18 @@ def run_router(args: argparse.Namespace) -> int:
     listen = None if from_file else (args.listen or [DEFAULT_ENDPOINT])
     check_listen(from_file or listen or [], args.allow_remote, "the router")
     connect = None if args.zenoh_config and not args.connect else args.connect
-    stop = threading.Event()
+    asked: list[int] = []
 
-    def on_signal(*_: object) -> None:
+    def on_signal(signum: int, _frame: object) -> None:
         lifeline.hard_exit_if_orphaned()
-        stop.set()
+        # No lock here (Event.set takes one): a second signal landing inside this handler
+        # deadlocked on it, and the router never closed (issue 20, the close hang).
+        asked.append(signum)
 
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, on_signal)
     with Router(listen, connect, config_file=args.zenoh_config) as router:
         print(f"router listening on {', '.join(router.listen)}", flush=True)
-        stop.wait()
+        while not asked:
+            time.sleep(0.1)
     return 0

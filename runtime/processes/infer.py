@@ -33,6 +33,7 @@ or supervisor finds them. A restarted inference process resumes its journal
 from __future__ import annotations
 
 import argparse
+import logging
 import threading
 import time
 import uuid
@@ -47,8 +48,10 @@ from mrta.core.issue import describe
 from mrta.core.world import World
 from mrta.runtime import messages as m
 from mrta.runtime.bus.base import Bus
+from mrta.runtime.logbound import short
 from mrta.runtime.process import Process
 from mrta.runtime.processes.journal import Journal, add_state_argument, state_dir_from
+from mrta.runtime.processes.reconcile import Ended, Reconciler
 
 DEFAULT_DEADLINE = 30.0  # seconds per region and inference run, regenerations included
 DEFAULT_WORKERS = 4
@@ -168,6 +171,8 @@ class InferProcess(Process):
         self._tasks_open: dict[str, m.VerifiedTask] = {}
         self._answers: dict[str, list[tuple[str, bytes]]] = {"task": [], "violation": [], "failsafe": []}
         self._answers_lock = threading.Lock()
+        # A task is out only while the allocator or the simulator holds it (reconcile.py).
+        self.reconciler = Reconciler(self, self._under_way, self._adopt_end, self._unheld)
 
     def on_setup(self) -> None:
         k = self.keys
@@ -177,6 +182,7 @@ class InferProcess(Process):
         self.listen(k.verification(), {m.VerificationState: self.on_verification})
         self.listen(k.resource(), {m.ResourceReading: self.on_reading})
         self.listen(k.plan(), {m.AllocationPlan: self.on_plan})
+        self.listen(k.heartbeat(), {m.Heartbeat: self.reconciler.watch.on_heartbeat})
         self._resume()
         self.declare(self.bus.queryable(k.task(), lambda _s: self._answer("task")))
         self.declare(self.bus.queryable(k.violation(), lambda _s: self._answer("violation")))
@@ -228,6 +234,7 @@ class InferProcess(Process):
                     self.handling[t.region] = h = Handling(violation=v, formula=t.formula)
                     self._hold(h, t)
             source = "bus"
+        self.reconciler.at_start()  # tasks that ended while we were down: their holders say how
         self._changed()
         if self.handling:
             self.log.info(
@@ -244,6 +251,32 @@ class InferProcess(Process):
         h.planned, h.sent_at, h.sends = False, time.monotonic(), 1
         self.tasks[task.id] = h
         self._tasks_open[task.id] = task
+
+    # --- reconciled with the holders (allocator, simulator) ----------------------------------
+    def _under_way(self) -> dict[str, str]:
+        return {t: h.violation.region for t, h in self.tasks.items() if self.handling.get(h.violation.region) is h}
+
+    def _adopt_end(self, end: Ended) -> None:
+        if isinstance(end, m.TaskFailed):
+            self.on_task_failed(end, "")
+        else:
+            self.on_progress(end, "")
+
+    def _unheld(self, task_id: str, why: str) -> None:
+        """No live process holds the task: infer the region again, or let it go if it is fine."""
+        h = self.tasks.pop(task_id, None)
+        self._tasks_open.pop(task_id, None)
+        if h is None or self.handling.get(h.violation.region) is not h:
+            return
+        region, h.task_id = h.violation.region, ""
+        if self._broken(region):
+            self.log.warning("%s: inferring %s again", why, region)
+            self._changed()
+            self._start(h)
+        else:
+            self.log.warning("%s: %s meets its thresholds; nothing more to do", why, region)
+            del self.handling[region]
+            self._changed()
 
     def _journal_state(self) -> InferJournal:
         return InferJournal(
@@ -289,7 +322,7 @@ class InferProcess(Process):
     # --- violations ------------------------------------------------------------------------------
     def on_violation(self, v: m.Violation, _key: str) -> None:
         if v.region not in self.world.region_by_id:
-            self.log.warning("violation for unknown region %r dropped", v.region)
+            self.limited.warning("unknown", "violation for unknown region %s dropped", short(v.region))
             return
         current = self.handling.get(v.region)
         if current is not None:
@@ -297,7 +330,14 @@ class InferProcess(Process):
             # redelivered sample is noted, never inferred again.
             if v.id != current.violation.id and v.id not in current.aliases:
                 current.aliases.add(v.id)
-                self.log.info("violation %s: %s is already being repaired (%s)", v.id, v.region, current.violation.id)
+                self.limited.log(
+                    logging.INFO,
+                    "alias",
+                    "violation %s: %s is already being repaired (%s)",
+                    short(v.id),
+                    v.region,
+                    current.violation.id,
+                )
             return
         if not self._broken(v.region):
             # Judged by the readings, not the id: a stale or forged violation, or one that
@@ -488,11 +528,17 @@ class InferProcess(Process):
             if now - since >= DEFER:
                 del self.deferred[region]
                 self.dropped_violations += 1
-                self.log.warning("violation %s dropped: the readings say %s meets its thresholds", v.id, region)
+                self.limited.warning(
+                    "unborne", "violation %s dropped: the readings say %s meets its thresholds", short(v.id), region
+                )
+        self.reconciler.on_tick(now)
         if self.journal.due(now):
             self.journal.save(self._journal_state(), force=True)
 
     def status(self) -> str:
+        alarms = self.reconciler.alarms()
+        if alarms:
+            return "stuck: " + "; ".join(alarms)
         running = sum(1 for h in self.handling.values() if h.running)
         return f"handling {len(self.handling)} (inferring {running}), open tasks {len(self._tasks_open)}"
 

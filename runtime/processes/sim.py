@@ -36,8 +36,10 @@ from mrta.core.world import EPSILON, World, value_problem
 from mrta.runtime import messages as m
 from mrta.runtime.bus.base import Bus
 from mrta.runtime.engine import DEFAULT_ENGINE, ENGINES, Engine, make_engine
+from mrta.runtime.logbound import short
 from mrta.runtime.process import Process
 from mrta.runtime.processes.journal import Journal, add_state_argument, new_epoch, state_dir_from
+from mrta.runtime.processes.reconcile import TaskStates
 from mrta.runtime.security.senders import FUTURE
 from mrta.runtime.security.trust import refuse, task_refusal
 
@@ -83,6 +85,7 @@ class SimProcess(Process):
         self.epoch = new_epoch()
         self.seq = 0
         self.ended: dict[str, m.ExecutionProgress] = {}
+        self.states = TaskStates(self.keys)  # answers ``holding/*``: plans running, tasks ended
         # Events (disturbances, failures, commands, sensors' readings) applied, per kind and
         # source: a copy redelivered from a publisher's history is not applied twice.
         self.applied: dict[str, float] = {}
@@ -116,11 +119,13 @@ class SimProcess(Process):
         for key, handlers in getattr(self.engine, "subscriptions", dict)().items():
             self.listen(key, handlers)
         self._resume()
+        self._refresh_plans()  # the plans resumed are answered at once
         self.declare(self.bus.queryable(k.resource(), lambda _s: self._snap("resource")))
         self.declare(self.bus.queryable(k.plan(), lambda _s: self._snap("plan")))
         self.declare(self.bus.queryable(k.robot_state(), lambda _s: self._snap("robot")))
         # Receipts: a sensor (``mrta publish``) asks whether its disturbance got here.
         self.declare(self.bus.queryable(k.disturbance_ack(), self.gate.receipt))
+        self.declare(self.bus.queryable(k.holding(), self.states.answer))
         self._publish_all_readings()
         self._publish_robot_states(everyone=True)
         self.log.info("engine %s, speedup %g", self.engine.name, self.speedup)
@@ -136,6 +141,7 @@ class SimProcess(Process):
         if saved is not None:
             self.epoch = new_epoch(saved.epoch)
             self.seq, self.ended, self.applied = saved.seq, dict(saved.ended), dict(saved.applied)
+            self.states.restore(self.ended.values())
             amounts, robots, plans, sim_time, self.resumed = (
                 saved.amounts,
                 saved.robots,
@@ -251,6 +257,7 @@ class SimProcess(Process):
 
     def _ended(self, p: m.ExecutionProgress) -> None:
         self.ended[p.task_id] = p
+        self.states.end(p)
         while len(self.ended) > ENDED_KEPT:
             del self.ended[next(iter(self.ended))]
 
@@ -266,6 +273,7 @@ class SimProcess(Process):
 
     def _refresh_plans(self) -> None:
         self._refresh("plan", [(self.keys.plan(p.region), p) for p in self.engine.plans()])
+        self.states.hold(self.engine.plans())
 
     # --- publishing what the engine says ---------------------------------------------------
     def _send(self, out: list[tuple[str, m.Message]]) -> None:
@@ -461,7 +469,7 @@ class SimProcess(Process):
         if not self._plan_trusted(plan, key):
             return
         if not self._valid(plan):
-            self.log.warning("plan %s names unknown robots or regions; ignored", plan.task_id)
+            self.limited.warning("bad-plan", "plan %s names unknown robots or regions; ignored", short(plan.task_id))
             self._ack(plan, "rejected", -1)
             return
         running = {p.task_id: p.revision for p in self.engine.plans()}
@@ -508,7 +516,7 @@ class SimProcess(Process):
             return
         d = admitted
         if d.region not in self.world.region_by_id or d.resource not in self.world.resource_by_name:
-            self.gate.refuse_sample(d, key, "unknown", f"no {d.resource} at {d.region} in this site")
+            self.gate.refuse_sample(d, key, "unknown", f"no {short(d.resource)} at {short(d.region)} in this site")
             return
         if not self._fresh(d, key):
             self.gate.took(d, key)  # a repeat of one taken (or refused) before: its receipt stands
@@ -518,8 +526,7 @@ class SimProcess(Process):
         # The decoder refuses NaN and absurd values; a region still never holds less than nothing.
         problem = value_problem(max(0.0, amount), non_negative=True)
         if problem is not None:
-            self.log.warning("disturbance at %s: %s %s %r refused: %s", d.region, d.resource, d.mode, d.amount, problem)
-            self.gate.refuse_sample(d, key, "value", problem)
+            self.gate.refuse_sample(d, key, "value", problem)  # counted, logged once per sender
             return
         amount = max(0.0, amount)
         self.gate.took(d, key)  # the sender's receipt (``mrta publish`` waits for it)
@@ -573,7 +580,7 @@ class SimProcess(Process):
             self._fail(c.robot, c.reason or "commanded")
         elif c.action == "repair_robot" and c.robot:
             if not self.engine.repair_robot(c.robot):
-                self.log.warning("engine %s cannot repair robot %s", self.engine.name, c.robot)
+                self.limited.warning("repair", "engine %s cannot repair robot %s", self.engine.name, short(c.robot))
             self._publish_robot_states()
         elif c.action == "standby":
             region = c.region or self.world.site.standby

@@ -57,6 +57,8 @@ KEY_POLICY: Mapping[str, KeyPolicy] = {
     "robot_leg": KeyPolicy(put=("sim",)),
     "robot_report": KeyPolicy(put=("robot",), own=True),
     "progress": KeyPolicy(put=("sim",)),
+    # Which tasks of a region are held and how those that ended ended (runtime/processes/reconcile.py).
+    "holding": KeyPolicy(reply=("allocate", "sim")),
     "command": KeyPolicy(put=("supervise",)),
     "human": KeyPolicy(put=("supervise",)),
     "health": KeyPolicy(put=("supervise",)),

@@ -23,6 +23,7 @@ from typing import TypeVar
 import msgspec
 
 from mrta.runtime import messages as m
+from mrta.runtime.logbound import short
 
 log = logging.getLogger("mrta.security")
 
@@ -61,8 +62,8 @@ class Gate:
             "%srefused %s on %s: %s (logged once per sender; %d refused so far)",
             f"{self.owner}: " if self.owner else "",
             what,
-            key,
-            detail,
+            short(key),
+            short(detail),
             self.decoder.dropped["refused"],
         )
 
