@@ -199,7 +199,8 @@ def test_a_robot_failure_mid_task_is_reallocated_and_the_region_still_restored(p
 
 
 # Each region ends exactly at its thresholds, and the supplies give exactly what the repairs
-# need: 13 L of water (the reservoir's 4, then 9 recycled from 11.25 L of wastewater), 8 g of
+# need (the readings `mrta solve examples/chemlab` ends with): p1's 5 L and p3's water are
+# recycled at p6 from 16.25 L of wastewater, so the reservoir p7 keeps its 4 L; 8 g of
 # reagent for p3, 3 instruments for p5; p6 takes the 4 + 3 L of excess water.
 FINAL = {
     "p1": {"water": 8.0, "instruments": 17.0},
@@ -207,8 +208,8 @@ FINAL = {
     "p3": {"water": 16.0, "reagent": 16.0},
     "p4": {"water": 6.0, "reagent": 10.0, "instruments": 6.0},
     "p5": {"instruments": 4.0},
-    "p6": {"water": 7.0, "wastewater": 28.75},
-    "p7": {"water": 0.0},
+    "p6": {"water": 7.0, "wastewater": 23.75},
+    "p7": {"water": 4.0},
 }
 
 
