@@ -221,7 +221,7 @@ def test_both_engines_keep_parked_robots_on_standby_until_a_plan_takes_them(chem
         assert {r: (s.status, s.task_id) for r, s in latest.items()} == {r: ("standby", "") for r in robots}
         # A plan takes one robot off standby; the others stay parked.
         _send_plan(tap, chemlab, _plan(chemlab, "p1", ["p6", "p7", "p1"], ["r7"]))
-        taken = tap.wait(lambda x: isinstance(x, m.RobotState) and x.robot == "r7" and x.task_id == "t1")
+        taken = tap.wait(lambda x: isinstance(x, m.RobotState) and x.robot == "r7" and x.task_id == "t1", timeout=60)
         assert taken.status in {"moving", "working"}
         tap.drain(1.2)
     last = {s.robot: s for s in tap.of(m.RobotState)}

@@ -286,10 +286,12 @@ class Site:
             # > 0 "at least": a little short of it; < 0 "at most |x|": a little above it.
             amount = max(0.0, threshold - step) if threshold > 0 else abs(threshold) + step
             sends.append((region, resource, round(amount, 2)))
+        # The soak speaks as the sensor (its credentials): the key names the sender, and the
+        # payload must agree with it or the executor refuses the disturbance.
         for region, resource, amount in sends:
             d = m.Disturbance(region=region, resource=resource, amount=amount, mode="set")
             with contextlib.suppress(Exception):
-                self.bus.publish(keys.disturbance(region), m.encode(m.stamp(d, "chaos")))
+                self.bus.publish(keys.disturbance(region, "sensor"), m.encode(m.stamp(d, "sensor")))
                 counts.disturbances += 1
 
     def close_bus(self) -> None:
