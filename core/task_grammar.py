@@ -31,35 +31,30 @@ def _names(props: Sequence[str]) -> list[str]:
     return names
 
 
+# The rules both syntaxes share, with ``{is}`` for GBNF's ``::=`` or Lark's ``:``.
+_RULES = (
+    'disj{is} conj (" | " conj)*',
+    'conj{is} unary (" & " unary)*',
+    'unary{is} "F " unary | "F(" disj ")" | "(" disj ")" | "!" prop | prop',
+    "prop{is} {alternatives}",
+)
+
+
+def _grammar(root: str, props: Sequence[str], defines: str) -> str:
+    alternatives = " | ".join(f'"{p}"' for p in _names(props))
+    rules = [rule.replace("{is}", defines).replace("{alternatives}", alternatives) for rule in _RULES]
+    return "\n".join([root, *rules, ""])
+
+
 def gbnf(props: Sequence[str]) -> str:
     """GBNF (llama.cpp): ``root`` is one formula, spaced as ``F(p6 & F(p7 & F p1))``."""
-    alternatives = " | ".join(f'"{p}"' for p in _names(props))
-    return "\n".join(
-        [
-            "root ::= disj",
-            'disj ::= conj (" | " conj)*',
-            'conj ::= unary (" & " unary)*',
-            'unary ::= "F " unary | "F(" disj ")" | "(" disj ")" | "!" prop | prop',
-            f"prop ::= {alternatives}",
-            "",
-        ]
-    )
+    return _grammar("root ::= disj", props, " ::=")
 
 
 def lark(props: Sequence[str]) -> str:
     """The same grammar in Lark syntax (llguidance)."""
-    alternatives = " | ".join(f'"{p}"' for p in _names(props))
-    return "\n".join(
-        [
-            # A completion prompt ends in "Task:": the answer may open with a space and end its line.
-            'start: " "? disj "\\n"?',
-            'disj: conj (" | " conj)*',
-            'conj: unary (" & " unary)*',
-            'unary: "F " unary | "F(" disj ")" | "(" disj ")" | "!" prop | prop',
-            f"prop: {alternatives}",
-            "",
-        ]
-    )
+    # A completion prompt ends in "Task:": the answer may open with a space and end its line.
+    return _grammar('start: " "? disj "\\n"?', props, ":")
 
 
 def sequence_lark(props: Sequence[str], visits: int = 6) -> str:
